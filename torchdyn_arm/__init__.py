@@ -1,0 +1,25 @@
+"""torchdyn_arm: batched, differentiable robot dynamics in PyTorch.
+
+Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion calculus, and discrete mechanics
+(variational integrators). Conventions: DESIGN.md §2 and the README's conventions box.
+"""
+
+from . import quaternion
+from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
+from .kinematics import Kinematics
+from .urdf import to_urdf
+from .wrench import Wrench
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "quaternion",
+    "Kinematics",
+    "SerialChain",
+    "PlanarChain",
+    "SpatialChain",
+    "double_pendulum",
+    "Wrench",
+    "to_urdf",
+    "__version__",
+]

@@ -1,0 +1,517 @@
+"""Serial chains as ``nn.Module``s: parameters, validation, and the Lagrangian dynamics built on K(q).
+
+The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
+All dynamics are written once, in :class:`SerialChain`, from the kinematic Jacobian:
+
+- ``M(q) = Kᵀ M̄ K`` with ``M̄ = blockdiag(m_1 I, J_1, …)``;
+- ``C(q, q̇) + G(q) = Kᵀ (M̄ K̇ q̇ + [0; ω × J ω] - W_gravity)`` (Newton–Euler per link, projected by Kᵀ);
+- ``∂T/∂q = K̇ᵀ M̄ K q̇ - Kᵀ [0; ω × J ω]``, which the variational integrator's DEL residual needs;
+- external wrenches ``Σ Yᵀ F`` by the Lagrange–d'Alembert principle.
+
+Units: SI (m, kg, kg·m², rad, N, N·m, s). Frames and shapes: DESIGN.md §2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.nn.utils import parametrize
+
+from . import quaternion as quat
+from ._batch import as_tensor, check_last_dim
+from .kinematics import Kinematics, planar_kinematics, spatial_kinematics
+from .wrench import Wrench
+
+__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum"]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# parametrizations for learnable physical parameters (positive masses, positive-definite inertias)
+
+
+class Positive(nn.Module):
+    """``x = exp(u)``: a positive parameter (masses, planar inertias)."""
+
+    def forward(self, u):
+        return torch.exp(u)
+
+    def right_inverse(self, x):
+        return torch.log(x)
+
+
+class NonNegative(nn.Module):
+    """``x = softplus(u)``: a non-negative parameter (damping); zero maps to a very small positive value."""
+
+    def forward(self, u):
+        return nn.functional.softplus(u)
+
+    def right_inverse(self, x):
+        x = x.clamp_min(1e-8)
+        return x + torch.log(-torch.expm1(-x))
+
+
+class PositiveDefinite(nn.Module):
+    """``J = L Lᵀ`` with ``L`` lower-triangular with ``exp`` on the diagonal: a positive-definite 3×3 inertia."""
+
+    def forward(self, u):
+        L = torch.tril(u, -1) + torch.diag_embed(torch.exp(torch.diagonal(u, dim1=-2, dim2=-1)))
+        return L @ L.transpose(-1, -2)
+
+    def right_inverse(self, x):
+        L = torch.linalg.cholesky(x)
+        return torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1)))
+
+
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _param(x, name: str, shape: tuple, dtype=torch.float64) -> torch.Tensor:
+    t = as_tensor(x, dtype=x.dtype if isinstance(x, torch.Tensor) else dtype)
+    if not t.is_floating_point():
+        t = t.to(dtype)
+    if tuple(t.shape) != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t.detach()).all()):
+        raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
+    return t
+
+
+def _check_positive(t: torch.Tensor, name: str) -> None:
+    bad = (t.detach() <= 0).nonzero().flatten().tolist()
+    if bad:
+        raise ValueError(f"{name} must be positive, got {t.detach().tolist()} (entries {bad})")
+
+
+def _check_inertia(J: torch.Tensor, name: str = "inertia") -> None:
+    Jd = J.detach()
+    asym = (Jd - Jd.transpose(-1, -2)).abs().amax(dim=(-1, -2))
+    tol = 1e-9 * Jd.abs().amax(dim=(-1, -2)).clamp_min(1.0)
+    for i in (asym > tol).nonzero().flatten().tolist():
+        raise ValueError(f"{name}[{i}] must be symmetric, got {Jd[i].tolist()}")
+    eig = torch.linalg.eigvalsh(Jd)
+    for i in (eig[..., 0] <= 0).nonzero().flatten().tolist():
+        raise ValueError(f"{name}[{i}] must be positive definite, got eigenvalues {eig[i].tolist()}")
+
+
+class SerialChain(nn.Module):
+    """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly).
+
+    Subclasses set ``dim`` (2 or 3), ``width`` (velocity rows per link: 3 or 6) and implement
+    ``kinematics(q, qd=None) -> Kinematics`` and ``_inertia_blocks(like)``.
+    """
+
+    dim: int
+    width: int
+
+    def __init__(self, a, b, mass, gravity, base, damping):
+        super().__init__()
+        mass_t = as_tensor(mass, dtype=mass.dtype if isinstance(mass, torch.Tensor) else torch.float64)
+        if mass_t.dim() != 1 or mass_t.numel() == 0:
+            raise ValueError(f"mass must have shape (n,) with n >= 1, got {tuple(mass_t.shape)}")
+        n = mass_t.shape[0]
+        d = self.dim
+        self._n = n
+        self._store("mass", _param(mass, "mass", (n,)))
+        _check_positive(self.mass, "mass")
+        self._store("a", _param(a, "a", (n, d)))
+        self._store("b", _param(b, "b", (n, d)))
+        self._store("gravity", _param(gravity, "gravity", (d,)))
+        self._store("base", _param(base, "base", (d,)))
+        damping = torch.zeros(n, dtype=torch.float64) if damping is None else damping
+        self._store("damping", _param(damping, "damping", (n,)))
+        if bool((self.damping.detach() < 0).any()):
+            raise ValueError(f"damping must be non-negative, got {self.damping.detach().tolist()}")
+
+    def _store(self, name: str, t: torch.Tensor) -> None:
+        # nn.Parameters stay parameters; other tensors (with their autograd graph) become buffers so that
+        # chain.to(...) moves them.
+        if isinstance(t, nn.Parameter):
+            self.register_parameter(name, t)
+        else:
+            self.register_buffer(name, t)
+
+    # -- parameters -------------------------------------------------------------------------------------------
+
+    @property
+    def num_dof(self) -> int:
+        """Number of joints (= links) n."""
+        return self._n
+
+    _CONSTRAINTS = {"mass": Positive, "damping": NonNegative}
+
+    def make_learnable(self, *names: str) -> SerialChain:
+        """Turn physical parameters into ``nn.Parameter``s, constrained by a parametrization (not clamping).
+
+        ``mass`` stays positive (exp), ``inertia`` positive definite (Cholesky factor; planar: exp),
+        ``damping`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The current values are kept.
+        The unconstrained tensors are at ``chain.parametrizations.<name>.original``; ``chain.parameters()``
+        yields them, so ``torch.optim.Adam(chain.parameters())`` trains the physical model. Returns ``self``.
+        """
+        allowed = {"mass", "inertia", "damping", "a", "b", "base"}
+        for name in names:
+            if name not in allowed:
+                raise ValueError(f"names must be among {sorted(allowed)}, got {name!r}")
+            value = getattr(self, name).detach().clone()
+            if parametrize.is_parametrized(self, name):
+                continue
+            delattr(self, name)
+            self.register_parameter(name, nn.Parameter(value))
+            constraint = self._constraint(name)
+            if constraint is not None:
+                parametrize.register_parametrization(self, name, constraint())
+        return self
+
+    def _constraint(self, name):
+        return self._CONSTRAINTS.get(name)
+
+    def _like(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return t.to(dtype=x.dtype, device=x.device)
+
+    def _check_state(self, x: torch.Tensor, name: str) -> torch.Tensor:
+        check_last_dim(x, self._n, name)
+        if not x.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+        return x
+
+    def mbar(self, like: torch.Tensor) -> torch.Tensor:
+        """Per-link blocks of ``M̄ = blockdiag(m_i I_d, J_i)``: ``(n, w, w)``, in ``like``'s dtype/device."""
+        d = self.dim
+        m = self._like(like, self.mass)
+        eye = torch.eye(d, dtype=like.dtype, device=like.device)
+        J = self._inertia_blocks(like)  # (n, r, r)
+        top = torch.cat([m[:, None, None] * eye, torch.zeros(self._n, d, J.shape[-1], dtype=like.dtype,
+                                                             device=like.device)], dim=-1)
+        bottom = torch.cat([torch.zeros(self._n, J.shape[-1], d, dtype=like.dtype, device=like.device), J], -1)
+        return torch.cat([top, bottom], dim=-2)
+
+    # -- kinematics -------------------------------------------------------------------------------------------
+
+    def forward_kinematics(self, q: torch.Tensor):
+        """COM positions and link orientations.
+
+        Args: q ``(..., n)`` joint angles, rad.
+        Returns: ``(positions (..., n, d), orientations)`` with positions of the link COMs in the world frame (m)
+        and orientations ``(..., n)`` absolute angles θ_i (planar, rad) or ``(..., n, 4)`` wxyz quaternions
+        link → world (spatial).
+        """
+        raise NotImplementedError
+
+    def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
+        """World positions of joints 1..n and of the tip ``r_n + R_n b_n``: ``(..., n + 1, d)``, m."""
+        return self.kinematics(self._check_state(q, "q")).joints
+
+    def kinematic_jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """Analytic kinematic Jacobian ``K(q)``: ``(..., w n, n)``, rows per link ``[ṙ_i (world); ω_i]``."""
+        K = self.kinematics(self._check_state(q, "q")).K
+        return K.reshape(*K.shape[:-3], self._n * self.width, self._n)
+
+    # -- energies ---------------------------------------------------------------------------------------------
+
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """Joint-space mass matrix ``M(q) = Kᵀ M̄ K``: ``(..., n, n)``."""
+        q = self._check_state(q, "q")
+        return self._mass_from_jacobian(self.kinematics(q).K)
+
+    def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
+        # the one home of M = Kᵀ M̄ K
+        MK = self.mbar(K) @ K  # (..., n, w, n)
+        nw = self._n * self.width
+        return K.reshape(*K.shape[:-3], nw, self._n).transpose(-1, -2) @ MK.reshape(*K.shape[:-3], nw, self._n)
+
+    def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
+        """Gravitational potential ``U(q) = -Σ m_i gᵀ r_i``: ``(...)``, J."""
+        q = self._check_state(q, "q")
+        com = self.kinematics(q).com
+        return -(self._like(q, self.mass) * (com @ self._like(q, self.gravity))).sum(-1)
+
+    def kinetic_energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
+        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
+        V = self.kinematics(q, qd).V
+        return 0.5 * (V * (self.mbar(q) @ V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
+
+    def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``L = T - U``: ``(...)``, J."""
+        return self.kinetic_energy(q, qd) - self.potential_energy(q)
+
+    def energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """Total mechanical energy ``T + U``: ``(...)``, J."""
+        return self.kinetic_energy(q, qd) + self.potential_energy(q)
+
+    # -- forces -----------------------------------------------------------------------------------------------
+
+    def _gyro(self, kin: Kinematics, like: torch.Tensor) -> torch.Tensor:
+        """Per-link ``[0; ω × J ω]`` in K's row layout, ``(..., n, w)`` (zero for planar chains)."""
+        if kin.omega is None:
+            return torch.zeros_like(kin.V)
+        w = kin.omega
+        Jw = (self._inertia_blocks(like) @ w.unsqueeze(-1)).squeeze(-1)
+        return torch.cat([torch.zeros_like(w), torch.linalg.cross(w, Jw)], dim=-1)
+
+    def _gravity_wrench(self, like: torch.Tensor) -> torch.Tensor:
+        """Per-link gravity ``[m_i g; 0]``, ``(n, w)``."""
+        mg = self._like(like, self.mass)[:, None] * self._like(like, self.gravity)
+        return torch.cat([mg, torch.zeros(self._n, self.width - self.dim, dtype=like.dtype, device=like.device)], -1)
+
+    @staticmethod
+    def _project(K: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+        """Generalized force ``Kᵀ W`` of per-link row vectors ``W (..., n, w)``: ``(..., n)``."""
+        return torch.einsum("...iaj,...ia->...j", K, W)
+
+    def _wrench_rows(self, kin: Kinematics, wrench: Wrench, like: torch.Tensor):
+        """The row vector (force world; torque in the K row frame) of one wrench on its link."""
+        raise NotImplementedError
+
+    def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
+        if isinstance(wrenches, Wrench):
+            raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
+        for k, w in enumerate(wrenches):
+            if not isinstance(w, Wrench):
+                raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
+            if not (isinstance(w.link, int) and 0 <= w.link < self._n):
+                raise ValueError(f"wrenches[{k}].link must be an int in [0, {self._n - 1}], got {w.link!r}")
+            check_last_dim(w.force, self.dim, f"wrenches[{k}].force")
+            if w.point is not None:
+                check_last_dim(w.point, self.dim, f"wrenches[{k}].point")
+            if w.torque is not None and self.dim == 3:
+                check_last_dim(w.torque, 3, f"wrenches[{k}].torque")
+
+    def _external(self, kin: Kinematics, wrenches: Sequence[Wrench], like: torch.Tensor):
+        out = None
+        for w in wrenches:
+            row = self._wrench_rows(kin, w, like)
+            g = torch.einsum("...aj,...a->...j", kin.K[..., w.link, :, :], row)
+            out = g if out is None else out + g
+        return out
+
+    def generalized_force(self, q: torch.Tensor, wrenches: Sequence[Wrench]) -> torch.Tensor:
+        """Generalized force ``Σ Yᵀ F`` of external wrenches (Lagrange–d'Alembert): ``(..., n)``, N·m."""
+        q = self._check_state(q, "q")
+        self._check_wrenches(wrenches)
+        out = self._external(self.kinematics(q), wrenches, q)
+        return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
+
+    def gravity_forces(self, q: torch.Tensor) -> torch.Tensor:
+        """``G(q) = ∂U/∂q``: ``(..., n)``."""
+        q = self._check_state(q, "q")
+        return -self._project(self.kinematics(q).K, self._gravity_wrench(q))
+
+    def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``C(q, q̇) + G(q)`` with ``C = Ṁ q̇ - ∂T/∂q``: ``(..., n)``, N·m."""
+        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
+        return self._bias(self.kinematics(q, qd), qd, q)
+
+    def _bias(self, kin: Kinematics, qd, like):
+        acc = (self.mbar(like) @ (kin.Kdot @ qd.unsqueeze(-2).unsqueeze(-1))).squeeze(-1)
+        return self._project(kin.K, acc + self._gyro(kin, like) - self._gravity_wrench(like))
+
+    def lagrangian_gradient(self, q: torch.Tensor, qd: torch.Tensor):
+        """``(∂L/∂q, ∂L/∂q̇) = (∂T/∂q - G(q), M(q) q̇)``, each ``(..., n)``; analytic, used by the DEL residual."""
+        kin = self.kinematics(q, qd)
+        mv = (self.mbar(q) @ kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
+        dT = self._project(kin.Kdot, mv) - self._project(kin.K, self._gyro(kin, q))
+        dL_dq = dT + self._project(kin.K, self._gravity_wrench(q))
+        return dL_dq, self._project(kin.K, mv)
+
+    def _check_tau(self, tau, q):
+        if tau is None:
+            return torch.zeros_like(q)
+        return self._check_state(tau, "tau")
+
+    def forward_dynamics(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
+        """Joint accelerations ``q̈ = M⁻¹ (τ + Σ Yᵀ F - C - G - D q̇)``: ``(..., n)``, rad/s².
+
+        Args: q, qd ``(..., n)``; tau ``(..., n)`` joint torques (N·m) or None; wrenches: a sequence of
+        :class:`Wrench`. Batch dims of all arguments broadcast.
+        """
+        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
+        tau = self._check_tau(tau, q)
+        self._check_wrenches(wrenches)
+        kin = self.kinematics(q, qd)
+        rhs = tau - self._bias(kin, qd, q) - self._like(q, self.damping) * qd
+        ext = self._external(kin, wrenches, q)
+        if ext is not None:
+            rhs = rhs + ext
+        M = self._mass_from_jacobian(kin.K)
+        L = torch.linalg.cholesky(M)
+        shape = torch.broadcast_shapes(rhs.shape, M.shape[:-1])
+        return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self._n)).squeeze(-1)
+
+    def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
+        """Joint torques ``τ = M q̈ + C + G + D q̇ - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
+        q, qd, qdd = self._check_state(q, "q"), self._check_state(qd, "qd"), self._check_state(qdd, "qdd")
+        self._check_wrenches(wrenches)
+        kin = self.kinematics(q, qd)
+        M = self._mass_from_jacobian(kin.K)
+        tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) + self._like(q, self.damping) * qd
+        ext = self._external(kin, wrenches, q)
+        return tau if ext is None else tau - ext
+
+    def extra_repr(self) -> str:
+        return f"num_dof={self._n}"
+
+
+class PlanarChain(SerialChain):
+    """A planar serial chain of revolute joints about +z (DESIGN.md §2).
+
+    Args:
+        a: ``(n, 2)`` joint i → COM of link i, in link i's frame (m).
+        b: ``(n, 2)`` COM of link i → joint i+1 (the tip for the last link), in link i's frame (m).
+        mass: ``(n,)`` link masses (kg), positive.
+        inertia: ``(n,)`` link inertias about their COM (kg·m²), positive.
+        gravity: ``(2,)`` world gravity (m/s²). base: ``(2,)`` world position of joint 1 (m).
+        damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
+
+    ``θ_i = Σ_{j≤i} q_j`` and ``R(θ)`` is counter-clockwise. Tensors keep their autograd graph.
+    """
+
+    dim = 2
+    width = 3
+
+    def __init__(self, a, b, mass, inertia, gravity=(0.0, -9.81), base=(0.0, 0.0), damping=None):
+        super().__init__(a, b, mass, gravity, base, damping)
+        self._store("inertia", _param(inertia, "inertia", (self._n,)))
+        _check_positive(self.inertia, "inertia")
+
+    def _constraint(self, name):
+        return Positive if name == "inertia" else super()._constraint(name)
+
+    def _inertia_blocks(self, like):
+        return self._like(like, self.inertia)[:, None, None]
+
+    def kinematics(self, q, qd=None) -> Kinematics:
+        """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
+        return planar_kinematics(q, qd, self._like(q, self.a), self._like(q, self.b), self._like(q, self.base))
+
+    def forward_kinematics(self, q):
+        q = self._check_state(q, "q")
+        return self.kinematics(q).com, torch.cumsum(q, dim=-1)
+
+    def _wrench_rows(self, kin, w, like):
+        f = as_tensor(w.force, like=like)
+        rot = kin.rot[..., w.link, :, :]
+        tz = torch.zeros_like(f[..., 0]) if w.torque is None else as_tensor(w.torque, like=like)
+        if w.point is not None:
+            arm = (rot @ as_tensor(w.point, like=like).unsqueeze(-1)).squeeze(-1)
+            tz = tz + arm[..., 0] * f[..., 1] - arm[..., 1] * f[..., 0]
+        f, tz = torch.broadcast_tensors(f, tz.unsqueeze(-1))
+        return torch.cat([f, tz[..., :1]], dim=-1)
+
+
+class SpatialChain(SerialChain):
+    """A spatial serial chain of revolute joints about arbitrary axes (DESIGN.md §2).
+
+    Args:
+        axes: ``(n, 3)`` joint axes s_i in link i's frame (normalized here; zero length is an error).
+        a: ``(n, 3)`` joint i → COM of link i, in link i's frame (m).
+        b: ``(n, 3)`` COM of link i → joint i+1 (the tip for the last link), in link i's frame (m).
+        mass: ``(n,)`` link masses (kg), positive.
+        inertia: ``(n, 3, 3)`` inertias about the COM in link i's frame (kg·m²), symmetric positive definite.
+        gravity: ``(3,)`` world gravity (m/s²). base: ``(3,)`` world position of joint 1 (m).
+        rotations: optional ``(n, 4)`` fixed joint-frame rotations F_i (wxyz, link i-1 → joint i), default identity:
+            ``R_i = R_{i-1} F_i S_i(q_i)``.
+        damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
+    """
+
+    dim = 3
+    width = 6
+
+    def __init__(self, axes, a, b, mass, inertia, gravity=(0.0, 0.0, -9.81), base=(0.0, 0.0, 0.0),
+                 rotations=None, damping=None):
+        super().__init__(a, b, mass, gravity, base, damping)
+        n = self._n
+        axes_t = _param(axes, "axes", (n, 3))
+        norms = torch.linalg.vector_norm(axes_t.detach(), dim=-1)
+        for i in (norms < 1e-12).nonzero().flatten().tolist():
+            raise ValueError(f"axes[{i}] must be non-zero, got {axes_t[i].detach().tolist()}")
+        self._store("axes", axes_t / norms[:, None])
+        self._store("inertia", _param(inertia, "inertia", (n, 3, 3)))
+        _check_inertia(self.inertia)
+        if rotations is None:
+            rotations = quat.identity(n, dtype=self.mass.dtype)
+        rot_t = _param(rotations, "rotations", (n, 4))
+        rn = torch.linalg.vector_norm(rot_t.detach(), dim=-1)
+        for i in ((rn - 1).abs() > 1e-6).nonzero().flatten().tolist():
+            raise ValueError(f"rotations[{i}] must be a unit quaternion (wxyz), got norm {rn[i].item():.6g}")
+        self._store("rotations", rot_t)
+
+    def _constraint(self, name):
+        return PositiveDefinite if name == "inertia" else super()._constraint(name)
+
+    def _inertia_blocks(self, like):
+        return self._like(like, self.inertia)
+
+    def kinematics(self, q, qd=None) -> Kinematics:
+        """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
+        c = lambda t: self._like(q, t)
+        return spatial_kinematics(q, qd, c(self.axes), c(self.rotations), c(self.a), c(self.b), c(self.base))
+
+    def forward_kinematics(self, q):
+        q = self._check_state(q, "q")
+        kin = self.kinematics(q)
+        return kin.com, quat.from_matrix(kin.rot)
+
+    def link_quaternions(self, q):
+        """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
+        from .kinematics import joint_quaternions
+
+        q = self._check_state(q, "q")
+        return joint_quaternions(q, self._like(q, self.axes), self._like(q, self.rotations))
+
+    def _wrench_rows(self, kin, w, like):
+        f = as_tensor(w.force, like=like)
+        rt = kin.rot[..., w.link, :, :].transpose(-1, -2)
+        tb = torch.zeros_like(f)
+        if w.torque is not None:
+            tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
+        if w.point is not None:
+            fb = (rt @ f.unsqueeze(-1)).squeeze(-1)
+            tb = tb + torch.linalg.cross(*torch.broadcast_tensors(as_tensor(w.point, like=like), fb))
+        f, tb = torch.broadcast_tensors(f, tb)
+        return torch.cat([f, tb], dim=-1)
+
+    @classmethod
+    def from_urdf(cls, urdf, end_link: str | None = None, root_link: str | None = None, **kwargs) -> SpatialChain:
+        """Build a chain from a URDF (path or XML string) through pytorch-kinematics' parser.
+
+        Revolute and continuous joints become joints; fixed joints are merged into their parent link
+        (mass, COM and inertia combined); other joint types raise ``ValueError``. The chain runs from
+        ``root_link`` (default: the URDF root) to ``end_link`` (default: the only leaf; required if several).
+        Extra keyword arguments (gravity, damping) go to the constructor; URDF ``<dynamics damping>`` is used
+        when ``damping`` is not given.
+        """
+        from .urdf import chain_arguments_from_urdf
+
+        args = chain_arguments_from_urdf(urdf, end_link=end_link, root_link=root_link)
+        if "damping" not in kwargs:
+            kwargs["damping"] = args.pop("damping")
+        else:
+            args.pop("damping")
+        return cls(**args, **kwargs)
+
+
+def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None, gravity=9.81,
+                    damping=None) -> PlanarChain:
+    """The planar double pendulum preset: hangs straight down at ``q = 0``.
+
+    Args:
+        masses: (m1, m2), kg. lengths: (l1, l2), m.
+        com: distances joint i → COM i along the link (m); default mid-link ``l_i / 2``.
+        inertia: inertias about the COM (kg·m²); default the uniform rod ``m_i l_i² / 12``.
+        gravity: magnitude g (m/s²), pointing along -y. damping: optional ``(2,)`` viscous joint damping.
+
+    Gymnasium's Acrobot-v1 is ``double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)``.
+    """
+    m = as_tensor(masses, dtype=torch.float64)
+    ln = as_tensor(lengths, dtype=m.dtype)
+    if ln.shape != m.shape:
+        raise ValueError(f"lengths must have the shape of masses {tuple(m.shape)}, got {tuple(ln.shape)}")
+    c = ln / 2 if com is None else as_tensor(com, like=m)
+    J = m * ln**2 / 12 if inertia is None else as_tensor(inertia, like=m)
+    zero = torch.zeros_like(ln)
+    a = torch.stack([zero, -c], dim=-1)
+    b = torch.stack([zero, -(ln - c)], dim=-1)
+    g = as_tensor(gravity, like=m)
+    return PlanarChain(a, b, m, J, gravity=torch.stack([torch.zeros_like(g), -g]), damping=damping)

@@ -1,0 +1,89 @@
+"""Export chains to the independent engines used as references in tests and benchmarks (MuJoCo, Pinocchio).
+
+Both imports are lazy: ``mujoco`` and ``pin`` are optional (``pip install torchdyn_arm[dev]``).
+A :class:`PlanarChain` is exported as the equivalent spatial chain in the x-y plane (hinges about +z).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .chain import PlanarChain, SerialChain
+
+__all__ = ["spatial_arrays", "to_mjcf", "to_pinocchio"]
+
+
+def spatial_arrays(chain: SerialChain) -> dict:
+    """The chain's parameters as float64 numpy arrays in spatial form (planar chains embedded in 3D)."""
+    g = lambda t: t.detach().cpu().to(torch.float64).numpy()
+    n = chain.num_dof
+    if isinstance(chain, PlanarChain):
+        pad = lambda x: np.concatenate([x, np.zeros((*x.shape[:-1], 1))], axis=-1)
+        J = g(chain.inertia)
+        # only Izz matters for motion in the plane; Ixx = Iyy = Izz keeps MuJoCo's triangle inequality
+        return dict(axes=np.tile([0.0, 0.0, 1.0], (n, 1)), a=pad(g(chain.a)), b=pad(g(chain.b)),
+                    mass=g(chain.mass), inertia=J[:, None, None] * np.eye(3), gravity=pad(g(chain.gravity)),
+                    base=pad(g(chain.base)), rotations=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+                    damping=g(chain.damping))
+    return dict(axes=g(chain.axes), a=g(chain.a), b=g(chain.b), mass=g(chain.mass), inertia=g(chain.inertia),
+                gravity=g(chain.gravity), base=g(chain.base), rotations=g(chain.rotations),
+                damping=g(chain.damping))
+
+
+def to_mjcf(chain: SerialChain, timestep: float = 0.01, integrator: str = "RK4") -> str:
+    """An MJCF model of the chain: nested bodies ``link1``…, hinge joints ``joint1``…, a unit-gear motor per
+    joint (``ctrl`` = joint torque, N·m), no geoms or contacts.
+
+    Body ``link{i}`` has its frame at joint i with the chain's link-i orientation and its inertial at the COM.
+    """
+    p = spatial_arrays(chain)
+    fmt = lambda v: " ".join(f"{x:.17g}" for x in np.ravel(v))
+    body, close = [], []
+    for i in range(chain.num_dof):
+        pos = p["base"] if i == 0 else p["a"][i - 1] + p["b"][i - 1]
+        J = p["inertia"][i]
+        full = [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
+        ind = "  " * (i + 2)
+        body.append(
+            f'{ind}<body name="link{i + 1}" pos="{fmt(pos)}" quat="{fmt(p["rotations"][i])}">\n'
+            f'{ind}  <joint name="joint{i + 1}" type="hinge" axis="{fmt(p["axes"][i])}" '
+            f'damping="{p["damping"][i]:.17g}"/>\n'
+            f'{ind}  <inertial pos="{fmt(p["a"][i])}" mass="{p["mass"][i]:.17g}" fullinertia="{fmt(full)}"/>'
+        )
+        close.append(f"{ind}</body>")
+    return (
+        '<mujoco model="torchdyn_arm">\n'
+        '  <compiler angle="radian"/>\n'
+        f'  <option timestep="{timestep}" gravity="{fmt(p["gravity"])}" integrator="{integrator}">\n'
+        '    <flag contact="disable"/>\n  </option>\n'
+        "  <worldbody>\n" + "\n".join(body) + "\n" + "\n".join(reversed(close)) + "\n  </worldbody>\n"
+        + "  <actuator>\n"
+        + "".join(f'    <motor joint="joint{i + 1}"/>\n' for i in range(chain.num_dof))
+        + "  </actuator>\n"
+        + "</mujoco>\n"
+    )
+
+
+def to_pinocchio(chain: SerialChain):
+    """A ``pinocchio.Model`` of the chain (joint i's frame = link i's frame; revolute about the chain's axes).
+
+    Pinocchio's ABA/RNEA ignore joint damping: compare with ``damping`` zero.
+    """
+    import pinocchio as pin
+
+    from .quaternion import to_matrix
+
+    p = spatial_arrays(chain)
+    model = pin.Model()
+    model.gravity.linear = p["gravity"]
+    F = to_matrix(torch.as_tensor(p["rotations"])).numpy()
+    parent = 0
+    for i in range(chain.num_dof):
+        pos = p["base"] if i == 0 else p["a"][i - 1] + p["b"][i - 1]
+        jid = model.addJoint(parent, pin.JointModelRevoluteUnaligned(p["axes"][i]), pin.SE3(F[i], pos),
+                             f"joint{i + 1}")
+        model.appendBodyToJoint(jid, pin.Inertia(float(p["mass"][i]), p["a"][i], p["inertia"][i]),
+                                pin.SE3.Identity())
+        parent = jid
+    return model

@@ -1,0 +1,139 @@
+"""Serial-chain kinematics: link poses, the kinematic Jacobian K(q) and its time derivative K̇(q, q̇).
+
+Pure functions of the joint state and the chain's geometric parameters, batched over any leading dims and
+vectorized over links wherever the recursion allows (planar: cumulative sums; spatial: one 4×4 product per
+link for the orientation recursion). Everything else in the library builds on :class:`Kinematics`.
+
+Row layout of K per link (DESIGN.md §2): planar ``[ṙ (2, world); θ̇ (1)]``, spatial ``[ṙ (3, world); ω (3, body)]``.
+Blocks are kept as ``(..., n, w, n)`` (link, row, joint); ``kinematic_jacobian`` flattens them to ``(..., w n, n)``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from . import quaternion as quat
+
+__all__ = ["Kinematics", "planar_kinematics", "spatial_kinematics"]
+
+
+class Kinematics(NamedTuple):
+    """Kinematic quantities of a chain at one state (``n`` links, ``d`` space dims, ``w`` velocity rows).
+
+    rot: ``(..., n, d, d)`` link rotation matrices (link → world).
+    com: ``(..., n, d)`` COM positions ``r_i`` (world, m).
+    joints: ``(..., n + 1, d)`` joint positions ``p_i``; the last row is the tip ``r_n + R_n b_n``.
+    K: ``(..., n, w, n)`` kinematic Jacobian blocks.
+    Kdot: ``(..., n, w, n)`` time derivative of K, or None when no velocity was given.
+    V: ``(..., n, w)`` link velocities ``K q̇``, or None.
+    omega: ``(..., n, 3)`` body-frame angular velocities (spatial only), or None.
+    """
+
+    rot: torch.Tensor
+    com: torch.Tensor
+    joints: torch.Tensor
+    K: torch.Tensor
+    Kdot: torch.Tensor | None
+    V: torch.Tensor | None
+    omega: torch.Tensor | None
+
+
+def _lower_mask(n: int, like: torch.Tensor) -> torch.Tensor:
+    # joint j moves link i iff j <= i
+    return torch.ones(n, n, dtype=like.dtype, device=like.device).tril()
+
+
+def _perp(x: torch.Tensor) -> torch.Tensor:
+    """``e_z × x`` for planar vectors: (x, y) -> (-y, x)."""
+    return torch.stack([-x[..., 1], x[..., 0]], dim=-1)
+
+
+def _positions(base, rot, a, b):
+    """COM and joint positions from link rotations: ``p_{i+1} = p_i + R_i (a_i + b_i)``, ``r_i = p_i + R_i a_i``."""
+    ca = (rot @ a.unsqueeze(-1)).squeeze(-1)
+    cab = (rot @ (a + b).unsqueeze(-1)).squeeze(-1)
+    tips = base + torch.cumsum(cab, dim=-2)  # p_2 ... p_{n+1}
+    joints = torch.cat([base.expand(*tips.shape[:-2], 1, tips.shape[-1]), tips], dim=-2)
+    return joints[..., :-1, :] + ca, joints, ca
+
+
+def planar_kinematics(q, qd, a, b, base) -> Kinematics:
+    """Kinematics of a planar chain (joint axes +z, ``θ_i = Σ_{j≤i} q_j``).
+
+    Args: q, qd ``(..., n)`` rad, rad/s (qd may be None); a, b ``(n, 2)`` link-frame offsets (m); base ``(2,)``.
+    """
+    n = q.shape[-1]
+    theta = torch.cumsum(q, dim=-1)
+    c, s = torch.cos(theta), torch.sin(theta)
+    rot = torch.stack([c, -s, s, c], dim=-1).reshape(*q.shape, 2, 2)
+    com, joints, ca = _positions(base, rot, a, b)
+    mask = _lower_mask(n, q)
+    # K_v[i, j] = e_z × (r_i - p_j),  K_θ[i, j] = 1  for j <= i
+    kv = _perp(com.unsqueeze(-2) - joints[..., :-1, :].unsqueeze(-3)) * mask.unsqueeze(-1)
+    kth = mask.expand(*kv.shape[:-1]).unsqueeze(-1)
+    K = torch.cat([kv, kth], dim=-1).transpose(-1, -2)
+    if qd is None:
+        return Kinematics(rot, com, joints, K, None, None, None)
+    V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
+    w = torch.cumsum(qd, dim=-1)
+    rdot = V[..., :2]
+    pdot = rdot - w.unsqueeze(-1) * _perp(ca)  # ṗ_j = ṙ_j - θ̇_j e_z × (R_j a_j)
+    kvd = _perp(rdot.unsqueeze(-2) - pdot.unsqueeze(-3)) * mask.unsqueeze(-1)
+    Kdot = torch.cat([kvd, torch.zeros_like(kvd[..., :1])], dim=-1).transpose(-1, -2)
+    return Kinematics(rot, com, joints, K, Kdot, V, None)
+
+
+def joint_quaternions(q, axes, rotations) -> torch.Tensor:
+    """World orientations ``Q_i = Q_{i-1} * F_i * exp(s_i q_i)`` of the links. ``(..., n) -> (..., n, 4)``.
+
+    ``F_i * exp(s_i q_i) = cos(q_i/2) F_i + sin(q_i/2) (F_i * [0; s_i])`` is linear in (cos, sin), so the
+    per-link factor is formed for all links at once and the recursion is one 4×4 product per link.
+    """
+    zero = torch.zeros_like(axes[..., :1])
+    fs = quat.multiply(rotations, torch.cat([zero, axes], dim=-1))  # F_i * [0; s_i]
+    half = 0.5 * q.unsqueeze(-1)
+    local = torch.cos(half) * rotations + torch.sin(half) * fs  # (..., n, 4)
+    right = quat.rmult(local)  # P * local_i = R(local_i) P
+    out = [local[..., 0, :]]
+    for i in range(1, q.shape[-1]):
+        out.append((right[..., i, :, :] @ out[-1].unsqueeze(-1)).squeeze(-1))
+    return torch.stack(out, dim=-2)
+
+
+def spatial_kinematics(q, qd, axes, rotations, a, b, base) -> Kinematics:
+    """Kinematics of a spatial chain of revolute joints (DESIGN.md §2).
+
+    Args: q, qd ``(..., n)`` rad, rad/s (qd may be None); axes ``(n, 3)`` unit joint axes in link frames;
+    rotations ``(n, 4)`` fixed joint-frame rotations F_i (wxyz); a, b ``(n, 3)`` link-frame offsets (m);
+    base ``(3,)`` world position of joint 1.
+    """
+    n = q.shape[-1]
+    rot = quat.to_matrix(joint_quaternions(q, axes, rotations))
+    com, joints, ca = _positions(base, rot, a, b)
+    z = (rot @ axes.unsqueeze(-1)).squeeze(-1)  # world joint axes, (..., n, 3)
+    mask = _lower_mask(n, q).unsqueeze(-1)
+    zj = z.unsqueeze(-3)  # indexed [..., i, j, :] by j
+    arm = com.unsqueeze(-2) - joints[..., :-1, :].unsqueeze(-3)  # r_i - p_j
+    kv = torch.linalg.cross(zj.expand_as(arm), arm) * mask
+    rt = rot.transpose(-1, -2)
+    kw = torch.einsum("...iab,...jb->...ija", rt, z) * mask  # R_iᵀ z_j
+    K = torch.cat([kv, kw], dim=-1).transpose(-1, -2)
+    if qd is None:
+        return Kinematics(rot, com, joints, K, None, None, None)
+    V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
+    Om = torch.cumsum(z * qd.unsqueeze(-1), dim=-2)  # world angular velocities Ω_i
+    rdot = V[..., :3]
+    pdot = rdot - torch.linalg.cross(Om, ca)  # ṗ_j = ṙ_j - Ω_j × R_j a_j
+    zdot = torch.linalg.cross(Om, z)  # z_j turns with link j
+    dr = rdot.unsqueeze(-2) - pdot.unsqueeze(-3)
+    kvd = (
+        torch.linalg.cross(zdot.unsqueeze(-3).expand_as(arm), arm)
+        + torch.linalg.cross(zj.expand_as(dr), dr)
+    ) * mask
+    # d/dt (R_iᵀ z_j) = R_iᵀ ((Ω_j - Ω_i) × z_j)
+    rel = torch.linalg.cross((Om.unsqueeze(-3) - Om.unsqueeze(-2)), zj.expand_as(arm))
+    kwd = torch.einsum("...iab,...ijb->...ija", rt, rel) * mask
+    Kdot = torch.cat([kvd, kwd], dim=-1).transpose(-1, -2)
+    return Kinematics(rot, com, joints, K, Kdot, V, V[..., 3:])
