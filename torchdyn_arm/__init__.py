@@ -4,8 +4,9 @@ Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion cal
 (variational integrators). Conventions: DESIGN.md §2 and the README's conventions box.
 """
 
-from . import quaternion
+from . import discrete, quaternion
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
+from .integrators import RK4, ConvergenceError, StepInfo, Trajectory, VariationalIntegrator
 from .kinematics import Kinematics
 from .urdf import to_urdf
 from .wrench import Wrench
@@ -14,12 +15,18 @@ __version__ = "0.1.0"
 
 __all__ = [
     "quaternion",
+    "discrete",
     "Kinematics",
     "SerialChain",
     "PlanarChain",
     "SpatialChain",
     "double_pendulum",
     "Wrench",
+    "VariationalIntegrator",
+    "RK4",
+    "Trajectory",
+    "StepInfo",
+    "ConvergenceError",
     "to_urdf",
     "__version__",
 ]

@@ -335,7 +335,8 @@ class SerialChain(nn.Module):
         if ext is not None:
             rhs = rhs + ext
         M = self._mass_from_jacobian(kin.K)
-        L = torch.linalg.cholesky(M)
+        # cholesky_ex: a non-finite sample gives NaN in its own row instead of failing the whole batch
+        L = torch.linalg.cholesky_ex(M).L
         shape = torch.broadcast_shapes(rhs.shape, M.shape[:-1])
         return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self._n)).squeeze(-1)
 

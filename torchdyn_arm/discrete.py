@@ -1,0 +1,68 @@
+"""Discrete mechanics: the midpoint discrete Lagrangian, its Legendre transforms and the DEL residual.
+
+This module is the one home of the discrete Euler–Lagrange (DEL) equations (DESIGN.md §2). For a time step h,
+controls held constant over the step, and ``q̄ = (q_k + q_{k+1})/2``, ``v = (q_{k+1} - q_k)/h``:
+
+- ``L_d(q_k, q_{k+1}) = h L(q̄, v)``;
+- ``D₁L_d = (h/2) ∂L/∂q - ∂L/∂q̇``,  ``D₂L_d = (h/2) ∂L/∂q + ∂L/∂q̇``  (both at ``(q̄, v)``);
+- forcing by the discrete Lagrange–d'Alembert principle with the midpoint rule: ``F_d⁻ = F_d⁺ = (h/2) F(q̄, v)``,
+  ``F = τ + Σ Yᵀ F_ext - D v``;
+- discrete Legendre transforms ``p_k = -D₁L_d - F_d⁻`` and ``p_{k+1} = D₂L_d + F_d⁺``;
+- the step solves ``r(q_{k+1}) = p_k + D₁L_d(q_k, q_{k+1}) + F_d⁻ = 0`` (plus ``h Dc(q_k)ᵀ λ`` and
+  ``c(q_{k+1}) = 0`` with holonomic constraints).
+
+The functions take any system with ``lagrangian_gradient(q, v)``, ``generalized_force(q, wrenches)`` and
+``damping``; every integrator, constraint and test uses them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from .wrench import Wrench
+
+__all__ = ["discrete_lagrangian", "forcing", "del_terms", "del_residual", "discrete_momenta"]
+
+
+def discrete_lagrangian(system, q0: torch.Tensor, q1: torch.Tensor, h: float) -> torch.Tensor:
+    """Midpoint discrete Lagrangian ``L_d(q0, q1) = h L((q0 + q1)/2, (q1 - q0)/h)``: ``(...)``, J·s."""
+    return h * system.lagrangian(0.5 * (q0 + q1), (q1 - q0) / h)
+
+
+def forcing(system, q: torch.Tensor, v: torch.Tensor, tau, wrenches: Sequence[Wrench]) -> torch.Tensor:
+    """Generalized non-conservative force ``F = τ + Σ Yᵀ F_ext - D v`` at ``(q, v)``: ``(..., n)``, N·m."""
+    F = -system.damping.to(v) * v
+    if tau is not None:
+        F = F + tau
+    if wrenches:
+        F = F + system.generalized_force(q, wrenches)
+    return F
+
+
+def del_terms(system, q0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):
+    """``(D₁L_d + F_d⁻, D₂L_d + F_d⁺)`` of the step ``q0 → q1``, each ``(..., n)``.
+
+    With the midpoint rule both share ``(h/2)(∂L/∂q + F)`` and differ in the sign of ``∂L/∂q̇``.
+    """
+    qm, v = 0.5 * (q0 + q1), (q1 - q0) / h
+    dL_dq, dL_dv = system.lagrangian_gradient(qm, v)
+    half = 0.5 * h * (dL_dq + forcing(system, qm, v, tau, wrenches))
+    return half - dL_dv, half + dL_dv
+
+
+def del_residual(system, q0, p0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):
+    """DEL residual in position–momentum form and the momentum it implies.
+
+    Returns ``(r, p1)``: ``r = p0 + D₁L_d(q0, q1) + F_d⁻`` (zero when ``q1`` is the next configuration) and
+    ``p1 = D₂L_d(q0, q1) + F_d⁺``, each ``(..., n)``.
+    """
+    minus, plus = del_terms(system, q0, q1, h, tau, wrenches)
+    return p0 + minus, plus
+
+
+def discrete_momenta(system, q0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):
+    """Discrete Legendre transforms ``(p_k, p_{k+1}) = (-D₁L_d - F_d⁻, D₂L_d + F_d⁺)`` of ``q0 → q1``."""
+    minus, plus = del_terms(system, q0, q1, h, tau, wrenches)
+    return -minus, plus

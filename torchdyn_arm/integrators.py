@@ -1,0 +1,363 @@
+"""Time steppers: the variational integrator (DEL + Newton + implicit gradients) and the classic RK4 baseline.
+
+Both share one interface: ``step`` advances a batch by one step of ``dt`` with controls held constant, and
+``rollout(q0, qd0, tau=None, steps=None, wrenches=())`` returns a :class:`Trajectory`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+
+from .discrete import del_residual
+from .wrench import Wrench
+
+__all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
+
+
+class ConvergenceError(RuntimeError):
+    """Newton's method on the DEL equations did not converge for some samples of the batch."""
+
+
+@dataclass
+class StepInfo:
+    """Per-sample solver report of one step: ``converged (...)`` bool, ``residual (...)`` final ‖r‖∞,
+    ``iterations`` (int, Newton iterations used by the slowest sample)."""
+
+    converged: torch.Tensor
+    residual: torch.Tensor
+    iterations: int
+
+
+@dataclass
+class Trajectory:
+    """A rollout: ``q``, ``qd``, ``p`` each ``(..., T + 1, n)``; ``converged (..., T)`` per step (all True for RK4).
+
+    ``t`` is ``(T + 1,)`` times from 0, s.
+    """
+
+    q: torch.Tensor
+    qd: torch.Tensor
+    p: torch.Tensor
+    converged: torch.Tensor
+    t: torch.Tensor
+
+
+class _ImplicitStep(torch.autograd.Function):
+    """Identity-valued correction that carries the implicit-function-theorem gradient of a root.
+
+    Forward returns zeros (the residual at the root is zero to tolerance); backward maps the gradient ``g`` of
+    the root to ``-J⁻ᵀ g`` on the residual, whose graph then carries it to everything the residual depends on:
+    ``dz/dθ = -J⁻¹ ∂r/∂θ``. One linear solve per step; no Newton iterate is kept.
+    """
+
+    @staticmethod
+    def forward(ctx, residual, jacobian):
+        ctx.save_for_backward(jacobian)
+        return torch.zeros_like(residual)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (J,) = ctx.saved_tensors
+        return -torch.linalg.solve(J.transpose(-1, -2), grad.unsqueeze(-1)).squeeze(-1), None
+
+
+def _rows(y, x, create_graph: bool = False):
+    """Per-sample Jacobian ``∂y/∂x`` ``(..., k, d)`` of a batched, sample-wise ``y = f(x)`` already evaluated
+    with its graph: one reverse pass per output row (samples are independent, so the gradient of a row
+    summed over the batch is that row for every sample).
+
+    Measured on the double pendulum (2 threads): 1.4 ms at batch 1 and 10 ms at batch 4096 (with the forward
+    pass), against 7.3 and 19 ms for ``torch.func.jvp`` columns and 2.8 and 14 ms for stacked forward-mode duals.
+    """
+    k = y.shape[-1]
+    rows = [torch.autograd.grad(y[..., i].sum(), x, retain_graph=create_graph or i < k - 1,
+                                create_graph=create_graph)[0] for i in range(k)]
+    return torch.stack(rows, dim=-2)
+
+
+def _with_graph(f, x, create_graph: bool = False):
+    """``(x', f(x'))`` with ``x'`` a leaf requiring grad (or ``x`` itself, kept in its graph, if create_graph)."""
+    with torch.enable_grad():
+        x = x if create_graph and x.requires_grad else x.detach().requires_grad_(True)
+        return x, f(x)
+
+
+def _check_dt(dt) -> float:
+    if isinstance(dt, torch.Tensor):
+        dt = float(dt)
+    if not isinstance(dt, (int, float)) or not dt > 0 or dt != dt or dt == float("inf"):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    return float(dt)
+
+
+class _Stepper:
+    """Shared validation and the rollout loop."""
+
+    def __init__(self, chain, dt):
+        self.chain = chain
+        self.dt = _check_dt(dt)
+
+    @property
+    def n(self) -> int:
+        return self.chain.num_dof
+
+    def _check(self, x, name):
+        return self.chain._check_state(x, name)
+
+    def _controls(self, tau, steps, q0):
+        """A per-step list of controls from ``tau`` (..., n) held, or ``tau`` (..., T, n) with steps None."""
+        if steps is not None:
+            if not isinstance(steps, int) or steps < 0:
+                raise ValueError(f"steps must be a non-negative int, got {steps!r}")
+            if tau is not None:
+                self._check(tau, "tau")
+            return [tau] * steps
+        if tau is None:
+            raise ValueError("rollout needs steps, or a control sequence tau of shape (..., T, n)")
+        self._check(tau, "tau")
+        if tau.dim() < 2:
+            raise ValueError(f"tau must have shape (..., T, n) when steps is None, got {tuple(tau.shape)}")
+        return list(tau.unbind(-2))
+
+    def rollout(self, q0, qd0, tau=None, steps: int | None = None, wrenches: Sequence[Wrench] = ()):
+        """Simulate from ``(q0, qd0)``.
+
+        Args:
+            q0, qd0: ``(..., n)`` initial configuration (rad) and velocity (rad/s).
+            tau: with ``steps`` given, ``(..., n)`` torques held over every step (or None); with ``steps``
+                None, ``(..., T, n)``, one torque per step.
+            steps: number of steps T, or None (then T = tau.shape[-2]).
+            wrenches: external wrenches held constant over the rollout.
+        Returns: :class:`Trajectory` with ``q``, ``qd``, ``p`` ``(..., T + 1, n)``.
+        """
+        q0, qd0 = self._check(q0, "q0"), self._check(qd0, "qd0")
+        controls = self._controls(tau, steps, q0)
+        self.chain._check_wrenches(wrenches)
+        return self._rollout(q0, qd0, controls, wrenches)
+
+
+class VariationalIntegrator(_Stepper):
+    """Batched variational integrator of a chain's midpoint discrete Lagrangian (DESIGN.md §2).
+
+    The state is ``(q_k, p_k)``; each step solves the forced DEL equations (``torchdyn_arm.discrete``) for
+    ``q_{k+1}`` by Newton's method on the whole batch at once, with exact Jacobians from forward-mode
+    autodiff (one JVP per degree of freedom), warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
+
+    Args:
+        chain: a :class:`~torchdyn_arm.PlanarChain` or :class:`~torchdyn_arm.SpatialChain`.
+        dt: time step h, s (> 0).
+        constraints: optional holonomic constraints ``c(q) -> (..., m)``; the step enforces ``c(q_{k+1}) = 0``
+            with multipliers ``h Dc(q_k)ᵀ λ``. ``c`` must act per sample (batched).
+        tol: convergence threshold on ``‖r‖∞ / (1 + ‖p_k‖∞)``; default ``1000 · eps`` of the state's dtype
+            (2.2e-13 in float64). A sample whose Newton update has shrunk to the rounding level of ``q`` also
+            counts as converged (large ``|q|`` after many revolutions limits the attainable residual).
+        max_iters: Newton iteration cap.
+        on_failure: ``"raise"`` (:class:`ConvergenceError`) or ``"flag"`` (return the best iterate and report
+            ``converged=False`` through ``return_info``).
+
+    Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
+    and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
+    step in the backward pass), never through the Newton iterations.
+    """
+
+    def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,
+                 max_iters: int = 20, on_failure: str = "raise"):
+        super().__init__(chain, dt)
+        if constraints is not None and not callable(constraints):
+            raise ValueError(f"constraints must be a callable c(q) -> (..., m), got {type(constraints).__name__}")
+        if tol is not None and not (isinstance(tol, (int, float)) and tol > 0):
+            raise ValueError(f"tol must be a positive number, got {tol!r}")
+        if not isinstance(max_iters, int) or max_iters < 1:
+            raise ValueError(f"max_iters must be a positive int, got {max_iters!r}")
+        if on_failure not in ("raise", "flag"):
+            raise ValueError(f"on_failure must be 'raise' or 'flag', got {on_failure!r}")
+        self.constraints = constraints
+        self.tol = tol
+        self.max_iters = max_iters
+        self.on_failure = on_failure
+
+    # -- continuous Legendre transforms ---------------------------------------------------------------------
+
+    def momentum(self, q, qd):
+        """``p = ∂L/∂q̇ = M(q) q̇``: ``(..., n)``."""
+        q, qd = self._check(q, "q"), self._check(qd, "qd")
+        return (self.chain.mass_matrix(q) @ qd.unsqueeze(-1)).squeeze(-1)
+
+    def velocity(self, q, p):
+        """``q̇ = M(q)⁻¹ p``: ``(..., n)``."""
+        q, p = self._check(q, "q"), self._check(p, "p")
+        M = self.chain.mass_matrix(q)
+        shape = torch.broadcast_shapes(M.shape[:-1], p.shape)
+        L = torch.linalg.cholesky_ex(M).L  # M is SPD; a non-finite sample stays NaN in its own row
+        return torch.cholesky_solve(p.expand(shape).unsqueeze(-1), L.expand(*shape, self.n)).squeeze(-1)
+
+    # -- one step ---------------------------------------------------------------------------------------------
+
+    def _system(self, q0, p0, tau, wrenches, dc0):
+        """The (augmented) residual ``R(z)`` with ``z = q1`` or ``[q1, λ]``, and p1 as auxiliary output."""
+        n, h, c = self.n, self.dt, self.constraints
+
+        def R(z):
+            q1 = z[..., :n]
+            r, p1 = del_residual(self.chain, q0, p0, q1, h, tau, wrenches)
+            if c is None:
+                return r, p1
+            lam = z[..., n:]
+            r = r + h * (dc0.transpose(-1, -2) @ lam.unsqueeze(-1)).squeeze(-1)
+            return torch.cat([r, c(q1)], dim=-1), p1
+
+        return R
+
+    def _constraint_jacobian(self, q):
+        """``Dc(q)``: ``(..., m, n)`` (c acts per sample)."""
+        g = torch.is_grad_enabled()
+        x, c = _with_graph(self.constraints, q, create_graph=g)
+        with torch.enable_grad():
+            return _rows(c, x, create_graph=g)
+
+    def _check_constraint(self, q):
+        out = self.constraints(q)
+        if not isinstance(out, torch.Tensor) or out.dim() < 1 or out.shape[:-1] != q.shape[:-1]:
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise ValueError(f"constraints(q) must return shape {(*q.shape[:-1], 'm')} for q of shape "
+                             f"{tuple(q.shape)}, got {got}")
+        return out.shape[-1]
+
+    def step(self, q, p, tau=None, wrenches: Sequence[Wrench] = (), return_info: bool = False):
+        """Advance ``(q_k, p_k)`` by one step: returns ``(q_{k+1}, p_{k+1})`` (and a :class:`StepInfo`).
+
+        Args:
+            q, p: ``(..., n)`` configuration (rad) and discrete momentum.
+            tau: ``(..., n)`` joint torques held over the step (N·m), or None.
+            wrenches: sequence of :class:`~torchdyn_arm.Wrench`, held over the step.
+            return_info: also return the per-sample convergence report.
+        """
+        q, p = self._check(q, "q"), self._check(p, "p")
+        if tau is not None:
+            self._check(tau, "tau")
+        self.chain._check_wrenches(wrenches)
+        return self._step(q, p, tau, wrenches, return_info)
+
+    def _step(self, q, p, tau, wrenches, return_info=False):
+        shape = torch.broadcast_shapes(q.shape, p.shape, () if tau is None else tau.shape)
+        q0, p0 = q.expand(shape), p.expand(shape)
+        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+        needs_grad = torch.is_grad_enabled() and (
+            any(t is not None and t.requires_grad for t in (q, p, tau))
+            or any(t.requires_grad for t in self.chain.parameters())
+            or any(t.requires_grad for t in self.chain.buffers())
+            or any(getattr(w, f) is not None and getattr(w, f).requires_grad
+                   for w in wrenches for f in ("force", "torque", "point"))
+        )
+        with torch.no_grad():
+            q0d, p0d = q0.detach(), p0.detach()
+            taud = None if tau is None else tau.detach()
+            wd = [Wrench(w.link, *(None if getattr(w, f) is None else getattr(w, f).detach()
+                                   for f in ("force", "torque", "point"))) for w in wrenches]
+            dc0 = None
+            # second-order explicit warm start q + h q̇ + h²/2 q̈: close enough to stay in the basin of the
+            # physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)
+            v0 = self.velocity(q0d, p0d)
+            a0 = self.chain.forward_dynamics(q0d, v0, taud, wd)
+            z = q0d + self.dt * v0 + 0.5 * self.dt**2 * a0
+            if self.constraints is not None:
+                m = self._check_constraint(q0d)
+                dc0 = self._constraint_jacobian(q0d)
+                z = torch.cat([z, torch.zeros(*shape[:-1], m, dtype=q.dtype, device=q.device)], dim=-1)
+            R = self._system(q0d, p0d, taud, wd, dc0)
+            scale = 1.0 + p0d.abs().amax(-1)
+            eps = torch.finfo(q.dtype).eps
+            last = torch.full_like(scale, float("inf"))  # size of the last Newton update
+            for it in range(self.max_iters + 1):
+                zg, (rg, p1) = _with_graph(R, z)
+                r, p1 = rg.detach(), p1.detach()
+                err = r.abs().amax(-1) / scale
+                # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
+                # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
+                stalled = (last <= 8 * eps * (1 + z.abs().amax(-1))) & (err <= 1e6 * tol)
+                converged = (err <= tol) | stalled
+                done = converged | ~torch.isfinite(err)  # a non-finite sample stops iterating (flagged below)
+                if bool(done.all()) or it == self.max_iters:
+                    break
+                with torch.enable_grad():
+                    J = _rows(rg, zg)
+                dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
+                dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
+                last = dz.abs().amax(-1)
+                z = z - dz
+            converged = converged & torch.isfinite(z).all(-1)
+            if needs_grad:
+                with torch.enable_grad():
+                    J = _rows(rg, zg)
+        if not bool(converged.all()) and self.on_failure == "raise":
+            bad = (~converged).nonzero().tolist()[:5]
+            raise ConvergenceError(
+                f"DEL Newton solve did not converge in {self.max_iters} iterations for {int((~converged).sum())} "
+                f"of {converged.numel()} samples (first: {bad}; max scaled residual {float(err.max()):.3g} > "
+                f"tol {tol:.3g}); reduce dt, raise max_iters, or pass on_failure='flag'"
+            )
+        if needs_grad:
+            # rebuild the residual once with the graph, at the root, and attach the IFT correction
+            dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
+            Rg = self._system(q0, p0, tau, wrenches, dc0g)
+            z = z + _ImplicitStep.apply(Rg(z)[0], J)
+            p1 = Rg(z)[1]
+        q1 = z[..., : self.n]
+        if return_info:
+            return q1, p1, StepInfo(converged, err, it)
+        return q1, p1
+
+    def _rollout(self, q0, qd0, controls, wrenches):
+        q, p = q0, self.momentum(q0, qd0)
+        qs, ps, conv = [q], [p], []
+        for tau in controls:
+            q, p, info = self._step(q, p, tau, wrenches, return_info=True)
+            qs.append(q)
+            ps.append(p)
+            conv.append(info.converged)
+        Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
+        P = torch.stack(torch.broadcast_tensors(*ps), dim=-2)
+        C = torch.stack(conv, dim=-1) if conv else torch.ones(*Q.shape[:-2], 0, dtype=torch.bool)
+        t = self.dt * torch.arange(len(qs), dtype=q0.dtype, device=q0.device)
+        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=t)
+
+
+class RK4(_Stepper):
+    """The classic explicit 4th-order Runge–Kutta integrator of ``forward_dynamics``; state ``(q, q̇)``.
+
+    The baseline users know; it has no energy or momentum guarantees. Same ``step``/``rollout`` interface.
+    """
+
+    def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
+        """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``."""
+        q, qd = self._check(q, "q"), self._check(qd, "qd")
+        self.chain._check_wrenches(wrenches)
+        return self._step(q, qd, tau, wrenches)
+
+    def _step(self, q, qd, tau, wrenches):
+        h, f = self.dt, lambda q, v: self.chain.forward_dynamics(q, v, tau, wrenches)
+        a1 = f(q, qd)
+        a2 = f(q + 0.5 * h * qd, qd + 0.5 * h * a1)
+        v2 = qd + 0.5 * h * a1
+        a3 = f(q + 0.5 * h * v2, qd + 0.5 * h * a2)
+        v3 = qd + 0.5 * h * a2
+        a4 = f(q + h * v3, qd + h * a3)
+        v4 = qd + h * a3
+        return (q + h / 6 * (qd + 2 * v2 + 2 * v3 + v4),
+                qd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
+
+    def _rollout(self, q0, qd0, controls, wrenches):
+        q, qd = q0, qd0
+        qs, vs = [q], [qd]
+        for tau in controls:
+            q, qd = self._step(q, qd, tau, wrenches)
+            qs.append(q)
+            vs.append(qd)
+        Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
+        V = torch.stack(torch.broadcast_tensors(*vs), dim=-2)
+        P = (self.chain.mass_matrix(Q) @ V.unsqueeze(-1)).squeeze(-1)
+        t = self.dt * torch.arange(len(qs), dtype=q0.dtype, device=q0.device)
+        return Trajectory(q=Q, qd=V, p=P, converged=torch.ones(*Q.shape[:-2], len(controls), dtype=torch.bool), t=t)
