@@ -13,6 +13,25 @@ from .wrench import Wrench
 
 __version__ = "0.1.0"
 
+
+def _register_envs() -> None:
+    """Register ``torchdyn_arm/ForcedDoublePendulum-v0`` with Gymnasium, if it is installed (optional)."""
+    try:
+        import gymnasium
+    except ImportError:
+        return
+    env_id = "torchdyn_arm/ForcedDoublePendulum-v0"
+    if env_id not in gymnasium.registry:
+        gymnasium.register(
+            id=env_id,
+            entry_point="torchdyn_arm.envs:ForcedDoublePendulumEnv",
+            vector_entry_point="torchdyn_arm.envs:ForcedDoublePendulumVectorEnv",
+            max_episode_steps=200,
+        )
+
+
+_register_envs()
+
 __all__ = [
     "quaternion",
     "discrete",

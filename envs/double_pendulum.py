@@ -1,0 +1,137 @@
+"""ForcedDoublePendulumEnv: a single Gymnasium environment over the library's variational integrator."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .core import ACTUATION, MAX_SPEED, PendulumCore
+from .rendering import HumanViewer, draw_frame
+
+__all__ = ["ForcedDoublePendulumEnv"]
+
+
+class ForcedDoublePendulumEnv(gym.Env):
+    """
+    ## Description
+
+    A double pendulum (two links joined by revolute joints, hanging from a fixed pivot) simulated with
+    torchdyn_arm's variational integrator (discrete Euler–Lagrange equations of the midpoint discrete Lagrangian,
+    float64), driven by joint torques and disturbed by random force pulses on the tip of the second link.
+    The goal of the ``"swingup"`` task is to swing the tip up from hanging down and hold it upright despite the
+    pushes; the ``"balance"`` task starts near upright and must not fall. The torque limits are low enough that
+    the swing-up requires pumping energy.
+
+    ## Action Space
+
+    ``Box(-1, 1, (k,), float32)`` scaled by ``torque_limit`` (N·m): ``k = 2`` for ``actuation="full"`` (both
+    joints), ``1`` for ``"acrobot"`` (elbow only) and ``"pendubot"`` (shoulder only). Out-of-bound actions are
+    clipped; NaN/inf or wrongly shaped actions raise ``ValueError``.
+
+    ## Observation Space
+
+    ``Box((6,), float32)``, Acrobot-v1's layout:
+
+    | Num | Observation | Min | Max |
+    |-----|-------------|-----|-----|
+    | 0 | cos q1 | -1 | 1 |
+    | 1 | sin q1 | -1 | 1 |
+    | 2 | cos q2 (relative to link 1) | -1 | 1 |
+    | 3 | sin q2 | -1 | 1 |
+    | 4 | angular velocity of joint 1 (rad/s) | -8π | 8π |
+    | 5 | angular velocity of joint 2 (rad/s) | -8π | 8π |
+
+    q = 0 is hanging straight down; angles are counter-clockwise. Velocities are clipped to the bounds.
+
+    ## Rewards
+
+    ``"swingup"``: ``0.5 (1 + h) + 1[tip within 0.1 (l1 + l2) of the top] - ctrl_cost · Σ a²`` with
+    ``h = y_tip / (l1 + l2)`` in [-1, 1]. ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
+
+    ## Starting State
+
+    ``"swingup"``: q and q̇ uniform in [-0.1, 0.1] (hanging down). ``"balance"``: q = (π, 0) + U(-0.05, 0.05),
+    q̇ uniform in [-0.05, 0.05].
+
+    ## Episode End
+
+    Truncation after ``max_episode_steps`` (200 steps = 10 s by default, registered) or when the solver fails
+    to converge or the state blows up (``info["solver_failed"]``; the observation stays the last good one).
+    ``"balance"`` terminates when the tip falls below 0.75 (l1 + l2). ``info["is_success"]``: swing-up: the tip
+    has been within 0.1 (l1 + l2) of the top for the last 2 s; balance: not fallen.
+
+    ## Arguments
+
+    ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0", actuation="full", task="swingup", masses=(1, 1),
+    lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
+    torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, render_mode=None)``
+
+    - physics: the ``tda.double_pendulum`` preset (COM mid-link, uniform-rod inertia unless given), ``dt`` the
+      control period (s), ``substeps`` integrator steps per control step;
+    - ``torque_limit`` (N·m): default 4 for ``"full"``, 6 for the underactuated modes;
+    - pushes: pulses of ``push_magnitude · U(0.5, 1)`` N in a random direction, ``push_duration`` s long, arriving
+      as a Poisson process of ``push_rate`` per second (0 disables); the current push is ``info["push_force"]``.
+
+    ## Version History
+
+    * v0: Initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(self, render_mode: str | None = None, max_episode_steps: int = 200, **kwargs):
+        self.core = PendulumCore(1, max_episode_steps=max_episode_steps, **kwargs)
+        k = len(ACTUATION[self.core.actuation])
+        self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+        high = np.array([1, 1, 1, 1, MAX_SPEED, MAX_SPEED], dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
+        self._trail: deque = deque(maxlen=40)
+        self._viewer = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.core.reset(np.array([0]), [self.np_random])
+        self._trail.clear()
+        self._trail.append(self.core.tip()[0].cpu().numpy())
+        if self.render_mode == "human":
+            self.render()
+        return self.core.observation()[0], self._info(None)
+
+    def _info(self, info):
+        if info is None:
+            return {"push_force": np.zeros(2), "is_success": False, "solver_failed": False}
+        return {k: v[0] for k, v in info.items()}
+
+    def step(self, action):
+        a = self.core.check_action(action, self.action_space.shape)
+        reward, terminated, failed, info = self.core.step(a[None])
+        self._trail.append(info["tip"][0])
+        if self.render_mode == "human":
+            self.render()
+        return (self.core.observation()[0], float(reward[0]), bool(terminated[0]), bool(failed[0]),
+                self._info(info))
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        joints = self.core.chain.joint_positions(self.core.q[0]).cpu().numpy()
+        frame = draw_frame(joints, list(self._trail), self.core.last_force[0].cpu().numpy(), self.core.length)
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer(self.metadata["render_fps"])
+        self._viewer.show(frame)
+        return None
+
+    def close(self):
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
