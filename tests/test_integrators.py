@@ -206,10 +206,11 @@ def test_constrained_gradients_match_finite_differences():
     assert abs(fd - g[0]) < 1e-6
 
 
+@pytest.mark.parametrize("jac", ["differences", "autograd"])
 @pytest.mark.parametrize("shape", [(), (1,), (5,), (3, 4)])
-def test_batched_step_equals_per_sample_loop(shape):
+def test_batched_step_equals_per_sample_loop(shape, jac):
     chain = tda.testing.random_planar_chain(3, seed=2)
-    vi = tda.VariationalIntegrator(chain, 0.02)
+    vi = tda.VariationalIntegrator(chain, 0.02, newton_jacobian=jac)
     g = torch.Generator().manual_seed(0)
     q, qd, tau = (torch.randn(*shape, 3, generator=g) for _ in range(3))
     p = vi.momentum(q, qd)
@@ -270,5 +271,7 @@ def test_bad_input_raises_value_error():
         bad.step(torch.zeros(2), torch.zeros(2))
     with pytest.raises(ValueError, match="constraints"):
         tda.VariationalIntegrator(chain, 0.05, constraints=3)
+    with pytest.raises(ValueError, match="newton_jacobian"):
+        tda.VariationalIntegrator(chain, 0.05, newton_jacobian="exact")
     with pytest.raises(ValueError, match="on_failure"):
         tda.VariationalIntegrator(chain, 0.05, on_failure="ignore")

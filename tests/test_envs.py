@@ -1,0 +1,193 @@
+"""Gymnasium environment: API checks, determinism, vector ≡ single, physics, pushes, rendering, SB3."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import torchdyn_arm  # noqa: F401  (registers the env)
+from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
+
+
+def rollout(env, actions, seed):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rews, infos = [], []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(obs)
+        rews.append(r)
+        infos.append(info)
+    return np.array(out), np.array(rews), infos
+
+
+def test_gymnasium_and_sb3_check_env():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(gym.make(ENV_ID).unwrapped)
+    sb3_check_env(ForcedDoublePendulumEnv(), warn=True)
+
+
+def test_make_applies_time_limit_and_registered_spaces():
+    env = gym.make(ENV_ID, max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        *_, trunc, _ = env.step(env.action_space.sample())
+    assert trunc
+    assert env.observation_space.shape == (6,) and env.action_space.shape == (2,)
+    assert gym.make(ENV_ID, actuation="acrobot").action_space.shape == (1,)
+
+
+def test_seeded_determinism():
+    actions = np.random.default_rng(0).uniform(-1, 1, (30, 2))
+    a = rollout(gym.make(ENV_ID), actions, seed=3)
+    b = rollout(gym.make(ENV_ID), actions, seed=3)
+    c = rollout(gym.make(ENV_ID), actions, seed=4)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.allclose(a[0], c[0])
+
+
+def test_vector_env_equals_single_envs():
+    n, T = 3, 25
+    actions = np.random.default_rng(1).uniform(-1.2, 1.2, (T, n, 2)).astype(np.float32)
+    venv = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", push_rate=1.0)
+    vobs, vrew, _ = rollout(venv, actions, seed=10)
+    for i in range(n):
+        sobs, srew, _ = rollout(gym.make(ENV_ID, push_rate=1.0), actions[:, i], seed=10 + i)
+        np.testing.assert_allclose(vobs[:, i], sobs, atol=1e-6)
+        np.testing.assert_allclose(vrew[:, i], srew, atol=1e-9)
+
+
+def test_vector_env_next_step_autoreset():
+    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=3)
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    venv.reset(seed=0)
+    a = np.zeros((2, 2), dtype=np.float32)
+    for _ in range(3):
+        obs, r, term, trunc, info = venv.step(a)
+    assert trunc.all()
+    obs, r, term, trunc, info = venv.step(a)  # the reset step
+    assert (r == 0).all() and not trunc.any() and not term.any()
+    np.testing.assert_allclose(obs[:, 0], 1.0, atol=0.01)  # cos q1 ≈ 1: hanging down again
+
+
+def test_same_step_autoreset_reports_final_obs():
+    venv = ForcedDoublePendulumVectorEnv(2, max_episode_steps=2, autoreset_mode="SameStep")
+    venv.reset(seed=0)
+    venv.step(np.zeros((2, 2)))
+    obs, r, term, trunc, info = venv.step(np.ones((2, 2)))
+    assert trunc.all() and info["_final_obs"].all()
+    assert not np.allclose(info["final_obs"], obs)
+
+
+def test_undisturbed_unforced_physics_conserves_energy():
+    env = ForcedDoublePendulumEnv(push_magnitude=0.0)
+    env.reset(seed=0)
+    core = env.core
+    core.q[:] = core.q.new_tensor([[2.0, -1.0]])
+    core.p[:] = 0.0
+    E0 = core.energy()[0]
+    energies = []
+    for _ in range(200):
+        env.step(np.zeros(2, dtype=np.float32))
+        energies.append(core.energy()[0])
+    # midpoint VI at h = dt / substeps = 0.0125: bounded O(h²) oscillation, no drift
+    assert np.abs(np.array(energies) - E0).max() < 1e-2 * abs(E0 - core.chain.potential_energy(core.q * 0).item())
+
+
+@pytest.mark.parametrize("mode,joints", [("full", [0, 1]), ("acrobot", [1]), ("pendubot", [0])])
+def test_actuation_modes_apply_torque_only_where_they_should(mode, joints):
+    env = ForcedDoublePendulumEnv(actuation=mode, push_magnitude=0.0)
+    env.reset(seed=0)
+    k = env.action_space.shape[0]
+    tau = env.core.torques(np.full((1, k), 0.5))[0].numpy()
+    expected = np.zeros(2)
+    expected[joints] = 0.5 * env.core.torque_limit
+    np.testing.assert_allclose(tau, expected)
+    # and through the physics: the generalized momentum changes as the torque says over one tiny step
+    env2 = ForcedDoublePendulumEnv(actuation=mode, push_magnitude=0.0, gravity=0.0)
+    env2.reset(seed=0)
+    env2.core.p[:] = 0.0
+    env2.core.q[:] = 0.0
+    env2.step(np.ones(k, dtype=np.float32))
+    dp = env2.core.p[0].numpy()  # no gravity, started at rest: Δp ≈ τ dt to first order
+    np.testing.assert_allclose(dp, env2.core.torques(np.ones((1, k)))[0].numpy() * env2.core.dt, atol=0.05)
+
+
+def test_actions_are_clipped():
+    env = ForcedDoublePendulumEnv(push_magnitude=0.0)
+    env.reset(seed=0)
+    a = env.step(np.array([5.0, -5.0], dtype=np.float32))[0]
+    env.reset(seed=0)
+    b = env.step(np.array([1.0, -1.0], dtype=np.float32))[0]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_push_reaches_the_physics_and_shows_in_info():
+    actions = np.zeros((60, 2), dtype=np.float32)
+    calm, _, _ = rollout(gym.make(ENV_ID, push_magnitude=0.0), actions, seed=5)
+    pushed, _, infos = rollout(gym.make(ENV_ID, push_magnitude=5.0, push_rate=2.0), actions, seed=5)
+    forces = np.array([i["push_force"] for i in infos])
+    assert (np.linalg.norm(forces, axis=1) > 0).any()
+    assert np.abs(calm - pushed).max() > 1e-2
+
+
+def test_render_rgb_array_frames_are_not_empty():
+    env = gym.make(ENV_ID, render_mode="rgb_array", push_rate=5.0, push_magnitude=5.0)
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(env.action_space.sample())
+    frame = env.render()
+    assert frame.shape == (500, 500, 3) and frame.dtype == np.uint8
+    assert (frame < 250).mean() > 0.005  # links, joints and trail are drawn on the white canvas
+    venv = ForcedDoublePendulumVectorEnv(2, render_mode="rgb_array")
+    venv.reset(seed=0)
+    assert len(venv.render()) == 2
+
+
+def test_bad_actions_raise():
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0], dtype=np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, dtype=np.float32))
+    venv = ForcedDoublePendulumVectorEnv(2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros(2))
+    with pytest.raises(ValueError, match="actuation"):
+        ForcedDoublePendulumEnv(actuation="both")
+
+
+def test_solver_failure_truncates_without_nan():
+    env = ForcedDoublePendulumEnv()
+    env.reset(seed=0)
+    env.core.integ.max_iters, env.core.integ.tol = 1, 1e-300  # force a non-converged step
+    obs, r, term, trunc, info = env.step(np.ones(2, dtype=np.float32))
+    assert trunc and info["solver_failed"] and np.isfinite(obs).all() and np.isfinite(r)
+
+
+def test_sb3_adapter_reports_terminal_observation_and_trains_ppo():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from torchdyn_arm.envs import SB3VecEnv
+
+    venv = SB3VecEnv(4, seed=0, max_episode_steps=3)
+    assert isinstance(venv, VecEnv)
+    venv.reset()
+    for _ in range(3):
+        venv.step_async(np.zeros((4, 2)))
+        obs, rew, dones, infos = venv.step_wait()
+    assert dones.all() and all("terminal_observation" in i and i["TimeLimit.truncated"] for i in infos)
+    import torch
+
+    torch.set_default_dtype(torch.float32)  # SB3 policies are float32; the suite's default is float64
+    try:
+        model = PPO("MlpPolicy", SB3VecEnv(4, seed=0), n_steps=16, batch_size=32, n_epochs=1, seed=0)
+        model.learn(64)
+    finally:
+        torch.set_default_dtype(torch.float64)
+    assert model.num_timesteps >= 64
