@@ -141,3 +141,9 @@ def test_parameters_broadcast_against_state_and_follow_dtype():
     assert chain.forward_dynamics(q32, q32).dtype == torch.float32
     chain32 = chain.to(torch.float32)
     assert chain32.mass.dtype == torch.float32
+
+
+def test_structured_mbar_product_matches_dense_blocks():
+    for chain in (random_planar_chain(3, seed=8), tda.testing.random_spatial_chain(3, seed=8)):
+        K = chain.kinematics(torch.randn(4, 3)).K
+        torch.testing.assert_close(chain.apply_mbar(K), chain.mbar(K) @ K)

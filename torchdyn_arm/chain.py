@@ -186,6 +186,15 @@ class SerialChain(nn.Module):
         bottom = torch.cat([torch.zeros(self._n, J.shape[-1], d, dtype=like.dtype, device=like.device), J], -1)
         return torch.cat([top, bottom], dim=-2)
 
+    def apply_mbar(self, X: torch.Tensor) -> torch.Tensor:
+        """``M̄ X`` per link for ``X (..., n, w, c)`` (``c`` columns), exploiting M̄'s structure: the mass
+        block is diagonal, so only the rotational block is a (planar: scalar, spatial: 3×3) product.
+        ``mbar(X) @ X`` is the plain version it is tested against."""
+        d = self.dim
+        m = self._like(X, self.mass)[:, None, None]
+        J = self._inertia_blocks(X)
+        return torch.cat([m * X[..., :d, :], J @ X[..., d:, :]], dim=-2)
+
     # -- kinematics -------------------------------------------------------------------------------------------
 
     def forward_kinematics(self, q: torch.Tensor):
@@ -216,7 +225,7 @@ class SerialChain(nn.Module):
 
     def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
         # the one home of M = Kᵀ M̄ K
-        MK = self.mbar(K) @ K  # (..., n, w, n)
+        MK = self.apply_mbar(K)  # (..., n, w, n)
         nw = self._n * self.width
         return K.reshape(*K.shape[:-3], nw, self._n).transpose(-1, -2) @ MK.reshape(*K.shape[:-3], nw, self._n)
 
@@ -230,7 +239,7 @@ class SerialChain(nn.Module):
         """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
         q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
         V = self.kinematics(q, qd).V
-        return 0.5 * (V * (self.mbar(q) @ V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
+        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
 
     def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``L = T - U``: ``(...)``, J."""
@@ -258,7 +267,7 @@ class SerialChain(nn.Module):
     @staticmethod
     def _project(K: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
         """Generalized force ``Kᵀ W`` of per-link row vectors ``W (..., n, w)``: ``(..., n)``."""
-        return torch.einsum("...iaj,...ia->...j", K, W)
+        return (K * W.unsqueeze(-1)).sum((-3, -2))
 
     def _wrench_rows(self, kin: Kinematics, wrench: Wrench, like: torch.Tensor):
         """The row vector (force world; torque in the K row frame) of one wrench on its link."""
@@ -282,7 +291,7 @@ class SerialChain(nn.Module):
         out = None
         for w in wrenches:
             row = self._wrench_rows(kin, w, like)
-            g = torch.einsum("...aj,...a->...j", kin.K[..., w.link, :, :], row)
+            g = (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
             out = g if out is None else out + g
         return out
 
@@ -304,13 +313,13 @@ class SerialChain(nn.Module):
         return self._bias(self.kinematics(q, qd), qd, q)
 
     def _bias(self, kin: Kinematics, qd, like):
-        acc = (self.mbar(like) @ (kin.Kdot @ qd.unsqueeze(-2).unsqueeze(-1))).squeeze(-1)
+        acc = self.apply_mbar(kin.Kdot @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
         return self._project(kin.K, acc + self._gyro(kin, like) - self._gravity_wrench(like))
 
     def lagrangian_gradient(self, q: torch.Tensor, qd: torch.Tensor):
         """``(∂L/∂q, ∂L/∂q̇) = (∂T/∂q - G(q), M(q) q̇)``, each ``(..., n)``; analytic, used by the DEL residual."""
         kin = self.kinematics(q, qd)
-        mv = (self.mbar(q) @ kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
+        mv = self.apply_mbar(kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
         dT = self._project(kin.Kdot, mv) - self._project(kin.K, self._gyro(kin, q))
         dL_dq = dT + self._project(kin.K, self._gravity_wrench(q))
         return dL_dq, self._project(kin.K, mv)

@@ -1,0 +1,170 @@
+"""Integrator benchmark: DEL steps/s against MuJoCo's threaded rollout, one DEL step against Acrobot-v1's, energy
+error against RK4 (incl. Acrobot-v1's dt = 0.2), and the memory of implicit against unrolled gradients.
+
+float64, 2 threads, all libraries measured in the same run. Writes ``benchmarks/out/energy_error.png``.
+Run: ``python benchmarks/bench_integrators.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import median_time, peak_memory, setup_threads, table  # noqa: E402
+
+import torchdyn_arm as tda  # noqa: E402
+from torchdyn_arm.discrete import del_residual  # noqa: E402
+from torchdyn_arm.export import to_mjcf  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "out"
+
+
+def acrobot_chain():
+    return tda.double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)
+
+
+def throughput(quick):
+    import mujoco
+    from mujoco import rollout
+
+    chain = tda.double_pendulum()
+    dt, T = 0.01, 20
+    vi = tda.VariationalIntegrator(chain, dt)
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=dt, integrator="RK4"))
+    datas = [mujoco.MjData(m) for _ in range(2)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    ns = mujoco.mj_stateSize(m, spec)
+    rows = []
+    for B in [1, 64, 4096] + ([] if quick else [65536]):
+        g = torch.Generator().manual_seed(B)
+        q0 = 0.5 * torch.randn(B, 2, generator=g)
+        p0 = vi.momentum(q0, torch.zeros_like(q0))
+        steps = 5 if B >= 65536 else T
+
+        def run_vi():
+            q, p = q0, p0
+            for _ in range(steps):
+                q, p = vi.step(q, p)
+
+        t_vi = median_time(run_vi, repeats=3, min_time=0.0) / steps
+        x0 = np.zeros((B, ns))
+        d = mujoco.MjData(m)
+        for i in range(B):
+            d.qpos[:] = q0[i].numpy()
+            mujoco.mj_getState(m, d, x0[i], spec)
+        ctrl = np.zeros((B, steps, m.nu))
+        with rollout.Rollout(nthread=2) as r:
+            t_mj = median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / steps
+        rows.append([B, f"{B / t_vi:,.0f}", f"{B / t_mj:,.0f}", f"{t_mj / t_vi:.2f}x"])
+    print("double pendulum, steps per second (batch x steps / wall time); ratio = ours / MuJoCo")
+    print(table(rows, ["batch", "DEL (torchdyn_arm)", "mujoco.rollout RK4 (2 thr)", "ratio"]))
+
+
+def single_step():
+    from gymnasium.envs.classic_control.acrobot import AcrobotEnv
+
+    env = AcrobotEnv()
+    env.reset(seed=0)
+    t_acro = median_time(lambda: env.step(1), repeats=7)
+    chain = acrobot_chain()
+    vi = tda.VariationalIntegrator(chain, 0.2)
+    q, p = torch.tensor([0.1, 0.1]), torch.zeros(2)
+    t_del = median_time(lambda: vi.step(q, p, torch.tensor([0.0, 1.0])), repeats=7)
+    print(f"\none step at batch 1: DEL {1e6 * t_del:.0f} µs, Acrobot-v1 env.step (its RK4) {1e6 * t_acro:.0f} µs, "
+          f"ratio {t_del / t_acro:.1f}x")
+
+
+def energy(quick):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chain = acrobot_chain()
+    q0, qd0 = torch.tensor([2.0, 1.0]), torch.zeros(2)
+    horizon = 200.0 if quick else 1000.0
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    rows = []
+    for ax, dt in zip(axes, (0.05, 0.2), strict=True):
+        steps = round(horizon / dt)
+        res = {}
+        for name, integ in (("DEL (midpoint VI)", tda.VariationalIntegrator(chain, dt, on_failure="flag")),
+                            ("RK4", tda.RK4(chain, dt))):
+            tr = integ.rollout(q0, qd0, steps=steps)
+            E = chain.energy(tr.q, tr.qd)
+            rel = ((E - E[0]) / (E[0] - chain.potential_energy(torch.zeros(2)))).numpy()
+            res[name] = rel
+            ax.plot(tr.t.numpy(), rel, label=name, lw=0.8)
+            per100 = rel[-1] / horizon * 100
+            rows.append([dt, name, f"{np.abs(rel).max():.2e}", f"{rel[-1]:+.2e}", f"{per100:+.2e}"])
+        ax.set_title(f"dt = {dt} s ({'Acrobot-v1' if dt == 0.2 else 'chaotic double pendulum'})")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("relative energy error")
+        ax.legend()
+    fig.tight_layout()
+    OUT.mkdir(exist_ok=True)
+    fig.savefig(OUT / "energy_error.png", dpi=110)
+    print(f"\nenergy error, Acrobot-v1 double pendulum from q = (2, 1) at rest, {horizon:.0f} s "
+          f"(relative to the energy above rest); plot: {OUT / 'energy_error.png'}")
+    print(table(rows, ["dt", "integrator", "max |err|", "final err", "drift per 100 s"]))
+
+
+def unrolled_step(chain, q, p, h, iters=4):
+    """Newton iterations kept in the autograd graph: what a user without implicit gradients would do."""
+    z = q + h * torch.linalg.solve(chain.mass_matrix(q), p.unsqueeze(-1)).squeeze(-1)
+    for _ in range(iters):
+        r = del_residual(chain, q, p, z, h)[0]
+        J = torch.stack([torch.autograd.grad(r[..., i].sum(), z, create_graph=True)[0] for i in range(2)], -2)
+        z = z - torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
+    return z, del_residual(chain, q, p, z, h)[1]
+
+
+def gradient_memory(quick):
+    B, T = 1024, (200 if quick else 1000)
+    chain = tda.double_pendulum()
+    h = 0.01
+
+    def implicit():
+        q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
+        tr = tda.VariationalIntegrator(chain, h).rollout(q0, torch.zeros(B, 2), steps=T)
+        tr.q[:, -1].sum().backward()
+
+    def unrolled():
+        q = (0.5 * torch.ones(B, 2)).requires_grad_(True)
+        q0 = q
+        p = torch.zeros(B, 2)
+        for _ in range(T):
+            q, p = unrolled_step(chain, q, p, h)
+        q.sum().backward()
+        return q0.grad
+
+    t0 = time.perf_counter()
+    m_imp = peak_memory(implicit)
+    t_imp = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    m_unr = peak_memory(unrolled)
+    t_unr = time.perf_counter() - t0
+    print(f"\n{T}-step rollout at batch {B} with backward: implicit gradients {m_imp / 2**20:.0f} MiB "
+          f"({t_imp:.1f} s), unrolled Newton autograd {m_unr / 2**20:.0f} MiB ({t_unr:.1f} s): "
+          f"{m_unr / max(m_imp, 1):.1f}x the memory")
+
+
+def main(quick=False):
+    setup_threads(2)
+    torch.set_default_dtype(torch.float64)
+    throughput(quick)
+    single_step()
+    energy(quick)
+    gradient_memory(quick)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    main(ap.parse_args().quick)

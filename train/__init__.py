@@ -1,0 +1,1 @@
+"""Training scripts (stable-baselines3) and the model-fitting CLI; run from the repository root."""

@@ -1,0 +1,29 @@
+"""PPO on the forced double pendulum: ``python -m train.ppo [--timesteps N] [--actuation full] ...``.
+
+The defaults are the README's main job: they train the fully actuated swing-up with the default pushes.
+"""
+
+from __future__ import annotations
+
+from .common import parser, train
+
+DEFAULT_TIMESTEPS, DEFAULT_ENVS = 3_000_000, 64
+
+
+def make_model(env, args):
+    from stable_baselines3 import PPO
+
+    return PPO("MlpPolicy", env, n_steps=128, batch_size=2048, n_epochs=10, learning_rate=3e-4, gamma=0.99,
+               gae_lambda=0.95, clip_range=0.2, ent_coef=0.0, max_grad_norm=0.5,
+               policy_kwargs={"net_arch": [128, 128], "log_std_init": -0.5}, seed=args.seed, device="cpu", verbose=0)
+
+
+def main(argv=None):
+    args = parser("ppo").parse_args(argv)
+    args.timesteps = args.timesteps or DEFAULT_TIMESTEPS
+    args.num_envs = args.num_envs or DEFAULT_ENVS
+    return train("ppo", args, make_model)
+
+
+if __name__ == "__main__":
+    main()
