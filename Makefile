@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench lint clean
+.PHONY: demo test test-fast bench train lint clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -24,6 +24,11 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_integrators.py
+	$(BIN)/python benchmarks/bench_envs.py
+
+train: $(STAMP)         ## PPO on the forced double pendulum (writes runs/ppo_full/)
+	$(BIN)/python -m train.ppo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -209,7 +209,7 @@ class SerialChain(nn.Module):
 
     def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
         """World positions of joints 1..n and of the tip ``r_n + R_n b_n``: ``(..., n + 1, d)``, m."""
-        return self.kinematics(self._check_state(q, "q")).joints
+        return self.kinematics(self._check_state(q, "q"), jacobian=False).joints
 
     def kinematic_jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """Analytic kinematic Jacobian ``K(q)``: ``(..., w n, n)``, rows per link ``[ṙ_i (world); ω_i]``."""
@@ -232,7 +232,7 @@ class SerialChain(nn.Module):
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """Gravitational potential ``U(q) = -Σ m_i gᵀ r_i``: ``(...)``, J."""
         q = self._check_state(q, "q")
-        com = self.kinematics(q).com
+        com = self.kinematics(q, jacobian=False).com
         return -(self._like(q, self.mass) * (com @ self._like(q, self.gravity))).sum(-1)
 
     def kinetic_energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
@@ -391,13 +391,14 @@ class PlanarChain(SerialChain):
     def _inertia_blocks(self, like):
         return self._like(like, self.inertia)[:, None, None]
 
-    def kinematics(self, q, qd=None) -> Kinematics:
+    def kinematics(self, q, qd=None, jacobian: bool = True) -> Kinematics:
         """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
-        return planar_kinematics(q, qd, self._like(q, self.a), self._like(q, self.b), self._like(q, self.base))
+        return planar_kinematics(q, qd, self._like(q, self.a), self._like(q, self.b), self._like(q, self.base),
+                                 jacobian)
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
-        return self.kinematics(q).com, torch.cumsum(q, dim=-1)
+        return self.kinematics(q, jacobian=False).com, torch.cumsum(q, dim=-1)
 
     def _wrench_rows(self, kin, w, like):
         f = as_tensor(w.force, like=like)
@@ -453,15 +454,16 @@ class SpatialChain(SerialChain):
     def _inertia_blocks(self, like):
         return self._like(like, self.inertia)
 
-    def kinematics(self, q, qd=None) -> Kinematics:
+    def kinematics(self, q, qd=None, jacobian: bool = True, quats=None) -> Kinematics:
         """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
         c = lambda t: self._like(q, t)
-        return spatial_kinematics(q, qd, c(self.axes), c(self.rotations), c(self.a), c(self.b), c(self.base))
+        return spatial_kinematics(q, qd, c(self.axes), c(self.rotations), c(self.a), c(self.b), c(self.base),
+                                  jacobian, quats)
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
-        kin = self.kinematics(q)
-        return kin.com, quat.from_matrix(kin.rot)
+        quats = self.link_quaternions(q)
+        return self.kinematics(q, jacobian=False, quats=quats).com, quats
 
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""

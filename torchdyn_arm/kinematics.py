@@ -59,16 +59,19 @@ def _positions(base, rot, a, b):
     return joints[..., :-1, :] + ca, joints, ca
 
 
-def planar_kinematics(q, qd, a, b, base) -> Kinematics:
+def planar_kinematics(q, qd, a, b, base, jacobian: bool = True) -> Kinematics:
     """Kinematics of a planar chain (joint axes +z, ``θ_i = Σ_{j≤i} q_j``).
 
-    Args: q, qd ``(..., n)`` rad, rad/s (qd may be None); a, b ``(n, 2)`` link-frame offsets (m); base ``(2,)``.
+    Args: q, qd ``(..., n)`` rad, rad/s (qd may be None); a, b ``(n, 2)`` link-frame offsets (m); base ``(2,)``;
+    jacobian: False computes the poses only (K and the rest are None).
     """
     n = q.shape[-1]
     theta = torch.cumsum(q, dim=-1)
     c, s = torch.cos(theta), torch.sin(theta)
     rot = torch.stack([c, -s, s, c], dim=-1).reshape(*q.shape, 2, 2)
     com, joints, ca = _positions(base, rot, a, b)
+    if not jacobian:
+        return Kinematics(rot, com, joints, None, None, None, None)
     mask = _lower_mask(n, q)
     # K_v[i, j] = e_z × (r_i - p_j),  K_θ[i, j] = 1  for j <= i
     kv = _perp(com.unsqueeze(-2) - joints[..., :-1, :].unsqueeze(-3)) * mask.unsqueeze(-1)
@@ -89,29 +92,31 @@ def joint_quaternions(q, axes, rotations) -> torch.Tensor:
     """World orientations ``Q_i = Q_{i-1} * F_i * exp(s_i q_i)`` of the links. ``(..., n) -> (..., n, 4)``.
 
     ``F_i * exp(s_i q_i) = cos(q_i/2) F_i + sin(q_i/2) (F_i * [0; s_i])`` is linear in (cos, sin), so the
-    per-link factor is formed for all links at once and the recursion is one 4×4 product per link.
+    per-link factor is formed for all links at once and the recursion is one Hamilton product per link.
     """
     zero = torch.zeros_like(axes[..., :1])
     fs = quat.multiply(rotations, torch.cat([zero, axes], dim=-1))  # F_i * [0; s_i]
     half = 0.5 * q.unsqueeze(-1)
     local = torch.cos(half) * rotations + torch.sin(half) * fs  # (..., n, 4)
-    right = quat.rmult(local)  # P * local_i = R(local_i) P
     out = [local[..., 0, :]]
     for i in range(1, q.shape[-1]):
-        out.append((right[..., i, :, :] @ out[-1].unsqueeze(-1)).squeeze(-1))
+        out.append(quat.multiply(out[-1], local[..., i, :]))
     return torch.stack(out, dim=-2)
 
 
-def spatial_kinematics(q, qd, axes, rotations, a, b, base) -> Kinematics:
+def spatial_kinematics(q, qd, axes, rotations, a, b, base, jacobian: bool = True, quats=None) -> Kinematics:
     """Kinematics of a spatial chain of revolute joints (DESIGN.md §2).
 
     Args: q, qd ``(..., n)`` rad, rad/s (qd may be None); axes ``(n, 3)`` unit joint axes in link frames;
     rotations ``(n, 4)`` fixed joint-frame rotations F_i (wxyz); a, b ``(n, 3)`` link-frame offsets (m);
-    base ``(3,)`` world position of joint 1.
+    base ``(3,)`` world position of joint 1; jacobian: False computes the poses only; quats: the link
+    quaternions if already computed.
     """
     n = q.shape[-1]
-    rot = quat.to_matrix(joint_quaternions(q, axes, rotations))
+    rot = quat.to_matrix(joint_quaternions(q, axes, rotations) if quats is None else quats)
     com, joints, ca = _positions(base, rot, a, b)
+    if not jacobian:
+        return Kinematics(rot, com, joints, None, None, None, None)
     z = (rot @ axes.unsqueeze(-1)).squeeze(-1)  # world joint axes, (..., n, 3)
     mask = _lower_mask(n, q).unsqueeze(-1)
     zj = z.unsqueeze(-3)  # indexed [..., i, j, :] by j
