@@ -7,6 +7,7 @@ sample that one call adds at batch 65536. Run: ``python benchmarks/bench_core.py
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 from pathlib import Path
 
@@ -73,19 +74,40 @@ def main(quick: bool = False) -> None:
     print(table(rows, ["batch", "call", "other library", "ours µs", "other µs", "ratio"]))
 
     B = batches[-1]
-    q, qd, tau = (torch.randn(B, n) for _ in range(3))
-    print(f"\npeak memory added by one call at batch {B} (bytes per sample; returned tensor in brackets)")
-    mem = [
-        ["forward_kinematics", peak_memory(lambda: chain.forward_kinematics(q)), n * 7 * 8],
-        ["kinematic_jacobian", peak_memory(lambda: chain.kinematic_jacobian(q)), 6 * n * n * 8],
-        ["mass_matrix", peak_memory(lambda: chain.mass_matrix(q)), n * n * 8],
-        ["forward_dynamics", peak_memory(lambda: chain.forward_dynamics(q, qd, tau)), n * 8],
-    ]
-    print(table([[r[0], f"{r[1] / B:.0f}", f"[{r[2]}]", f"{r[1] / B / r[2]:.0f}x"] for r in mem],
-                ["call", "peak B/sample", "returned B/sample", "multiple"]))
+    print(f"\npeak memory added by one call at batch {B} (bytes per sample; returned tensor in brackets),")
+    print("each call measured in a fresh process so that no freed memory is reused")
+    returned = {"forward_kinematics": n * 7 * 8, "kinematic_jacobian": 6 * n * n * 8, "mass_matrix": n * n * 8,
+                "forward_dynamics": n * 8}
+    rows = []
+    for name, ret in returned.items():
+        out = subprocess.run([sys.executable, __file__, "--memory-of", name, "--batch", str(B)], check=True,
+                             capture_output=True, text=True).stdout
+        peak = int(out.split()[-1])
+        rows.append([name, f"{peak / B:.0f}", f"[{ret}]", f"{peak / B / ret:.1f}x"])
+    print(table(rows, ["call", "peak B/sample", "returned B/sample", "multiple"]))
+
+
+def memory_of(name: str, B: int) -> None:
+    """Print the peak resident memory (bytes) one call adds, in this (fresh) process."""
+    setup_threads(2)
+    torch.set_default_dtype(torch.float64)
+    chain = random_spatial_chain(7, seed=0)
+    q, qd, tau = (torch.randn(B, 7) for _ in range(3))
+    chain.forward_dynamics(q[:2], qd[:2], tau[:2])  # warm up lazy initialisation on a tiny batch
+    calls = {"forward_kinematics": lambda: chain.forward_kinematics(q),
+             "kinematic_jacobian": lambda: chain.kinematic_jacobian(q),
+             "mass_matrix": lambda: chain.mass_matrix(q),
+             "forward_dynamics": lambda: chain.forward_dynamics(q, qd, tau)}
+    print(peak_memory(calls[name]))
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="batches 1 and 1024 only")
-    main(ap.parse_args().quick)
+    ap.add_argument("--memory-of", help=argparse.SUPPRESS)
+    ap.add_argument("--batch", type=int, default=65536, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.memory_of:
+        memory_of(a.memory_of, a.batch)
+    else:
+        main(a.quick)

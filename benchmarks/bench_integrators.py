@@ -87,32 +87,36 @@ def energy(quick):
     import matplotlib.pyplot as plt
 
     chain = acrobot_chain()
-    q0, qd0 = torch.tensor([2.0, 1.0]), torch.zeros(2)
     horizon = 200.0 if quick else 1000.0
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    # (dt, q0): the chaotic double pendulum at 0.05 s, and Acrobot-v1's dt = 0.2 s from a high-energy and a
+    # moderate start (at 0.2 s and high energy h q̇ ~ 1: the midpoint DEL equations can lose their solution)
+    cases = [(0.05, (2.0, 1.0)), (0.2, (2.0, 1.0)), (0.2, (1.0, 0.5))]
+    fig, axes = plt.subplots(1, len(cases), figsize=(15, 3.8))
     rows = []
-    for ax, dt in zip(axes, (0.05, 0.2), strict=True):
+    for ax, (dt, start) in zip(axes, cases, strict=True):
+        q0, qd0 = torch.tensor(start), torch.zeros(2)
         steps = round(horizon / dt)
-        res = {}
         for name, integ in (("DEL (midpoint VI)", tda.VariationalIntegrator(chain, dt, on_failure="flag")),
                             ("RK4", tda.RK4(chain, dt))):
             tr = integ.rollout(q0, qd0, steps=steps)
             E = chain.energy(tr.q, tr.qd)
             rel = ((E - E[0]) / (E[0] - chain.potential_energy(torch.zeros(2)))).numpy()
-            res[name] = rel
-            ax.plot(tr.t.numpy(), rel, label=name, lw=0.8)
-            per100 = rel[-1] / horizon * 100
-            rows.append([dt, name, f"{np.abs(rel).max():.2e}", f"{rel[-1]:+.2e}", f"{per100:+.2e}"])
-        ax.set_title(f"dt = {dt} s ({'Acrobot-v1' if dt == 0.2 else 'chaotic double pendulum'})")
+            bad = np.flatnonzero(~tr.converged.numpy() | ~np.isfinite(rel[1:]))
+            valid = rel[: bad[0] + 1] if len(bad) else rel
+            ax.plot(tr.t.numpy()[: len(valid)], valid, label=name, lw=0.8)
+            note = f"solver failed at t = {bad[0] * dt:.1f} s" if len(bad) else ""
+            rows.append([dt, str(start), name, f"{np.abs(valid).max():.2e}", f"{valid[-1]:+.2e}",
+                         f"{valid[-1] / (len(valid) * dt) * 100:+.2e}", note])
+        ax.set_title(f"dt = {dt} s, q0 = {start}")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("relative energy error")
         ax.legend()
     fig.tight_layout()
     OUT.mkdir(exist_ok=True)
     fig.savefig(OUT / "energy_error.png", dpi=110)
-    print(f"\nenergy error, Acrobot-v1 double pendulum from q = (2, 1) at rest, {horizon:.0f} s "
-          f"(relative to the energy above rest); plot: {OUT / 'energy_error.png'}")
-    print(table(rows, ["dt", "integrator", "max |err|", "final err", "drift per 100 s"]))
+    print(f"\nenergy error, Acrobot-v1 double pendulum from rest, {horizon:.0f} s (relative to the energy above "
+          f"the rest state); plot: {OUT / 'energy_error.png'}")
+    print(table(rows, ["dt", "q0", "integrator", "max |err|", "final err", "drift per 100 s", ""]))
 
 
 def unrolled_step(chain, q, p, h, iters=4):

@@ -151,3 +151,11 @@ def train(algo: str, args, make_model) -> dict:
     write_gif(model, kwargs, out / "rollout.gif", seed=30_000 + args.seed)
     print(json.dumps(summary, indent=2))
     return summary
+
+
+def cli(algo: str, make_model, default_timesteps: int, default_envs: int, argv=None) -> dict:
+    """Parse the shared flags, fill the algorithm's defaults, and train."""
+    args = parser(algo).parse_args(argv)
+    args.timesteps = args.timesteps or default_timesteps
+    args.num_envs = args.num_envs or default_envs
+    return train(algo, args, make_model)

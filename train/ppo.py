@@ -5,7 +5,7 @@ The defaults are the README's main job: they train the fully actuated swing-up w
 
 from __future__ import annotations
 
-from .common import parser, train
+from .common import cli
 
 DEFAULT_TIMESTEPS, DEFAULT_ENVS = 3_000_000, 64
 
@@ -19,10 +19,7 @@ def make_model(env, args):
 
 
 def main(argv=None):
-    args = parser("ppo").parse_args(argv)
-    args.timesteps = args.timesteps or DEFAULT_TIMESTEPS
-    args.num_envs = args.num_envs or DEFAULT_ENVS
-    return train("ppo", args, make_model)
+    return cli("ppo", make_model, DEFAULT_TIMESTEPS, DEFAULT_ENVS, argv)
 
 
 if __name__ == "__main__":

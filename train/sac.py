@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import parser, train
+from .common import cli
 
 DEFAULT_TIMESTEPS, DEFAULT_ENVS = 200_000, 4
 
@@ -16,10 +16,7 @@ def make_model(env, args):
 
 
 def main(argv=None):
-    args = parser("sac").parse_args(argv)
-    args.timesteps = args.timesteps or DEFAULT_TIMESTEPS
-    args.num_envs = args.num_envs or DEFAULT_ENVS
-    return train("sac", args, make_model)
+    return cli("sac", make_model, DEFAULT_TIMESTEPS, DEFAULT_ENVS, argv)
 
 
 if __name__ == "__main__":
