@@ -16,9 +16,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import median_time, setup_threads, table  # noqa: E402
+from torchdyn_arm.envs import ENV_ID  # noqa: E402
 
 import torchdyn_arm  # noqa: E402,F401
-from torchdyn_arm.envs import ENV_ID  # noqa: E402
 
 
 def main(quick=False):

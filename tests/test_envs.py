@@ -3,9 +3,9 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
 
 import torchdyn_arm  # noqa: F401  (registers the env)
-from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
 
 
 def rollout(env, actions, seed):
@@ -172,7 +172,6 @@ def test_solver_failure_truncates_without_nan():
 def test_sb3_adapter_reports_terminal_observation_and_trains_ppo():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecEnv
-
     from torchdyn_arm.envs import SB3VecEnv
 
     venv = SB3VecEnv(4, seed=0, max_episode_steps=3)

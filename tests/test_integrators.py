@@ -142,7 +142,6 @@ def unrolled_step(chain, q, p, h, tau, iters=8):
 
 
 def test_implicit_gradients_match_unrolled_autograd_and_finite_differences():
-    base = tda.double_pendulum(masses=(1.0, 0.8))
     q0, qd0 = torch.tensor([0.7, -0.3]), torch.tensor([0.2, 0.5])
     tau = torch.tensor([[0.3, -0.1]]).repeat(15, 1)
     h = 0.05

@@ -166,7 +166,8 @@ def test_batched_equals_per_sample_loop(shape):
     torch.testing.assert_close(out.reshape(-1, 3), ref)
     K = chain.kinematic_jacobian(q)
     assert K.shape == (*shape, 18, 3)
-    torch.testing.assert_close(K.reshape(-1, 18, 3), torch.stack([chain.kinematic_jacobian(x) for x in q.reshape(-1, 3)]))
+    loop = torch.stack([chain.kinematic_jacobian(x) for x in q.reshape(-1, 3)])
+    torch.testing.assert_close(K.reshape(-1, 18, 3), loop)
 
 
 def test_gradcheck_forward_dynamics_wrt_state_torque_and_masses():

@@ -4,8 +4,14 @@ Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion cal
 (variational integrators). Conventions: DESIGN.md §2 and the README's conventions box.
 """
 
-from . import discrete, quaternion
+from . import (
+    discrete,
+    fitting,  # noqa: E402  (after the classes it uses)
+    quaternion,
+    testing,
+)
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
+from .fitting import load_chain  # noqa: E402
 from .integrators import RK4, ConvergenceError, StepInfo, Trajectory, VariationalIntegrator
 from .kinematics import Kinematics
 from .urdf import to_urdf
@@ -35,6 +41,7 @@ _register_envs()
 __all__ = [
     "quaternion",
     "discrete",
+    "testing",
     "Kinematics",
     "SerialChain",
     "PlanarChain",
@@ -47,5 +54,7 @@ __all__ = [
     "StepInfo",
     "ConvergenceError",
     "to_urdf",
+    "fitting",
+    "load_chain",
     "__version__",
 ]

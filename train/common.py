@@ -68,7 +68,6 @@ def evaluate(model, kwargs: dict, episodes: int, seed: int) -> dict:
 def write_gif(model, kwargs: dict, path: Path, seed: int) -> None:
     """Render one deterministic episode of the trained policy to an animated GIF."""
     from PIL import Image
-
     from torchdyn_arm.envs import ForcedDoublePendulumEnv
 
     env = ForcedDoublePendulumEnv(render_mode="rgb_array", **kwargs)
@@ -122,7 +121,6 @@ def train(algo: str, args, make_model) -> dict:
     from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
-
     from torchdyn_arm.envs import SB3VecEnv
 
     torch.set_num_threads(2)

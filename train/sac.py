@@ -11,8 +11,8 @@ def make_model(env, args):
     from stable_baselines3 import SAC
 
     return SAC("MlpPolicy", env, learning_rate=1e-3, buffer_size=300_000, batch_size=256, gamma=0.99, tau=0.01,
-               train_freq=1, gradient_steps=2, learning_starts=min(2000, args.timesteps // 2), policy_kwargs={"net_arch": [256, 256]},
-               seed=args.seed, device="cpu", verbose=0)
+               train_freq=1, gradient_steps=2, learning_starts=min(2000, args.timesteps // 2),
+               policy_kwargs={"net_arch": [256, 256]}, seed=args.seed, device="cpu", verbose=0)
 
 
 def main(argv=None):
