@@ -56,7 +56,7 @@ def test_fit_cli_end_to_end_on_small_data(tmp_path, capsys):
     data = write(tmp_path, t=m.t, q=m.q, tau=m.tau)
     out = tmp_path / "params.json"
     fit = fit_params.main(["--data", str(data), "--out", str(out), "--lengths", "1.0", "0.8", "--iters", "3",
-                           "--id-iters", "20", "--window", "20", "--holdout", "0.5"])
+                           "--id-iters", "20", "--lbfgs-iters", "2", "--window", "20", "--holdout", "0.5"])
     saved = json.loads(out.read_text())
     assert saved["type"] == "PlanarChain" and set(saved["fit"]["base_parameters"]) >= {"Z1", "Z2", "h1x", "h2y"}
     assert np.isfinite(fit["holdout_rms_rad"]) and fit["loss_rad2"] > 0
@@ -72,7 +72,8 @@ def test_recovers_mass_matrix_and_gravity_from_own_noisy_data():
     m = F.simulate_motion(truth, seconds=6.0, rate=100.0, noise=1e-3, seed=0, amplitude=2.0)
     res = F.fit_planar_chain(m, TRUTH["lengths"], log=None)
     err = F.relative_errors(res.chain, truth, torch.as_tensor(m.q))
-    # measured: M within 1.0 %, G within 3.5 % (the issue asks 2 %), held-out second 0.0035 rad RMS, 75 s
+    # measured with the defaults: M within 1.0 %, G within 3.5 % (the target is 2 %: not met yet), held-out
+    # second 0.0035 rad RMS, 73 s
     assert err["mass_matrix"] < 0.02, err
     assert err["gravity"] < 0.05, err
     assert res.holdout_rms < 0.01

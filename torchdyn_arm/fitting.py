@@ -153,14 +153,16 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
 
 
 def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 200,
-                     lr: float = 0.01, id_iters: int = 1500, holdout: float = 1.0, log=print) -> FitResult:
+                     lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 0, holdout: float = 1.0,
+                     log=print) -> FitResult:
     """Fit a hanging planar chain's masses, COM offsets, inertias and damping to ``motion``.
 
     Args:
         motion: recorded motion (:func:`load_motion`); the last ``holdout`` seconds are kept out of the fit.
         lengths: ``(n,)`` known link lengths, m.
         window: shooting-window length in samples; iters: shooting Adam iterations; lr: their step size;
-        id_iters: iterations of the equation-error stage that initializes the shooting.
+        id_iters: iterations of the equation-error stage that initializes the shooting;
+        lbfgs_iters: L-BFGS iterations polishing the shooting loss after Adam (0: none).
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult` with the chain, the final training loss (mean squared angle error, rad²) and
     the RMS error (rad) of predicting the held-out part from the last fitted window's state.
@@ -210,6 +212,22 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: 
         history.append(loss.item())
         if log is not None and (it % 10 == 0 or it == iters - 1):
             log(f"  shooting iter {it:4d}  loss {loss.item():.3e} rad²  ({time.perf_counter() - t0:.0f} s)")
+    if lbfgs_iters > 0:
+        # stage 3: quasi-Newton polish of the same shooting loss (Adam's last steps crawl on its narrow valleys)
+        params = [*model.parameters(), qd0]
+        lb = torch.optim.LBFGS(params, lr=1.0, max_iter=lbfgs_iters, history_size=20, line_search_fn="strong_wolfe")
+
+        def closure():
+            lb.zero_grad()
+            vi = VariationalIntegrator(model.chain(gravity), dt, on_failure="flag")
+            loss = ((vi.rollout(q_seg[:, 0], qd0, tau_seg).q - q_seg) ** 2).mean()
+            loss.backward()
+            return loss
+
+        history.append(lb.step(closure).item())
+        history.append(closure().item())
+        if log is not None:
+            log(f"  L-BFGS polish: loss {history[-1]:.3e} rad²  ({time.perf_counter() - t0:.0f} s)")
     chain = model.chain(gravity)
     with torch.no_grad():
         k = starts[-1]

@@ -70,7 +70,8 @@ def _rows(y, x, create_graph: bool = False):
     summed over the batch is that row for every sample).
 
     Measured on the double pendulum (2 threads): 1.4 ms at batch 1 and 10 ms at batch 4096 (with the forward
-    pass), against 7.3 and 19 ms for ``torch.func.jvp`` columns and 2.8 and 14 ms for stacked forward-mode duals.
+    pass), against 7.3 and 19 ms for ``torch.func.jvp`` columns and 2.8 and 14 ms for stacked forward-mode duals;
+    Newton uses it above 2048 samples and for the implicit gradient.
     """
     k = y.shape[-1]
     rows = [torch.autograd.grad(y[..., i].sum(), x, retain_graph=create_graph or i < k - 1,
@@ -161,8 +162,7 @@ class VariationalIntegrator(_Stepper):
     """Batched variational integrator of a chain's midpoint discrete Lagrangian (DESIGN.md §2).
 
     The state is ``(q_k, p_k)``; each step solves the forced DEL equations (``torchdyn_arm.discrete``) for
-    ``q_{k+1}`` by Newton's method on the whole batch at once, with exact Jacobians from forward-mode
-    Jacobians (see ``newton_jacobian``), warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
+    ``q_{k+1}`` by Newton's method on the whole batch at once (Jacobians: see ``newton_jacobian``), warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
 
     Args:
         chain: a :class:`~torchdyn_arm.PlanarChain` or :class:`~torchdyn_arm.SpatialChain`.

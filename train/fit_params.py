@@ -24,7 +24,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--lengths", type=float, nargs="+", default=None, help="link lengths, m (default 1 each)")
     ap.add_argument("--gravity", type=float, default=9.81)
     ap.add_argument("--window", type=int, default=50, help="shooting window, samples")
-    ap.add_argument("--iters", type=int, default=200, help="shooting iterations")
+    ap.add_argument("--iters", type=int, default=200, help="shooting Adam iterations")
+    ap.add_argument("--lbfgs-iters", type=int, default=0, help="L-BFGS polish iterations (0: none)")
     ap.add_argument("--id-iters", type=int, default=1500, help="equation-error iterations")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     args = ap.parse_args(argv)
@@ -37,7 +38,7 @@ def main(argv=None) -> dict:
     lengths = args.lengths or [1.0] * n
     print(f"fitting {n}-link chain to {motion.q.shape[0]} samples at {1 / motion.dt:.0f} Hz")
     res = fitting.fit_planar_chain(motion, lengths, gravity=args.gravity, window=args.window, iters=args.iters,
-                                   id_iters=args.id_iters, holdout=args.holdout)
+                                   id_iters=args.id_iters, lbfgs_iters=args.lbfgs_iters, holdout=args.holdout)
     fit = {"loss_rad2": res.loss, "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout,
            "wall_time_s": round(res.wall_time, 1), "lengths": lengths,
            "identifiable": "joint-space data determine the base parameters (for 2 links: Z1, Z2, h1, h2, "
