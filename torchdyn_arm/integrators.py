@@ -162,7 +162,8 @@ class VariationalIntegrator(_Stepper):
     """Batched variational integrator of a chain's midpoint discrete Lagrangian (DESIGN.md §2).
 
     The state is ``(q_k, p_k)``; each step solves the forced DEL equations (``torchdyn_arm.discrete``) for
-    ``q_{k+1}`` by Newton's method on the whole batch at once (Jacobians: see ``newton_jacobian``), warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
+    ``q_{k+1}`` by Newton's method on the whole batch at once (Jacobians: see ``newton_jacobian``),
+    warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
 
     Args:
         chain: a :class:`~torchdyn_arm.PlanarChain` or :class:`~torchdyn_arm.SpatialChain`.
