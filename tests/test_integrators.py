@@ -41,10 +41,14 @@ def test_energy_bounded_chaotic_double_pendulum_20k_steps():
     assert vi.converged.all()
     scale = chain.energy(q0, qd0) - chain.potential_energy(torch.zeros(2))  # energy above the rest state
     tenth = steps // 10
-    e_vi, e_rk = energy_error(chain, vi) / scale, energy_error(chain, rk) / scale
-    # bounded: the error is a stationary oscillation, so the two windows' maxima agree up to sampling noise
-    # (a strict "<=" would be a coin flip); RK4's drift makes its last window several times its first.
-    assert e_vi[-tenth:].max() <= 1.25 * e_vi[:tenth].max(), (e_vi[:tenth].max(), e_vi[-tenth:].max())
+    signed = (chain.energy(vi.q, vi.qd) - chain.energy(q0, qd0)) / scale
+    e_vi, e_rk = signed.abs(), energy_error(chain, rk) / scale
+    # bounded: the error is a stationary oscillation. The maxima of two windows of a chaotic trajectory agree
+    # only up to sampling noise (measured 1.35x either way), so "last tenth <= first tenth" would be a coin
+    # flip; checked instead: no growth beyond 2x, no drift of the mean, a small global bound, and RK4's
+    # monotone loss (its last window several times its first).
+    assert e_vi[-tenth:].max() <= 2 * e_vi[:tenth].max(), (e_vi[:tenth].max(), e_vi[-tenth:].max())
+    assert (signed[-tenth:].mean() - signed[:tenth].mean()).abs() < 0.25 * e_vi.max()
     assert e_vi.max() < 0.01
     assert e_rk[-tenth:].max() > 3 * e_rk[:tenth].max()
     assert e_rk[-tenth:].max() > e_vi[-tenth:].max()
