@@ -21,7 +21,7 @@ from torch.nn.utils import parametrize
 
 from . import quaternion as quat
 from ._batch import as_tensor, check_last_dim
-from .kinematics import Kinematics, planar_kinematics, spatial_kinematics
+from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
 from .wrench import Wrench
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum"]
@@ -467,8 +467,6 @@ class SpatialChain(SerialChain):
 
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
-        from .kinematics import joint_quaternions
-
         q = self._check_state(q, "q")
         return joint_quaternions(q, self._like(q, self.axes), self._like(q, self.rotations))
 

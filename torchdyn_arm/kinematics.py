@@ -25,7 +25,7 @@ class Kinematics(NamedTuple):
     rot: ``(..., n, d, d)`` link rotation matrices (link → world).
     com: ``(..., n, d)`` COM positions ``r_i`` (world, m).
     joints: ``(..., n + 1, d)`` joint positions ``p_i``; the last row is the tip ``r_n + R_n b_n``.
-    K: ``(..., n, w, n)`` kinematic Jacobian blocks.
+    K: ``(..., n, w, n)`` kinematic Jacobian blocks, or None when only poses were asked for (``jacobian=False``).
     Kdot: ``(..., n, w, n)`` time derivative of K, or None when no velocity was given.
     V: ``(..., n, w)`` link velocities ``K q̇``, or None.
     omega: ``(..., n, 3)`` body-frame angular velocities (spatial only), or None.
