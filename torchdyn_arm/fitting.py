@@ -199,13 +199,17 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: 
     if log is not None:
         log(f"  equation-error fit: loss {loss.item():.3e} ({time.perf_counter() - t0:.1f} s)")
     qd0 = nn.Parameter(qd_est[idx].clone())
+
+    def shooting_loss():
+        """Mean squared angle error of all windows simulated from their starts (rad²)."""
+        vi = VariationalIntegrator(model.chain(gravity), dt, on_failure="flag")
+        return ((vi.rollout(q_seg[:, 0], qd0, tau_seg).q - q_seg) ** 2).mean()
+
     opt = torch.optim.Adam([*model.parameters(), qd0], lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, iters, eta_min=lr / 30)
     for it in range(iters):
         opt.zero_grad()
-        vi = VariationalIntegrator(model.chain(gravity), dt, on_failure="flag")
-        pred = vi.rollout(q_seg[:, 0], qd0, tau_seg).q
-        loss = ((pred - q_seg) ** 2).mean()
+        loss = shooting_loss()
         loss.backward()
         opt.step()
         sched.step()
@@ -219,8 +223,7 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: 
 
         def closure():
             lb.zero_grad()
-            vi = VariationalIntegrator(model.chain(gravity), dt, on_failure="flag")
-            loss = ((vi.rollout(q_seg[:, 0], qd0, tau_seg).q - q_seg) ** 2).mean()
+            loss = shooting_loss()
             loss.backward()
             return loss
 
