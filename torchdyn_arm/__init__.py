@@ -12,6 +12,7 @@ from . import (
 )
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
 from .fitting import load_chain  # noqa: E402
+from .floating import FloatingBaseChain, RigidBody
 from .integrators import RK4, ConvergenceError, StepInfo, Trajectory, VariationalIntegrator
 from .kinematics import Kinematics
 from .urdf import to_urdf
@@ -47,6 +48,8 @@ __all__ = [
     "PlanarChain",
     "SpatialChain",
     "double_pendulum",
+    "RigidBody",
+    "FloatingBaseChain",
     "Wrench",
     "VariationalIntegrator",
     "RK4",

@@ -24,7 +24,19 @@ from ._batch import as_tensor, check_last_dim
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
 from .wrench import Wrench
 
-__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum"]
+__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
+
+
+def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
+    """The one home of ``M = Kᵀ M̄ K``: ``K``, ``MK = M̄ K`` as per-link blocks ``(..., links, w, dofs)``."""
+    *batch, links, w, dofs = K.shape
+    return K.reshape(*batch, links * w, dofs).transpose(-1, -2) @ MK.reshape(*MK.shape[:-3], links * w, dofs)
+
+
+def euclidean_midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
+    """Midpoint rule of a vector-space configuration: ``(q̄, v, pullback)`` with ``q̄ = (q0 + q1)/2``,
+    ``v = (q1 - q0)/h`` and ``pullback(a, b) = (∂q̄/∂q0ᵀ a + ∂v/∂q0ᵀ b, ∂q̄/∂q1ᵀ a + ∂v/∂q1ᵀ b)``."""
+    return 0.5 * (q0 + q1), (q1 - q0) / h, lambda a, b: (0.5 * a - b / h, 0.5 * a + b / h)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -175,6 +187,37 @@ class SerialChain(nn.Module):
             raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
         return x
 
+    # -- configuration space (a vector space here; floating systems override these hooks) ----------------------
+
+    @property
+    def nq(self) -> int:
+        """Configuration size (= n for a fixed-base chain)."""
+        return self._n
+
+    @property
+    def nv(self) -> int:
+        """Velocity (tangent) size (= n for a fixed-base chain)."""
+        return self._n
+
+    _check_config = _check_state
+    _check_force = _check_state
+
+    @staticmethod
+    def retract(q: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
+        """Move a configuration by a tangent increment: ``q + dq`` (the group version lives in floating.py)."""
+        return q + dq
+
+    @staticmethod
+    def tangent_magnitude(q: torch.Tensor) -> torch.Tensor:
+        """Sizes of the tangent coordinates at ``q`` (they scale finite-difference steps): ``|q|``."""
+        return q.abs()
+
+    @staticmethod
+    def midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
+        """Midpoint ``q̄``, discrete velocity ``v`` and the pullback of the step ``q0 → q1`` (see
+        :func:`euclidean_midpoint`); the DEL residual is written once against this hook."""
+        return euclidean_midpoint(q0, q1, h)
+
     def mbar(self, like: torch.Tensor) -> torch.Tensor:
         """Per-link blocks of ``M̄ = blockdiag(m_i I_d, J_i)``: ``(n, w, w)``, in ``like``'s dtype/device."""
         d = self.dim
@@ -224,10 +267,7 @@ class SerialChain(nn.Module):
         return self._mass_from_jacobian(self.kinematics(q).K)
 
     def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
-        # the one home of M = Kᵀ M̄ K
-        MK = self.apply_mbar(K)  # (..., n, w, n)
-        nw = self._n * self.width
-        return K.reshape(*K.shape[:-3], nw, self._n).transpose(-1, -2) @ MK.reshape(*K.shape[:-3], nw, self._n)
+        return mass_from_blocks(K, self.apply_mbar(K))
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """Gravitational potential ``U(q) = -Σ m_i gᵀ r_i``: ``(...)``, J."""

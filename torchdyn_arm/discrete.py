@@ -11,8 +11,17 @@ controls held constant over the step, and ``q̄ = (q_k + q_{k+1})/2``, ``v = (q_
 - the step solves ``r(q_{k+1}) = p_k + D₁L_d(q_k, q_{k+1}) + F_d⁻ = 0`` (plus ``h Dc(q_k)ᵀ λ`` and
   ``c(q_{k+1}) = 0`` with holonomic constraints).
 
-The functions take any system with ``lagrangian_gradient(q, v)``, ``generalized_force(q, wrenches)`` and
-``damping``; every integrator, constraint and test uses them.
+The functions take any system with ``midpoint(q0, q1, h)``, ``lagrangian_gradient(q, v)``,
+``generalized_force(q, wrenches)`` and ``damping``; every integrator, constraint and test uses them.
+
+On a Lie group (the floating base's attitude, DESIGN.md §2) the same formulas hold in the tangent space:
+``system.midpoint`` returns ``q̄``, the discrete velocity ``v`` (for a quaternion ``ω = (2/h) Hᵀ L(Q_k)ᵀ Q_{k+1}``)
+and the pullback that maps covectors at ``(q̄, v)`` to covectors of perturbations of ``q_k`` and ``q_{k+1}``, so
+
+    ``(D₁L_d + F_d⁻, D₂L_d + F_d⁺) = pullback(h (∂L/∂q̄ + F), h ∂L/∂v)``,
+
+which is the formula above for the vector-space midpoint (``∂q̄/∂q_i = I/2``, ``∂v/∂q_{k+1} = -∂v/∂q_k = I/h``).
+The forcing is the virtual work of ``F`` at the midpoint, ``h F · δq̄``.
 """
 
 from __future__ import annotations
@@ -28,7 +37,8 @@ __all__ = ["discrete_lagrangian", "forcing", "del_terms", "del_residual", "discr
 
 def discrete_lagrangian(system, q0: torch.Tensor, q1: torch.Tensor, h: float) -> torch.Tensor:
     """Midpoint discrete Lagrangian ``L_d(q0, q1) = h L((q0 + q1)/2, (q1 - q0)/h)``: ``(...)``, J·s."""
-    return h * system.lagrangian(0.5 * (q0 + q1), (q1 - q0) / h)
+    qm, v, _ = system.midpoint(q0, q1, h)
+    return h * system.lagrangian(qm, v)
 
 
 def forcing(system, q: torch.Tensor, v: torch.Tensor, tau, wrenches: Sequence[Wrench]) -> torch.Tensor:
@@ -44,12 +54,11 @@ def forcing(system, q: torch.Tensor, v: torch.Tensor, tau, wrenches: Sequence[Wr
 def del_terms(system, q0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):
     """``(D₁L_d + F_d⁻, D₂L_d + F_d⁺)`` of the step ``q0 → q1``, each ``(..., n)``.
 
-    With the midpoint rule both share ``(h/2)(∂L/∂q + F)`` and differ in the sign of ``∂L/∂q̇``.
+    With the vector-space midpoint rule both share ``(h/2)(∂L/∂q + F)`` and differ in the sign of ``∂L/∂q̇``.
     """
-    qm, v = 0.5 * (q0 + q1), (q1 - q0) / h
+    qm, v, pullback = system.midpoint(q0, q1, h)
     dL_dq, dL_dv = system.lagrangian_gradient(qm, v)
-    half = 0.5 * h * (dL_dq + forcing(system, qm, v, tau, wrenches))
-    return half - dL_dv, half + dL_dv
+    return pullback(h * (dL_dq + forcing(system, qm, v, tau, wrenches)), h * dL_dv)
 
 
 def del_residual(system, q0, p0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):

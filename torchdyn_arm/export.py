@@ -31,20 +31,53 @@ def spatial_arrays(chain: SerialChain) -> dict:
                 damping=g(chain.damping))
 
 
-def to_mjcf(chain: SerialChain, timestep: float = 0.01, integrator: str = "RK4") -> str:
+def _full_inertia(J) -> list:
+    return [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
+
+
+def to_mjcf(chain, timestep: float = 0.01, integrator: str = "RK4") -> str:
     """An MJCF model of the chain: nested bodies ``link1``…, hinge joints ``joint1``…, a unit-gear motor per
     joint (``ctrl`` = joint torque, N·m), no geoms or contacts.
 
     Body ``link{i}`` has its frame at joint i with the chain's link-i orientation and its inertial at the COM.
+    A :class:`~torchdyn_arm.RigidBody` or :class:`~torchdyn_arm.FloatingBaseChain` becomes a body ``base``
+    with a free joint (MuJoCo's ``qpos = [r, Q (wxyz), θ]``, ``qvel = [v (world), ω (body), θ̇]``: the same
+    coordinates as this library's) whose frame is the base COM; the arm's bodies are nested in it.
     """
-    p = spatial_arrays(chain)
+    from .floating import FloatingBaseChain, RigidBody
+
     fmt = lambda v: " ".join(f"{x:.17g}" for x in np.ravel(v))
+    g = lambda t: t.detach().cpu().to(torch.float64).numpy()
+    if isinstance(chain, (RigidBody, FloatingBaseChain)):
+        base = chain if isinstance(chain, RigidBody) else chain.base
+        arm = "" if isinstance(chain, RigidBody) else _mjcf_bodies(chain.arm, fmt, depth=1)
+        n = chain.num_joints
+        gravity = g(base.gravity)
+        bodies = ('    <body name="base">\n      <freejoint name="root"/>\n'
+                  f'      <inertial pos="0 0 0" mass="{float(base.mass):.17g}" '
+                  f'fullinertia="{fmt(_full_inertia(g(base.inertia)))}"/>\n' + arm + "    </body>\n")
+    else:
+        n, gravity, bodies = chain.num_dof, spatial_arrays(chain)["gravity"], _mjcf_bodies(chain, fmt, depth=0)
+    return (
+        '<mujoco model="torchdyn_arm">\n'
+        '  <compiler angle="radian"/>\n'
+        f'  <option timestep="{timestep}" gravity="{fmt(gravity)}" integrator="{integrator}">\n'
+        '    <flag contact="disable"/>\n  </option>\n'
+        "  <worldbody>\n" + bodies + "  </worldbody>\n"
+        + "  <actuator>\n"
+        + "".join(f'    <motor joint="joint{i + 1}"/>\n' for i in range(n))
+        + "  </actuator>\n"
+        + "</mujoco>\n"
+    )
+
+
+def _mjcf_bodies(chain: SerialChain, fmt, depth: int) -> str:
+    p = spatial_arrays(chain)
     body, close = [], []
     for i in range(chain.num_dof):
         pos = p["base"] if i == 0 else p["a"][i - 1] + p["b"][i - 1]
-        J = p["inertia"][i]
-        full = [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
-        ind = "  " * (i + 2)
+        full = _full_inertia(p["inertia"][i])
+        ind = "  " * (i + 2 + depth)
         body.append(
             f'{ind}<body name="link{i + 1}" pos="{fmt(pos)}" quat="{fmt(p["rotations"][i])}">\n'
             f'{ind}  <joint name="joint{i + 1}" type="hinge" axis="{fmt(p["axes"][i])}" '
@@ -52,17 +85,7 @@ def to_mjcf(chain: SerialChain, timestep: float = 0.01, integrator: str = "RK4")
             f'{ind}  <inertial pos="{fmt(p["a"][i])}" mass="{p["mass"][i]:.17g}" fullinertia="{fmt(full)}"/>'
         )
         close.append(f"{ind}</body>")
-    return (
-        '<mujoco model="torchdyn_arm">\n'
-        '  <compiler angle="radian"/>\n'
-        f'  <option timestep="{timestep}" gravity="{fmt(p["gravity"])}" integrator="{integrator}">\n'
-        '    <flag contact="disable"/>\n  </option>\n'
-        "  <worldbody>\n" + "\n".join(body) + "\n" + "\n".join(reversed(close)) + "\n  </worldbody>\n"
-        + "  <actuator>\n"
-        + "".join(f'    <motor joint="joint{i + 1}"/>\n' for i in range(chain.num_dof))
-        + "  </actuator>\n"
-        + "</mujoco>\n"
-    )
+    return "\n".join(body) + "\n" + "\n".join(reversed(close)) + "\n"
 
 
 def to_pinocchio(chain: SerialChain):

@@ -79,8 +79,9 @@ def _rows(y, x, create_graph: bool = False):
     return torch.stack(rows, dim=-2)
 
 
-def _residual_and_jacobian(R, z):
-    """``(R(z), ∂R/∂z)`` for Newton: the residual and central differences of it, all in one batched call.
+def _residual_and_jacobian(R, z, retract, magnitude):
+    """``(R(z), ∂R/∂δ)`` for Newton: the residual and central differences of it along tangent increments
+    ``z → retract(z, ±δ)``, all in one batched call (``magnitude``: ``(..., k)`` sizes that set the steps).
 
     The 2k perturbed copies of z ride along a leading batch dim, so a Newton iteration costs one residual
     evaluation of (2k + 1) times the batch instead of a forward and k reverse passes: measured on the double
@@ -88,20 +89,22 @@ def _residual_and_jacobian(R, z):
     relative error (~1e-10) only affects Newton's rate, not the root, which the residual tolerance fixes; the
     implicit gradient uses the exact reverse-mode Jacobian (:func:`_rows`).
     """
-    k = z.shape[-1]
-    step = torch.finfo(z.dtype).eps ** (1 / 3) * (1 + z.abs())  # (..., k)
+    k = magnitude.shape[-1]
+    step = torch.finfo(z.dtype).eps ** (1 / 3) * (1 + magnitude)  # (..., k)
     E = torch.diag_embed(step).movedim(-2, 0)  # (k, ..., k): row j perturbs coordinate j
-    Z = torch.cat([z.unsqueeze(0), z + E, z - E], dim=0)
+    Z = torch.cat([z.unsqueeze(0), retract(z, E), retract(z, -E)], dim=0)
     out, aux = R(Z)
     J = ((out[1 : k + 1] - out[k + 1 :]) / (2 * step.movedim(-1, 0).unsqueeze(-1))).movedim(0, -1)
     return (out[0], aux[0]), J
 
 
-def _with_graph(f, x, create_graph: bool = False):
-    """``(x', f(x'))`` with ``x'`` a leaf requiring grad (or ``x`` itself, kept in its graph, if create_graph)."""
+def _with_graph(f, x, retract, k: int, create_graph: bool = False):
+    """``(δ, f(retract(x, δ)))`` with ``δ = 0`` a ``(..., k)`` tangent leaf requiring grad; ``x`` keeps its
+    graph if create_graph (otherwise it is detached)."""
     with torch.enable_grad():
-        x = x if create_graph and x.requires_grad else x.detach().requires_grad_(True)
-        return x, f(x)
+        x = x if create_graph else x.detach()
+        d = torch.zeros(*x.shape[:-1], k, dtype=x.dtype, device=x.device, requires_grad=True)
+        return d, f(retract(x, d))
 
 
 def _check_dt(dt) -> float:
@@ -121,9 +124,11 @@ class _Stepper:
 
     @property
     def n(self) -> int:
-        return self.chain.num_dof
+        """Velocity (tangent) size ``nv`` of the system (= number of joints for a fixed-base chain)."""
+        return self.chain.nv
 
     def _check(self, x, name):
+        """Validate a velocity-like ``(..., nv)`` tensor (qd, p); configurations use ``chain._check_config``."""
         return self.chain._check_state(x, name)
 
     def _controls(self, tau, steps, q0):
@@ -132,14 +137,14 @@ class _Stepper:
             if not isinstance(steps, int) or steps < 0:
                 raise ValueError(f"steps must be a non-negative int, got {steps!r}")
             if tau is not None:
-                self._check(tau, "tau")
+                tau = self.chain._check_force(tau, "tau")
             return [tau] * steps
         if tau is None:
             raise ValueError("rollout needs steps, or a control sequence tau of shape (..., T, n)")
-        self._check(tau, "tau")
-        if tau.dim() < 2:
-            raise ValueError(f"tau must have shape (..., T, n) when steps is None, got {tuple(tau.shape)}")
-        return list(tau.unbind(-2))
+        if not isinstance(tau, torch.Tensor) or tau.dim() < 2:
+            got = tuple(tau.shape) if isinstance(tau, torch.Tensor) else type(tau).__name__
+            raise ValueError(f"tau must have shape (..., T, n) when steps is None, got {got}")
+        return list(self.chain._check_force(tau, "tau").unbind(-2))
 
     def rollout(self, q0, qd0, tau=None, steps: int | None = None, wrenches: Sequence[Wrench] = ()):
         """Simulate from ``(q0, qd0)``.
@@ -152,7 +157,7 @@ class _Stepper:
             wrenches: external wrenches held constant over the rollout.
         Returns: :class:`Trajectory` with ``q``, ``qd``, ``p`` ``(..., T + 1, n)``.
         """
-        q0, qd0 = self._check(q0, "q0"), self._check(qd0, "qd0")
+        q0, qd0 = self.chain._check_config(q0, "q0"), self._check(qd0, "qd0")
         controls = self._controls(tau, steps, q0)
         self.chain._check_wrenches(wrenches)
         return self._rollout(q0, qd0, controls, wrenches)
@@ -210,12 +215,12 @@ class VariationalIntegrator(_Stepper):
 
     def momentum(self, q, qd):
         """``p = ∂L/∂q̇ = M(q) q̇``: ``(..., n)``."""
-        q, qd = self._check(q, "q"), self._check(qd, "qd")
+        q, qd = self.chain._check_config(q, "q"), self._check(qd, "qd")
         return (self.chain.mass_matrix(q) @ qd.unsqueeze(-1)).squeeze(-1)
 
     def velocity(self, q, p):
         """``q̇ = M(q)⁻¹ p``: ``(..., n)``."""
-        q, p = self._check(q, "q"), self._check(p, "p")
+        q, p = self.chain._check_config(q, "q"), self._check(p, "p")
         M = self.chain.mass_matrix(q)
         shape = torch.broadcast_shapes(M.shape[:-1], p.shape)
         L = torch.linalg.cholesky_ex(M).L  # M is SPD; a non-finite sample stays NaN in its own row
@@ -225,7 +230,7 @@ class VariationalIntegrator(_Stepper):
 
     def _system(self, q0, p0, tau, wrenches, dc0):
         """The (augmented) residual ``R(z)`` with ``z = q1`` or ``[q1, λ]``, and p1 as auxiliary output."""
-        n, h, c = self.n, self.dt, self.constraints
+        n, h, c = self.chain.nq, self.dt, self.constraints
 
         def R(z):
             q1 = z[..., :n]
@@ -239,9 +244,9 @@ class VariationalIntegrator(_Stepper):
         return R
 
     def _constraint_jacobian(self, q):
-        """``Dc(q)``: ``(..., m, n)`` (c acts per sample)."""
+        """``Dc(q)``: ``(..., m, nv)`` along tangent increments (c acts per sample)."""
         g = torch.is_grad_enabled()
-        x, c = _with_graph(self.constraints, q, create_graph=g)
+        x, c = _with_graph(self.constraints, q, self.chain.retract, self.n, create_graph=g)
         with torch.enable_grad():
             return _rows(c, x, create_graph=g)
 
@@ -253,24 +258,37 @@ class VariationalIntegrator(_Stepper):
                              f"{tuple(q.shape)}, got {got}")
         return out.shape[-1]
 
+    def _retract(self, z, dz):
+        """``z = [q, λ]`` moved by a tangent increment ``dz = [δq (nv), δλ]`` (the group step for q)."""
+        nq, nv = self.chain.nq, self.n
+        q = self.chain.retract(z[..., :nq], dz[..., :nv])
+        return q if z.shape[-1] == nq else torch.cat([q, z[..., nq:] + dz[..., nv:]], dim=-1)
+
+    def _magnitude(self, z):
+        """Sizes of the tangent coordinates of ``z`` (they set the finite-difference steps)."""
+        nq = self.chain.nq
+        m = self.chain.tangent_magnitude(z[..., :nq])
+        return m if z.shape[-1] == nq else torch.cat([m, z[..., nq:].abs()], dim=-1)
+
     def step(self, q, p, tau=None, wrenches: Sequence[Wrench] = (), return_info: bool = False):
         """Advance ``(q_k, p_k)`` by one step: returns ``(q_{k+1}, p_{k+1})`` (and a :class:`StepInfo`).
 
         Args:
-            q, p: ``(..., n)`` configuration (rad) and discrete momentum.
-            tau: ``(..., n)`` joint torques held over the step (N·m), or None.
+            q, p: ``(..., nq)`` configuration (rad; a floating base adds [r, Q]) and ``(..., nv)`` discrete
+                momentum (``nq = nv = n`` for a fixed-base chain).
+            tau: ``(..., nv)`` generalized forces held over the step (joint torques, N·m), or None.
             wrenches: sequence of :class:`~torchdyn_arm.Wrench`, held over the step.
             return_info: also return the per-sample convergence report.
         """
-        q, p = self._check(q, "q"), self._check(p, "p")
+        q, p = self.chain._check_config(q, "q"), self._check(p, "p")
         if tau is not None:
-            self._check(tau, "tau")
+            tau = self.chain._check_force(tau, "tau")
         self.chain._check_wrenches(wrenches)
         return self._step(q, p, tau, wrenches, return_info)
 
     def _step(self, q, p, tau, wrenches, return_info=False):
-        shape = torch.broadcast_shapes(q.shape, p.shape, () if tau is None else tau.shape)
-        q0, p0 = q.expand(shape), p.expand(shape)
+        batch = torch.broadcast_shapes(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
+        q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         needs_grad = torch.is_grad_enabled() and (
             any(t is not None and t.requires_grad for t in (q, p, tau))
@@ -289,20 +307,21 @@ class VariationalIntegrator(_Stepper):
             # physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)
             v0 = self.velocity(q0d, p0d)
             a0 = self.chain.forward_dynamics(q0d, v0, taud, wd)
-            z = q0d + self.dt * v0 + 0.5 * self.dt**2 * a0
+            z = self.chain.retract(q0d, self.dt * v0 + 0.5 * self.dt**2 * a0)
             if self.constraints is not None:
                 m = self._check_constraint(q0d)
                 dc0 = self._constraint_jacobian(q0d)
-                z = torch.cat([z, torch.zeros(*shape[:-1], m, dtype=q.dtype, device=q.device)], dim=-1)
+                z = torch.cat([z, torch.zeros(*batch, m, dtype=q.dtype, device=q.device)], dim=-1)
             R = self._system(q0d, p0d, taud, wd, dc0)
             scale = 1.0 + p0d.abs().amax(-1)
             eps = torch.finfo(q.dtype).eps
             last = torch.full_like(scale, float("inf"))  # size of the last Newton update
             for it in range(self.max_iters + 1):
+                k = self.n + z.shape[-1] - self.chain.nq
                 if z[..., 0].numel() <= self.fd_max_batch:
-                    (r, p1), J = _residual_and_jacobian(R, z)
+                    (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
                 else:
-                    zg, (rg, p1) = _with_graph(R, z)
+                    zg, (rg, p1) = _with_graph(R, z, self._retract, k)
                     r, p1 = rg.detach(), p1.detach()
                     J = None
                 err = r.abs().amax(-1) / scale
@@ -319,10 +338,10 @@ class VariationalIntegrator(_Stepper):
                 dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
                 dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
                 last = dz.abs().amax(-1)
-                z = z - dz
+                z = self._retract(z, -dz)
             converged = converged & torch.isfinite(z).all(-1)
             if needs_grad:  # the implicit gradient gets the exact Jacobian at the root
-                zg, (rg, _) = _with_graph(R, z)
+                zg, (rg, _) = _with_graph(R, z, self._retract, k)
                 with torch.enable_grad():
                     J = _rows(rg, zg)
         if not bool(converged.all()) and self.on_failure == "raise":
@@ -336,9 +355,9 @@ class VariationalIntegrator(_Stepper):
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
             dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
             Rg = self._system(q0, p0, tau, wrenches, dc0g)
-            z = z + _ImplicitStep.apply(Rg(z)[0], J)
+            z = self._retract(z, _ImplicitStep.apply(Rg(z)[0], J))
             p1 = Rg(z)[1]
-        q1 = z[..., : self.n]
+        q1 = z[..., : self.chain.nq]
         if return_info:
             return q1, p1, StepInfo(converged, err, it)
         return q1, p1
@@ -362,7 +381,14 @@ class RK4(_Stepper):
     """The classic explicit 4th-order Runge–Kutta integrator of ``forward_dynamics``; state ``(q, q̇)``.
 
     The baseline users know; it has no energy or momentum guarantees. Same ``step``/``rollout`` interface.
+    Vector-space configurations only (``q + h q̇``); floating bases step with :class:`VariationalIntegrator`.
     """
+
+    def __init__(self, chain, dt):
+        if chain.nq != chain.nv:
+            raise ValueError(f"RK4 integrates vector-space configurations (nq == nv), got nq={chain.nq}, "
+                             f"nv={chain.nv}; use VariationalIntegrator for a floating base")
+        super().__init__(chain, dt)
 
     def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
         """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``."""

@@ -1,0 +1,451 @@
+"""Floating-base systems: a free rigid body, and a free base body carrying a spatial chain.
+
+Coordinates (DESIGN.md §2, MuJoCo's free-joint layout):
+
+- configuration ``q = [r (3), Q (4), θ (n)]``: base position (world, m), base attitude (unit quaternion, wxyz,
+  base → world), joint angles (rad);
+- velocity ``ν = [v (3), ω (3), θ̇ (n)]``: base linear velocity (world, m/s), base angular velocity (**base
+  frame**, rad/s), joint rates;
+- tangent increments ``δ = [δr, δφ, δθ]`` act by ``retract(q, δ) = [r + δr, Q ⊗ exp(δφ), θ + δθ]``
+  (``δφ`` a body-frame rotation vector, so ``δQ = ½ G(Q) δφ`` to first order), and covectors — momenta,
+  generalized forces ``τ`` — are ``[force (world, N), torque (base frame, N·m), joint torques (N·m)]``.
+
+Both systems plug into the library's one DEL residual (``torchdyn_arm.discrete``) through three hooks:
+``retract`` (Newton's 3-parameter attitude update keeps ``|Q| = 1`` by construction), ``midpoint`` (the
+geodesic midpoint attitude and ``ω_k = (2/h) Hᵀ L(Q_k)ᵀ Q_{k+1}``, with the exact pullback of covectors to
+perturbations of ``Q_k`` and ``Q_{k+1}``) and ``lagrangian_gradient`` in tangent coordinates.
+So :class:`~torchdyn_arm.VariationalIntegrator` steps them unchanged.
+
+Continuous dynamics are the Hamel (Euler–Poincaré) equations in these quasi-velocities:
+``M(q) ν̇ = τ + Σ Yᵀ F + ∂̃L/∂q - Ṁ ν + [0; p_ω × ω; 0]`` with ``p = ∂L/∂ν = M ν`` and ``∂̃`` the derivative
+along tangent increments; for a rigid body this is Newton–Euler, ``m v̇ = f + m g``, ``J ω̇ + ω × J ω = τ``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from . import quaternion as quat
+from ._batch import as_tensor, check_last_dim
+from .chain import SpatialChain, _check_inertia, _check_positive, _param, mass_from_blocks
+from .discrete import forcing
+from .kinematics import Kinematics
+from .wrench import Wrench
+
+__all__ = ["FloatingSystem", "RigidBody", "FloatingBaseChain"]
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.linalg.cross(*torch.broadcast_tensors(a, b))
+
+
+def attitude_midpoint(Q0: torch.Tensor, Q1: torch.Tensor, h: float):
+    """Geodesic midpoint ``Q̄ = Q0 ⊗ m`` (``m = (1 + Δ)/|1 + Δ|``, ``Δ = Q0† ⊗ Q1``), the discrete body angular
+    velocity ``ω = (2/h) Hᵀ Δ = (2/h) Hᵀ L(Q0)ᵀ Q1``, and the 3×3 Jacobians ``(A0, B0, A1, B1)`` of the body-frame
+    perturbation of ``Q̄`` (``A_i``) and of ``ω`` (``B_i``) w.r.t. body rotation vectors applied to ``Q_i``.
+
+    ``A1 = Hᵀ L(m)ᵀ L(Δ) H / |1 + Δ|``, ``A0 = R(m)ᵀ - Hᵀ L(m)ᵀ R(Δ) H / |1 + Δ|``,
+    ``B1 = (s I + [u]×)/h``, ``B0 = -(s I - [u]×)/h`` for ``Δ = [s; u]`` (checked against autograd in the tests).
+    """
+    D = quat.multiply(quat.conjugate(Q0), Q1)
+    s, u = D[..., :1], D[..., 1:]
+    norm = torch.sqrt(2.0 * (1.0 + s))  # |1 + Δ| for a unit Δ
+    m = torch.cat([1.0 + s, u], dim=-1) / norm
+    Qm = quat.multiply(Q0, m)
+    w = (2.0 / h) * u
+    LmT_H = quat.lmult(m).transpose(-1, -2)[..., 1:, :]  # Hᵀ L(m)ᵀ, (..., 3, 4)
+    nrm = norm.unsqueeze(-1)
+    A1 = LmT_H @ quat.lmult(D)[..., :, 1:] / nrm
+    A0 = quat.to_matrix(m).transpose(-1, -2) - LmT_H @ quat.rmult(D)[..., :, 1:] / nrm
+    eye = torch.eye(3, dtype=D.dtype, device=D.device)
+    su, uh = s.unsqueeze(-1) * eye, quat.hat(u)
+    return Qm, w, (A0, -(su - uh) / h, A1, (su + uh) / h)
+
+
+def _cat(*xs: torch.Tensor) -> torch.Tensor:
+    """Concatenate along the last dim after broadcasting the batch dims."""
+    batch = torch.broadcast_shapes(*(x.shape[:-1] for x in xs))
+    return torch.cat([x.expand(*batch, x.shape[-1]) for x in xs], dim=-1)
+
+
+def _tmul(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``Aᵀ x`` batched: ``(..., 3, 3), (..., 3) -> (..., 3)``."""
+    return (A * x.unsqueeze(-1)).sum(-2)
+
+
+class FloatingSystem(nn.Module):
+    """Shared configuration space, validation and dynamics of floating-base systems (not instantiated directly).
+
+    Subclasses set ``num_joints`` and implement ``kinetic_energy``, ``potential_energy``, ``mass_matrix``,
+    ``generalized_force`` and ``forward_kinematics``.
+    """
+
+    num_joints: int = 0
+
+    # -- sizes and validation ---------------------------------------------------------------------------------
+
+    @property
+    def nq(self) -> int:
+        """Configuration size ``7 + n``."""
+        return 7 + self.num_joints
+
+    @property
+    def nv(self) -> int:
+        """Velocity (tangent) size ``6 + n``."""
+        return 6 + self.num_joints
+
+    @property
+    def num_dof(self) -> int:
+        """Degrees of freedom ``6 + n`` (= ``nv``)."""
+        return self.nv
+
+    def _check_config(self, q: torch.Tensor, name: str) -> torch.Tensor:
+        check_last_dim(q, self.nq, name)
+        if not q.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point tensor, got dtype {q.dtype}")
+        norm = torch.linalg.vector_norm(q[..., 3:7].detach(), dim=-1)
+        if bool(((norm - 1).abs() > 1e-6).any()):
+            raise ValueError(f"{name}[..., 3:7] must be a unit quaternion (wxyz), got norms from "
+                             f"{float(norm.min()):.6g} to {float(norm.max()):.6g}")
+        return q
+
+    def _check_state(self, x: torch.Tensor, name: str) -> torch.Tensor:
+        check_last_dim(x, self.nv, name)
+        if not x.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+        return x
+
+    def _check_force(self, tau: torch.Tensor, name: str) -> torch.Tensor:
+        """Generalized force ``(..., 6 + n)``; joint torques alone ``(..., n)`` are padded with a zero base wrench."""
+        n = self.num_joints
+        if n > 0 and isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] == n:
+            tau = torch.cat([torch.zeros(*tau.shape[:-1], 6, dtype=tau.dtype, device=tau.device), tau], dim=-1)
+        if isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] not in (self.nv,):
+            sizes = f"{self.nv} or {n}" if n > 0 else f"{self.nv}"
+            raise ValueError(f"{name} must have shape (..., {sizes}), got {tuple(tau.shape)}")
+        return self._check_state(tau, name)
+
+    def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
+        if isinstance(wrenches, Wrench):
+            raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
+        for k, w in enumerate(wrenches):
+            if not isinstance(w, Wrench):
+                raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
+            if not (isinstance(w.link, int) and 0 <= w.link <= self.num_joints):
+                raise ValueError(f"wrenches[{k}].link must be an int in [0, {self.num_joints}] (0 is the base), "
+                                 f"got {w.link!r}")
+            check_last_dim(w.force, 3, f"wrenches[{k}].force")
+            for f in ("torque", "point"):
+                if getattr(w, f) is not None:
+                    check_last_dim(getattr(w, f), 3, f"wrenches[{k}].{f}")
+
+    # -- the configuration group (hooks of the DEL residual and of Newton) --------------------------------------
+
+    def retract(self, q: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """``[r + δr, Q ⊗ exp(δφ), θ + δθ]``: ``(..., 7 + n), (..., 6 + n) -> (..., 7 + n)`` (broadcasting)."""
+        r = q[..., :3] + d[..., :3]
+        Q = quat.multiply(q[..., 3:7], quat.exp(d[..., 3:6]))
+        return _cat(r, Q, q[..., 7:] + d[..., 6:])
+
+    @staticmethod
+    def tangent_magnitude(q: torch.Tensor) -> torch.Tensor:
+        """Sizes of the tangent coordinates (finite-difference step scales): ``[|r|, 0, 0, 0, |θ|]``."""
+        return torch.cat([q[..., :3].abs(), torch.zeros_like(q[..., :3]), q[..., 7:].abs()], dim=-1)
+
+    def midpoint(self, q0: torch.Tensor, q1: torch.Tensor, h: float):
+        """``(q̄, ν, pullback)`` of the step ``q0 → q1``: midpoints of r and θ, the geodesic midpoint attitude,
+        ``v = (r1 - r0)/h``, ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1``, ``θ̇ = (θ1 - θ0)/h``; ``pullback(a, b)`` maps covectors
+        ``a`` (of q̄) and ``b`` (of ν) to those of tangent perturbations of q0 and q1."""
+        Qm, w, (A0, B0, A1, B1) = attitude_midpoint(q0[..., 3:7], q1[..., 3:7], h)
+        rm, vr = 0.5 * (q0[..., :3] + q1[..., :3]), (q1[..., :3] - q0[..., :3]) / h
+        tm, vt = 0.5 * (q0[..., 7:] + q1[..., 7:]), (q1[..., 7:] - q0[..., 7:]) / h
+        qm, v = _cat(rm, Qm, tm), _cat(vr, w, vt)
+
+        def pullback(a, b):
+            ar, aw, aj = a[..., :3], a[..., 3:6], a[..., 6:]
+            br, bw, bj = b[..., :3], b[..., 3:6], b[..., 6:]
+            c0 = torch.cat([0.5 * ar - br / h, _tmul(A0, aw) + _tmul(B0, bw), 0.5 * aj - bj / h], dim=-1)
+            c1 = torch.cat([0.5 * ar + br / h, _tmul(A1, aw) + _tmul(B1, bw), 0.5 * aj + bj / h], dim=-1)
+            return c0, c1
+
+        return qm, v, pullback
+
+    # -- energies ---------------------------------------------------------------------------------------------
+
+    def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``L = T - U``: ``(...)``, J."""
+        return self.kinetic_energy(q, qd) - self.potential_energy(q)
+
+    def energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """Total mechanical energy ``T + U``: ``(...)``, J."""
+        return self.kinetic_energy(q, qd) + self.potential_energy(q)
+
+    @property
+    def damping(self) -> torch.Tensor:
+        """Viscous damping per velocity coordinate ``(6 + n,)``: zero on the base."""
+        return self._damping
+
+    # -- momenta ----------------------------------------------------------------------------------------------
+
+    def momentum_map(self, q: torch.Tensor, p: torch.Tensor):
+        """Total linear and angular momentum (world frame, about the world origin) of the momentum ``p``:
+        ``(P (..., 3), L (..., 3))`` with ``P = p_r`` and ``L = r × p_r + R(Q) p_ω``.
+
+        With the integrator's discrete momentum this is the discrete Noether quantity that a step conserves
+        exactly when no external force acts; with ``p = M(q) ν`` it is the continuous momentum.
+        """
+        q, p = self._check_config(q, "q"), self._check_state(p, "p")
+        P = p[..., :3]
+        return P, _cross(q[..., :3], P) + quat.rotate(q[..., 3:7], p[..., 3:6])
+
+    # -- dynamics ---------------------------------------------------------------------------------------------
+
+    def _autograd_terms(self, q, v, bias: bool):
+        """``(∂̃L/∂q, ∂L/∂ν)`` by autograd along tangent increments, and (bias) ``Ṁ ν`` by a double-vjp."""
+        # keep the graph only when something upstream needs gradients (otherwise return plain tensors)
+        outer = torch.is_grad_enabled() and (
+            q.requires_grad or v.requires_grad
+            or any(t.requires_grad for t in (*self.parameters(), *self.buffers())))
+        batch = torch.broadcast_shapes(q.shape[:-1], v.shape[:-1])
+        q, v = q.expand(*batch, self.nq), v.expand(*batch, self.nv)
+        with torch.enable_grad():
+            d = torch.zeros(*batch, self.nv, dtype=q.dtype, device=q.device, requires_grad=True)
+            vv = v if v.requires_grad else v.detach().requires_grad_(True)
+            L = self.lagrangian(self.retract(q if outer else q.detach(), d), vv).sum()
+            gq, p = torch.autograd.grad(L, (d, vv), create_graph=outer or bias)
+            if not bias:
+                return (gq, p) if outer else (gq.detach(), p.detach())
+            Mdv = torch.zeros_like(p)
+            if p.requires_grad:
+                u = torch.zeros_like(p, requires_grad=True)
+                g = torch.autograd.grad(p, d, grad_outputs=u, create_graph=True, allow_unused=True)[0]
+                if g is not None and g.requires_grad:
+                    Mdv = torch.autograd.grad(g, u, grad_outputs=v.detach(), create_graph=outer)[0]
+        out = gq, p, Mdv
+        return out if outer else tuple(t.detach() for t in out)
+
+    def lagrangian_gradient(self, q: torch.Tensor, qd: torch.Tensor):
+        """``(∂̃L/∂q, ∂L/∂ν)``, each ``(..., 6 + n)``: the derivative along tangent increments and the momentum
+        (autograd; differentiable when grad mode is on). Used by the DEL residual."""
+        return self._autograd_terms(q, qd, bias=False)
+
+    def _hamel_bias(self, q, qd):
+        """``∂̃L/∂q - Ṁ ν + [0; p_ω × ω; 0]``: the velocity- and gravity-dependent side of the Hamel equations."""
+        gq, p, Mdv = self._autograd_terms(q, qd, bias=True)
+        gyro = _cross(p[..., 3:6], qd[..., 3:6].expand_as(p[..., 3:6]))
+        return gq - Mdv + torch.cat([torch.zeros_like(gyro), gyro, torch.zeros_like(p[..., 6:])], dim=-1)
+
+    def forward_dynamics(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
+        """Accelerations ``ν̇ = [v̇ (world), ω̇ (base frame), θ̈]``: ``(..., 6 + n)``.
+
+        Args: q ``(..., 7 + n)``; qd ``(..., 6 + n)``; tau ``(..., 6 + n)`` generalized forces (or ``(..., n)``
+        joint torques) or None; wrenches: :class:`Wrench` es on link 0 (the base) … n.
+        """
+        q, qd = self._check_config(q, "q"), self._check_state(qd, "qd")
+        tau = None if tau is None else self._check_force(tau, "tau")
+        self._check_wrenches(wrenches)
+        rhs = forcing(self, q, qd, tau, wrenches) + self._hamel_bias(q, qd)
+        M = self.mass_matrix(q)
+        shape = torch.broadcast_shapes(rhs.shape, M.shape[:-1])
+        L = torch.linalg.cholesky_ex(M).L
+        return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self.nv)).squeeze(-1)
+
+
+def _wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:
+    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]`` of a wrench on a link with rotation ``rot``."""
+    f = as_tensor(w.force, like=like)
+    rt = rot.transpose(-1, -2)
+    tb = torch.zeros_like(f)
+    if w.torque is not None:
+        tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
+    if w.point is not None:
+        tb = tb + _cross(as_tensor(w.point, like=like), (rt @ f.unsqueeze(-1)).squeeze(-1))
+    f, tb = torch.broadcast_tensors(f, tb)
+    return torch.cat([f, tb], dim=-1)
+
+
+class RigidBody(FloatingSystem):
+    """One free rigid body (a satellite, a thrown object): ``q = [r, Q]`` (7), ``ν = [v (world), ω (body)]`` (6).
+
+    Args:
+        mass: kg, positive.
+        inertia: ``(3, 3)`` about the COM in the body frame (kg·m²), symmetric positive definite, or ``(3,)``
+            principal moments.
+        gravity: ``(3,)`` world gravity (m/s²).
+
+    ``r`` is the COM. Forward dynamics are Newton–Euler; tensors keep their autograd graph.
+    """
+
+    num_joints = 0
+
+    def __init__(self, mass, inertia, gravity=(0.0, 0.0, -9.81)):
+        super().__init__()
+        m = _param(mass, "mass", ())
+        _check_positive(m.reshape(1), "mass")
+        J = as_tensor(inertia, dtype=m.dtype)
+        if J.shape == (3,):
+            J = torch.diag_embed(J)
+        J = _param(J, "inertia", (3, 3))
+        _check_inertia(J.unsqueeze(0))
+        for name, t in (("mass", m), ("inertia", J), ("gravity", _param(gravity, "gravity", (3,))),
+                        ("_damping", torch.zeros(6, dtype=m.dtype))):
+            self.register_buffer(name, t)
+
+    def _mass_blocks(self, like):
+        return self.mass.to(like).reshape(1), self.inertia.to(like).unsqueeze(0)
+
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """``blockdiag(m I₃, J)``: ``(..., 6, 6)`` (constant in these coordinates)."""
+        q = self._check_config(q, "q")
+        M = torch.block_diag(self.mass.to(q) * torch.eye(3, dtype=q.dtype, device=q.device), self.inertia.to(q))
+        return M.expand(*q.shape[:-1], 6, 6)
+
+    def kinetic_energy(self, q, qd):
+        """``½ m |v|² + ½ ωᵀ J ω``: ``(...)``, J."""
+        v, w = qd[..., :3], qd[..., 3:]
+        Jw = w @ self.inertia.to(qd).transpose(-1, -2)
+        return 0.5 * self.mass.to(qd) * (v * v).sum(-1) + 0.5 * (w * Jw).sum(-1)
+
+    def potential_energy(self, q):
+        """``-m gᵀ r``: ``(...)``, J."""
+        return -self.mass.to(q) * (q[..., :3] @ self.gravity.to(q))
+
+    def lagrangian_gradient(self, q, qd):
+        """Analytic ``(∂̃L/∂q, ∂L/∂ν) = ([m g; 0], [m v; J ω])``."""
+        m, g = self.mass.to(qd), self.gravity.to(qd)
+        mg = (m * g).expand(*torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1]), 3)
+        p = torch.cat([m * qd[..., :3], qd[..., 3:] @ self.inertia.to(qd).transpose(-1, -2)], dim=-1)
+        return torch.cat([mg, torch.zeros_like(mg)], dim=-1), p
+
+    def _hamel_bias(self, q, qd):
+        # Newton–Euler: [m g; -ω × J ω] (the generic autograd version is tested against this)
+        gq, p = self.lagrangian_gradient(q, qd)
+        return gq + torch.cat([torch.zeros_like(p[..., :3]), _cross(p[..., 3:], qd[..., 3:])], dim=-1)
+
+    def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
+        """``Σ [f; Rᵀ τ + point × Rᵀ f]`` of the wrenches (all on link 0): ``(..., 6)``."""
+        q = self._check_config(q, "q")
+        self._check_wrenches(wrenches)
+        R = quat.to_matrix(q[..., 3:7])
+        out = torch.zeros(*q.shape[:-1], 6, dtype=q.dtype, device=q.device)
+        for w in wrenches:
+            out = out + _wrench_row(R, w, q)
+        return out
+
+    def forward_kinematics(self, q):
+        """``(r (..., 1, 3), Q (..., 1, 4))``: COM position (world) and attitude, as a one-link chain."""
+        q = self._check_config(q, "q")
+        return q[..., None, :3], q[..., None, 3:7]
+
+    def extra_repr(self) -> str:
+        return f"mass={float(self.mass):.4g}"
+
+
+class FloatingBaseChain(FloatingSystem):
+    """A free base body carrying a :class:`~torchdyn_arm.SpatialChain` (a satellite with an arm, a legged or
+    flying robot's trunk and one limb): ``q = [r, Q, θ]`` (7 + n), ``ν = [v (world), ω (base), θ̇]`` (6 + n).
+
+    Args:
+        base: the base :class:`RigidBody` (its frame is at its COM; its ``gravity`` is used for every link).
+        arm: a :class:`~torchdyn_arm.SpatialChain` whose geometry is in the base frame: ``arm.base`` is the
+            position of joint 1 relative to the base COM, ``arm.rotations[0]`` the mount rotation; its
+            ``gravity`` is ignored.
+
+    Links are numbered 0 (the base) … n (the arm's links), for :class:`Wrench` and the kinematics.
+    Kinematics: per link ``[ṙ_i (world); ω_i (link frame)] = K(q) ν`` with ``ṙ_i = v - R [c_i]× ω + R K_v,i θ̇``
+    and ``ω_i = R_iᵀ ω + K_ω,i θ̇`` (``c_i``, ``R_i``, ``K_i`` the arm's, in the base frame), i.e. the lecture
+    notes' ``Ḡᵀ(q) K(q) q̇``; ``M(q) = Kᵀ M̄ K``. ``∂̃L/∂q`` and ``Ṁ ν`` come from autograd.
+    """
+
+    def __init__(self, base: RigidBody, arm: SpatialChain):
+        super().__init__()
+        if not isinstance(base, RigidBody):
+            raise ValueError(f"base must be a RigidBody, got {type(base).__name__}")
+        if not isinstance(arm, SpatialChain):
+            raise ValueError(f"arm must be a SpatialChain, got {type(arm).__name__}")
+        self.base, self.arm = base, arm
+        self.num_joints = arm.num_dof
+
+    @property
+    def _damping(self):
+        return torch.cat([torch.zeros(6, dtype=self.arm.damping.dtype, device=self.arm.damping.device),
+                          self.arm.damping])
+
+    @property
+    def gravity(self) -> torch.Tensor:
+        return self.base.gravity
+
+    def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> Kinematics:
+        """Link poses and ``K (..., n + 1, 6, 6 + n)`` (link 0 = base), ``V = K ν`` if ``qd`` is given."""
+        n = self.num_joints
+        kb = self.arm.kinematics(q[..., 7:])  # in the base frame
+        R = quat.to_matrix(q[..., 3:7])
+        r = q[..., :3]
+        Rl = R.unsqueeze(-3)
+        rot = torch.cat([R.unsqueeze(-3), Rl @ kb.rot], dim=-3)
+        world = lambda x: r.unsqueeze(-2) + (Rl @ x.unsqueeze(-1)).squeeze(-1)
+        com = torch.cat([r.unsqueeze(-2), world(kb.com)], dim=-2)
+        joints = world(kb.joints)
+        batch = rot.shape[:-3]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(*batch, n, 3, 3)
+        zeros = torch.zeros(*batch, n, 3, 3, dtype=q.dtype, device=q.device)
+        Kv = torch.cat([eye, -Rl @ quat.hat(kb.com), Rl @ kb.K[..., :3, :]], dim=-1)
+        Kw = torch.cat([zeros, kb.rot.transpose(-1, -2), kb.K[..., 3:, :]], dim=-1)
+        Kb = torch.eye(6, 6 + n, dtype=q.dtype, device=q.device).expand(*batch, 1, 6, 6 + n)
+        K = torch.cat([Kb, torch.cat([Kv, Kw], dim=-2)], dim=-3)
+        if qd is None:
+            return Kinematics(rot, com, joints, K, None, None, None)
+        V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
+        return Kinematics(rot, com, joints, K, None, V, V[..., 3:])
+
+    def _mass_blocks(self, like):
+        m = torch.cat([self.base.mass.to(like).reshape(1), self.arm.mass.to(like)])
+        J = torch.cat([self.base.inertia.to(like).unsqueeze(0), self.arm.inertia.to(like)])
+        return m, J
+
+    def apply_mbar(self, X: torch.Tensor) -> torch.Tensor:
+        """``M̄ X`` per link (base first) for ``X (..., n + 1, 6, c)``."""
+        m, J = self._mass_blocks(X)
+        return torch.cat([m[:, None, None] * X[..., :3, :], J @ X[..., 3:, :]], dim=-2)
+
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """``M(q) = Kᵀ M̄ K``: ``(..., 6 + n, 6 + n)``."""
+        q = self._check_config(q, "q")
+        K = self.kinematics(q).K
+        return mass_from_blocks(K, self.apply_mbar(K))
+
+    def kinetic_energy(self, q, qd):
+        """``½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
+        V = self.kinematics(q, qd).V
+        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
+
+    def potential_energy(self, q):
+        """``-Σ m_i gᵀ r_i`` over the base and the links: ``(...)``, J."""
+        com = self.kinematics(q).com
+        m, _ = self._mass_blocks(q)
+        return -(m * (com @ self.gravity.to(q))).sum(-1)
+
+    def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
+        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` (Lagrange–d'Alembert): ``(..., 6 + n)``."""
+        q = self._check_config(q, "q")
+        self._check_wrenches(wrenches)
+        kin = self.kinematics(q)
+        out = torch.zeros(*q.shape[:-1], self.nv, dtype=q.dtype, device=q.device)
+        for w in wrenches:
+            row = _wrench_row(kin.rot[..., w.link, :, :], w, q)
+            out = out + (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
+        return out
+
+    def forward_kinematics(self, q):
+        """``(COM positions (..., n + 1, 3), link quaternions (..., n + 1, 4))`` in the world frame, base first."""
+        q = self._check_config(q, "q")
+        Q = q[..., 3:7]
+        quats = torch.cat([Q.unsqueeze(-2), quat.multiply(Q.unsqueeze(-2), self.arm.link_quaternions(q[..., 7:]))],
+                          dim=-2)
+        return self.kinematics(q).com, quats
+
+    def extra_repr(self) -> str:
+        return f"num_joints={self.num_joints}"
