@@ -27,8 +27,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrators.py
 	$(BIN)/python benchmarks/bench_envs.py
 
-train: $(STAMP)         ## PPO on the forced double pendulum (writes runs/ppo_full/)
-	$(BIN)/python -m train.ppo
+train: $(STAMP)         ## the main job: SAC swing-up on the forced double pendulum (writes runs/sac_full/)
+	$(BIN)/python -m train.sac
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -29,7 +29,7 @@ class PendulumCore:
     def __init__(self, num_envs: int, *, masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None,
                  gravity=9.81, damping=(0.0, 0.0), dt=0.05, substeps=4, actuation="full", task="swingup",
                  torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2,
-                 max_episode_steps=200, ctrl_cost=0.01, device="cpu"):
+                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, compile=False, device="cpu"):
         if actuation not in ACTUATION:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
@@ -51,7 +51,10 @@ class PendulumCore:
                                          damping=damping).to(device=self.device)
         self.length = float(sum(lengths))
         self.dt, self.substeps = float(dt), substeps
-        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag")
+        # fixed-iteration Newton first (3 iterations from the O(h³) warm start meet the tolerance in practice;
+        # a batch where some env does not is re-solved adaptively), torch.compile'd if asked (training)
+        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag", fast_iters=3,
+                                               compile=compile)
         self.actuation, self.task = actuation, task
         self.joints = ACTUATION[actuation]
         if torque_limit is None:
@@ -60,6 +63,14 @@ class PendulumCore:
         self.push_magnitude, self.push_duration, self.push_rate = push_magnitude, push_duration, push_rate
         self.max_episode_steps = max_episode_steps
         self.ctrl_cost = ctrl_cost
+        if not (isinstance(energy_cost, (int, float)) and energy_cost >= 0):
+            raise ValueError(f"energy_cost must be a non-negative number, got {energy_cost!r}")
+        self.energy_cost = float(energy_cost)
+        # swing-up shaping: the energy of resting upright and the energy gap from hanging at rest to it
+        z2 = torch.zeros(2, dtype=self.dtype, device=self.device)
+        up = torch.tensor([math.pi, 0.0], dtype=self.dtype, device=self.device)
+        self.energy_top = float(self.chain.energy(up, z2))
+        self.energy_gap = self.energy_top - float(self.chain.energy(z2, z2))
         # at most K pushes per episode are drawn (the expected count is rate * T; K covers it with margin)
         T = max_episode_steps * self.dt
         self.K = int(push_rate * T + 6 * math.sqrt(push_rate * T + 1) + 2) if push_rate > 0 else 1
@@ -170,6 +181,9 @@ class PendulumCore:
         ctrl = self.ctrl_cost * (np.asarray(a) ** 2).sum(-1)
         if self.task == "swingup":
             reward = 0.5 * (1.0 + height) + near.astype(np.float64) - ctrl
+            if self.energy_cost > 0:  # pumping towards the upright rest energy pays at every step
+                gap = np.abs(self.energy() - self.energy_top) / self.energy_gap
+                reward = reward - self.energy_cost * np.minimum(gap, 2.0)
             terminated = np.zeros(self.n, dtype=bool)
         else:
             terminated = height < 0.75

@@ -48,8 +48,11 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ## Rewards
 
-    ``"swingup"``: ``0.5 (1 + h) + 1[tip within 0.1 (l1 + l2) of the top] - ctrl_cost · Σ a²`` with
-    ``h = y_tip / (l1 + l2)`` in [-1, 1]. ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
+    ``"swingup"``: ``0.5 (1 + h) + 1[tip within 0.1 (l1 + l2) of the top] - energy_cost · min(|E - E_top| / ΔE, 2)
+    - ctrl_cost · Σ a²`` with ``h = y_tip / (l1 + l2)`` in [-1, 1], ``E`` the mechanical energy, ``E_top`` that of
+    resting upright and ``ΔE = E_top - E_bottom`` (39.2 J by default). The energy term is zero at the goal; it
+    rewards pumping at every step, which the height term alone does not (without it SAC and PPO learned to swing,
+    not to swing up, in the training budget). ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
 
     ## Starting State
 
@@ -67,7 +70,8 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0", actuation="full", task="swingup", masses=(1, 1),
     lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
-    torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, render_mode=None)``
+    torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
+    compile=False, render_mode=None)``
 
     - physics: the ``tda.double_pendulum`` preset (COM mid-link, uniform-rod inertia unless given), ``dt`` the
       control period (s), ``substeps`` integrator steps per control step;
@@ -77,7 +81,8 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ## Version History
 
-    * v0: Initial version.
+    * v0: Initial version (swing-up reward with the energy term; ``compile=True`` torch.compiles the physics
+      step for training: one ~30 s compile, then ~4x faster steps).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

@@ -96,6 +96,27 @@ def test_undisturbed_unforced_physics_conserves_energy():
     assert np.abs(np.array(energies) - E0).max() < 1e-2 * abs(E0 - core.chain.potential_energy(core.q * 0).item())
 
 
+def test_swingup_reward_terms():
+    """Hanging at rest: height 0, energy gap 1 -> reward -1. Upright at rest: height 1 + near bonus 1, no gap -> 2.
+    ΔE in closed form: the mid-link COMs rise by l1 = 1 m and 2 l1 + l2 = 3 m, so ΔE = g (m1 · 1 + m2 · 3)."""
+    env = ForcedDoublePendulumEnv(push_magnitude=0.0)
+    core = env.core
+    assert core.energy_gap == pytest.approx(9.81 * (1.0 + 3.0), rel=1e-12)  # 39.24 J
+    for q, expected in (([0.0, 0.0], -1.0), ([np.pi, 0.0], 2.0)):
+        env.reset(seed=0)
+        core.q[:] = core.q.new_tensor([q])
+        core.p[:] = 0.0
+        _, r, *_ = env.step(np.zeros(2, dtype=np.float32))
+        assert r == pytest.approx(expected, abs=1e-3)
+    no_shaping = ForcedDoublePendulumEnv(push_magnitude=0.0, energy_cost=0.0)
+    no_shaping.reset(seed=0)
+    no_shaping.core.q[:] = 0.0
+    no_shaping.core.p[:] = 0.0
+    assert no_shaping.step(np.zeros(2, dtype=np.float32))[1] == pytest.approx(0.0, abs=1e-3)
+    with pytest.raises(ValueError, match="energy_cost"):
+        ForcedDoublePendulumEnv(energy_cost=-1.0)
+
+
 @pytest.mark.parametrize("mode,joints", [("full", [0, 1]), ("acrobot", [1]), ("pendubot", [0])])
 def test_actuation_modes_apply_torque_only_where_they_should(mode, joints):
     env = ForcedDoublePendulumEnv(actuation=mode, push_magnitude=0.0)

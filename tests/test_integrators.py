@@ -278,3 +278,57 @@ def test_bad_input_raises_value_error():
         tda.VariationalIntegrator(chain, 0.05, newton_jacobian="exact")
     with pytest.raises(ValueError, match="on_failure"):
         tda.VariationalIntegrator(chain, 0.05, on_failure="ignore")
+    with pytest.raises(ValueError, match="fast_iters"):
+        tda.VariationalIntegrator(chain, 0.05, fast_iters=0)
+    with pytest.raises(ValueError, match="needs fast_iters"):
+        tda.VariationalIntegrator(chain, 0.05, compile=True)
+
+
+def fast_case():
+    chain = tda.double_pendulum()
+    g = torch.Generator().manual_seed(11)
+    q, qd = torch.randn(32, 2, generator=g), 2 * torch.randn(32, 2, generator=g)
+    tau = torch.randn(32, 2, generator=g)
+    push = [tda.Wrench(1, torch.randn(32, 2, generator=g), point=chain.b[1])]
+    return chain, q, qd, tau, push
+
+
+def test_fixed_iteration_fast_path_equals_the_adaptive_solve():
+    """The sync-free fixed-iteration step gives the adaptive solver's root, and a batch it cannot finish within
+    its iterations is redone adaptively (same answer, converged flag honest)."""
+    chain, q, qd, tau, push = fast_case()
+    h = 0.0125
+    ref = tda.VariationalIntegrator(chain, h)
+    p = ref.momentum(q, qd)
+    q1, p1 = ref.step(q, p, tau, push)
+    fast = tda.VariationalIntegrator(chain, h, fast_iters=3)
+    q2, p2, info = fast.step(q, p, tau, push, return_info=True)
+    assert bool(info.converged.all()) and info.iterations == 3
+    torch.testing.assert_close(q2, q1, atol=1e-13, rtol=0)
+    torch.testing.assert_close(p2, p1, atol=1e-12, rtol=0)
+    # one iteration is not enough at h = 0.05: the step falls back to the adaptive solver
+    coarse = tda.VariationalIntegrator(chain, 0.05, fast_iters=1)
+    q3, _, info = coarse.step(q, p, tau, push, return_info=True)
+    assert bool(info.converged.all()) and info.iterations > 1
+    torch.testing.assert_close(q3, tda.VariationalIntegrator(chain, 0.05).step(q, p, tau, push)[0], atol=1e-13,
+                               rtol=0)
+    # with gradients requested the adaptive solve and the implicit gradient are used
+    tg = tau.clone().requires_grad_(True)
+    (g_fast,) = torch.autograd.grad(fast.step(q, p, tg, push)[0].sum(), tg)
+    (g_ref,) = torch.autograd.grad(ref.step(q, p, tg, push)[0].sum(), tg)
+    torch.testing.assert_close(g_fast, g_ref)
+
+
+@pytest.mark.slow
+def test_compiled_fast_path_matches_eager():
+    chain, q, qd, tau, push = fast_case()
+    eager = tda.VariationalIntegrator(chain, 0.0125, fast_iters=3)
+    compiled = tda.VariationalIntegrator(chain, 0.0125, fast_iters=3, compile=True)
+    p = eager.momentum(q, qd)
+    with torch.no_grad():
+        for _ in range(3):
+            q1, p1 = eager.step(q, p, tau, push)
+            q2, p2 = compiled.step(q, p, tau, push)
+            torch.testing.assert_close(q2, q1, atol=1e-13, rtol=0)
+            torch.testing.assert_close(p2, p1, atol=1e-12, rtol=0)
+            q, p = q1, p1

@@ -13,7 +13,8 @@ def float32_default():
     torch.set_default_dtype(torch.float64)
 
 
-SMALL = ["--num-envs", "4", "--max-episode-steps", "10", "--evals", "1", "--eval-episodes", "3", "--no-progress"]
+SMALL = ["--num-envs", "4", "--max-episode-steps", "10", "--evals", "1", "--eval-episodes", "3", "--no-progress",
+         "--no-compile"]
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])

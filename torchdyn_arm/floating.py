@@ -43,37 +43,36 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def attitude_midpoint(Q0: torch.Tensor, Q1: torch.Tensor, h: float):
-    """Geodesic midpoint ``Q̄ = Q0 ⊗ m`` (``m = (1 + Δ)/|1 + Δ|``, ``Δ = Q0† ⊗ Q1``), the discrete body angular
-    velocity ``ω = (2/h) Hᵀ Δ = (2/h) Hᵀ L(Q0)ᵀ Q1``, and the 3×3 Jacobians ``(A0, B0, A1, B1)`` of the body-frame
-    perturbation of ``Q̄`` (``A_i``) and of ``ω`` (``B_i``) w.r.t. body rotation vectors applied to ``Q_i``.
+    """Geodesic midpoint ``Q̄ = Q0 ⊗ m`` (``m = (1 + Δ)/|1 + Δ|``, ``Δ = Q0† ⊗ Q1 = [s; u]``), the discrete body
+    angular velocity ``ω = (2/h) Hᵀ Δ = (2/h) Hᵀ L(Q0)ᵀ Q1``, and ``pullback(a, b) -> (c0, c1)``: covectors ``a`` of
+    the body-frame perturbation of ``Q̄`` and ``b`` of ``ω`` mapped to those of body rotation vectors applied to
+    ``Q0`` and ``Q1``, i.e. ``c_i = A_iᵀ a + B_iᵀ b`` with the Jacobians
 
-    ``A1 = Hᵀ L(m)ᵀ L(Δ) H / |1 + Δ|``, ``A0 = R(m)ᵀ - Hᵀ L(m)ᵀ R(Δ) H / |1 + Δ|``,
-    ``B1 = (s I + [u]×)/h``, ``B0 = -(s I - [u]×)/h`` for ``Δ = [s; u]`` (checked against autograd in the tests).
+        ``A1 = Hᵀ L(m)ᵀ L(Δ) H / |1 + Δ|``,  ``A0 = R(m)ᵀ - Hᵀ L(m)ᵀ R(Δ) H / |1 + Δ|``,
+        ``B1 = (s I + [u]×)/h``,  ``B0 = -(s I - [u]×)/h``,
+
+    applied as quaternion products instead of matrices (checked against autograd of L_d in the tests).
     """
     D = quat.multiply(quat.conjugate(Q0), Q1)
     s, u = D[..., :1], D[..., 1:]
     norm = torch.sqrt(2.0 * (1.0 + s))  # |1 + Δ| for a unit Δ
     m = torch.cat([1.0 + s, u], dim=-1) / norm
     Qm = quat.multiply(Q0, m)
-    w = (2.0 / h) * u
-    LmT_H = quat.lmult(m).transpose(-1, -2)[..., 1:, :]  # Hᵀ L(m)ᵀ, (..., 3, 4)
-    nrm = norm.unsqueeze(-1)
-    A1 = LmT_H @ quat.lmult(D)[..., :, 1:] / nrm
-    A0 = quat.to_matrix(m).transpose(-1, -2) - LmT_H @ quat.rmult(D)[..., :, 1:] / nrm
-    eye = torch.eye(3, dtype=D.dtype, device=D.device)
-    su, uh = s.unsqueeze(-1) * eye, quat.hat(u)
-    return Qm, w, (A0, -(su - uh) / h, A1, (su + uh) / h)
+
+    def pullback(a, b):
+        ma = quat.multiply(m, torch.cat([torch.zeros_like(a[..., :1]), a], dim=-1))  # L(m) H a
+        ub = _cross(u, b)
+        c1 = quat.multiply(quat.conjugate(D), ma)[..., 1:] / norm + (s * b - ub) / h
+        c0 = quat.rotate(m, a) - quat.multiply(ma, quat.conjugate(D))[..., 1:] / norm - (s * b + ub) / h
+        return c0, c1
+
+    return Qm, (2.0 / h) * u, pullback
 
 
 def _cat(*xs: torch.Tensor) -> torch.Tensor:
     """Concatenate along the last dim after broadcasting the batch dims."""
     batch = torch.broadcast_shapes(*(x.shape[:-1] for x in xs))
     return torch.cat([x.expand(*batch, x.shape[-1]) for x in xs], dim=-1)
-
-
-def _tmul(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``Aᵀ x`` batched: ``(..., 3, 3), (..., 3) -> (..., 3)``."""
-    return (A * x.unsqueeze(-1)).sum(-2)
 
 
 class FloatingSystem(nn.Module):
@@ -159,7 +158,7 @@ class FloatingSystem(nn.Module):
         """``(q̄, ν, pullback)`` of the step ``q0 → q1``: midpoints of r and θ, the geodesic midpoint attitude,
         ``v = (r1 - r0)/h``, ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1``, ``θ̇ = (θ1 - θ0)/h``; ``pullback(a, b)`` maps covectors
         ``a`` (of q̄) and ``b`` (of ν) to those of tangent perturbations of q0 and q1."""
-        Qm, w, (A0, B0, A1, B1) = attitude_midpoint(q0[..., 3:7], q1[..., 3:7], h)
+        Qm, w, attitude = attitude_midpoint(q0[..., 3:7], q1[..., 3:7], h)
         rm, vr = 0.5 * (q0[..., :3] + q1[..., :3]), (q1[..., :3] - q0[..., :3]) / h
         tm, vt = 0.5 * (q0[..., 7:] + q1[..., 7:]), (q1[..., 7:] - q0[..., 7:]) / h
         qm, v = _cat(rm, Qm, tm), _cat(vr, w, vt)
@@ -167,9 +166,8 @@ class FloatingSystem(nn.Module):
         def pullback(a, b):
             ar, aw, aj = a[..., :3], a[..., 3:6], a[..., 6:]
             br, bw, bj = b[..., :3], b[..., 3:6], b[..., 6:]
-            c0 = torch.cat([0.5 * ar - br / h, _tmul(A0, aw) + _tmul(B0, bw), 0.5 * aj - bj / h], dim=-1)
-            c1 = torch.cat([0.5 * ar + br / h, _tmul(A1, aw) + _tmul(B1, bw), 0.5 * aj + bj / h], dim=-1)
-            return c0, c1
+            w0, w1 = attitude(aw, bw)
+            return _cat(0.5 * ar - br / h, w0, 0.5 * aj - bj / h), _cat(0.5 * ar + br / h, w1, 0.5 * aj + bj / h)
 
         return qm, v, pullback
 

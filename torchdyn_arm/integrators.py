@@ -185,6 +185,14 @@ class VariationalIntegrator(_Stepper):
             ``"differences"`` (central differences evaluated in the same batched call as the residual; the root
             is the same, fixed by the residual tolerance) or ``"auto"`` (differences up to 2048 samples, where
             they were measured 1.3-2.8x faster; autograd above). The implicit gradient always uses autograd.
+        fast_iters: if set, steps without gradients first try a fixed number of Newton iterations with no
+            data-dependent control flow (no host syncs; the form torch.compile can fuse) and accept the result
+            where every sample meets ``tol``; otherwise the step is redone by the adaptive solver above, so the
+            answer is the same. For fixed-shape workloads such as environments (3 suffices for the double
+            pendulum at h = 0.0125 s).
+        compile: compile that fixed-iteration step with ``torch.compile`` (needs ``fast_iters``; the first call
+            per batch shape compiles, ~30 s on 2 CPU cores; measured 11x faster than eager per substep at 64
+            envs). Falls back to eager, with a warning, if compilation is unavailable.
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
@@ -192,7 +200,8 @@ class VariationalIntegrator(_Stepper):
     """
 
     def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,
-                 max_iters: int = 20, on_failure: str = "raise", newton_jacobian: str = "auto"):
+                 max_iters: int = 20, on_failure: str = "raise", newton_jacobian: str = "auto",
+                 fast_iters: int | None = None, compile: bool = False):
         super().__init__(chain, dt)
         if constraints is not None and not callable(constraints):
             raise ValueError(f"constraints must be a callable c(q) -> (..., m), got {type(constraints).__name__}")
@@ -210,6 +219,16 @@ class VariationalIntegrator(_Stepper):
             raise ValueError(f"newton_jacobian must be 'auto', 'differences' or 'autograd', got {newton_jacobian!r}")
         # measured crossover (double pendulum, 2 threads): differences win below ~2-4k samples
         self.fd_max_batch = {"auto": 2048, "differences": float("inf"), "autograd": -1}[newton_jacobian]
+        if fast_iters is not None and not (isinstance(fast_iters, int) and fast_iters >= 1):
+            raise ValueError(f"fast_iters must be a positive int or None, got {fast_iters!r}")
+        if compile and fast_iters is None:
+            raise ValueError("compile=True needs fast_iters (the fixed-iteration step is what gets compiled)")
+        if fast_iters is not None and constraints is not None:
+            raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
+        self.fast_iters = fast_iters
+        self._fast = self._fixed_step
+        if compile:
+            self._fast = torch.compile(self._fixed_step, dynamic=False)
 
     # -- continuous Legendre transforms ---------------------------------------------------------------------
 
@@ -286,6 +305,31 @@ class VariationalIntegrator(_Stepper):
         self.chain._check_wrenches(wrenches)
         return self._step(q, p, tau, wrenches, return_info)
 
+    def _fixed_step(self, q0, p0, tau, wrenches):
+        """``fast_iters`` Newton iterations from the warm start, with no host syncs: ``(q1, p1, scaled error)``."""
+        h = self.dt
+        v0 = self.velocity(q0, p0)
+        z = self.chain.retract(q0, h * v0 + 0.5 * h**2 * self.chain.forward_dynamics(q0, v0, tau, wrenches))
+        R = self._system(q0, p0, tau, wrenches, None)
+        for _ in range(self.fast_iters):
+            (r, _), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
+            z = self._retract(z, -torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1))
+        r, p1 = R(z)
+        return z, p1, r.abs().amax(-1) / (1.0 + p0.abs().amax(-1))
+
+    def _try_fast(self, q0, p0, tau, wrenches):
+        try:
+            return self._fast(q0, p0, tau, wrenches)
+        except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
+            if self._fast is self._fixed_step:
+                raise
+            import warnings
+
+            warnings.warn(f"torch.compile of the fixed-iteration DEL step failed ({type(exc).__name__}: {exc}); "
+                          "using the eager version", RuntimeWarning, stacklevel=3)
+            self._fast = self._fixed_step
+            return self._fast(q0, p0, tau, wrenches)
+
     def _step(self, q, p, tau, wrenches, return_info=False):
         batch = torch.broadcast_shapes(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
         q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
@@ -302,6 +346,11 @@ class VariationalIntegrator(_Stepper):
             taud = None if tau is None else tau.detach()
             wd = [Wrench(w.link, *(None if getattr(w, f) is None else getattr(w, f).detach()
                                    for f in ("force", "torque", "point"))) for w in wrenches]
+            if self.fast_iters is not None and not needs_grad:
+                q1, p1, err = self._try_fast(q0d, p0d, taud, wd)
+                converged = err <= tol
+                if bool(converged.all()):
+                    return (q1, p1, StepInfo(converged, err, self.fast_iters)) if return_info else (q1, p1)
             dc0 = None
             # second-order explicit warm start q + h q̇ + h²/2 q̈: close enough to stay in the basin of the
             # physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)
@@ -316,14 +365,14 @@ class VariationalIntegrator(_Stepper):
             scale = 1.0 + p0d.abs().amax(-1)
             eps = torch.finfo(q.dtype).eps
             last = torch.full_like(scale, float("inf"))  # size of the last Newton update
+            k = self.n + z.shape[-1] - self.chain.nq
+            fd = z[..., 0].numel() <= self.fd_max_batch
+            J, prev = None, None
             for it in range(self.max_iters + 1):
-                k = self.n + z.shape[-1] - self.chain.nq
-                if z[..., 0].numel() <= self.fd_max_batch:
+                if fd:  # the differences ride in the residual's batched call: a fresh Jacobian every iteration
                     (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
                 else:
-                    zg, (rg, p1) = _with_graph(R, z, self._retract, k)
-                    r, p1 = rg.detach(), p1.detach()
-                    J = None
+                    r, p1 = R(z)
                 err = r.abs().amax(-1) / scale
                 # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
                 # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
@@ -332,9 +381,15 @@ class VariationalIntegrator(_Stepper):
                 done = converged | ~torch.isfinite(err)  # a non-finite sample stops iterating (flagged below)
                 if bool(done.all()) or it == self.max_iters:
                     break
-                if J is None:
+                # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
+                # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
+                # the root is the same, fixed by the tolerance. Measured at 4096 rigid bodies: 55 -> 50 ms/step.
+                worst = float(err[~done].max())
+                if not fd and (J is None or prev is None or not worst <= 0.1 * prev):
+                    zg, (rg, _) = _with_graph(R, z, self._retract, k)
                     with torch.enable_grad():
                         J = _rows(rg, zg)
+                prev = worst
                 dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
                 dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
                 last = dz.abs().amax(-1)

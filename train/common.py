@@ -36,6 +36,9 @@ def parser(algo: str) -> argparse.ArgumentParser:
     ap.add_argument("--eval-episodes", type=int, default=50, help="final evaluation episodes")
     ap.add_argument("--evals", type=int, default=10, help="EvalCallback evaluations during training")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument("--no-compile", action="store_true",
+                    help="do not torch.compile the training env's physics step (it compiles once, ~30 s)")
     return ap
 
 
@@ -123,14 +126,15 @@ def train(algo: str, args, make_model) -> dict:
     from stable_baselines3.common.vec_env import VecMonitor
     from torchdyn_arm.envs import SB3VecEnv
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     kwargs = env_kwargs(args)
     out = Path(args.out or f"runs/{algo}_{args.actuation}")
     out.mkdir(parents=True, exist_ok=True)
     config = {"algo": algo, "env_kwargs": kwargs, "seed": args.seed, "timesteps": args.timesteps,
               "num_envs": args.num_envs}
     (out / "config.json").write_text(json.dumps(config, indent=2))
-    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, **kwargs))
+    # only the training env is compiled (one batch shape); evaluation and the GIF run eager
+    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, compile=not args.no_compile, **kwargs))
     eval_env = VecMonitor(SB3VecEnv(10, seed=10_000 + args.seed, **kwargs))
     model = make_model(env, args)
     model.set_logger(configure(str(out), ["stdout", "csv"]))

@@ -1,6 +1,6 @@
 """PPO on the forced double pendulum: ``python -m train.ppo [--timesteps N] [--actuation full] ...``.
 
-The defaults are the README's main job: they train the fully actuated swing-up with the default pushes.
+PPO with 64 batched envs; the main job is SAC (train/sac.py), which learned the swing-up in far fewer steps.
 """
 
 from __future__ import annotations
