@@ -51,10 +51,11 @@ class PendulumCore:
                                          damping=damping).to(device=self.device)
         self.length = float(sum(lengths))
         self.dt, self.substeps = float(dt), substeps
-        # fixed-iteration Newton first (3 iterations from the O(h³) warm start meet the tolerance in practice;
-        # a batch where some env does not is re-solved adaptively), torch.compile'd if asked (training)
-        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag", fast_iters=3,
-                                               compile=compile)
+        # compile (training): a fixed-iteration Newton step, torch.compile'd (3 iterations from the O(h³) warm
+        # start meet the tolerance in practice; a batch where some env does not is re-solved adaptively).
+        # Eager, the adaptive solver was measured faster, so the fixed path is used only compiled.
+        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag",
+                                               fast_iters=3 if compile else None, compile=compile)
         self.actuation, self.task = actuation, task
         self.joints = ACTUATION[actuation]
         if torque_limit is None:
@@ -181,7 +182,7 @@ class PendulumCore:
         ctrl = self.ctrl_cost * (np.asarray(a) ** 2).sum(-1)
         if self.task == "swingup":
             reward = 0.5 * (1.0 + height) + near.astype(np.float64) - ctrl
-            if self.energy_cost > 0:  # pumping towards the upright rest energy pays at every step
+            if self.energy_cost > 0 and self.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
                 gap = np.abs(self.energy() - self.energy_top) / self.energy_gap
                 reward = reward - self.energy_cost * np.minimum(gap, 2.0)
             terminated = np.zeros(self.n, dtype=bool)

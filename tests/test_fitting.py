@@ -72,12 +72,11 @@ def test_recovers_mass_matrix_and_gravity_from_own_noisy_data():
     m = F.simulate_motion(truth, seconds=6.0, rate=100.0, noise=1e-3, seed=0, amplitude=2.0)
     res = F.fit_planar_chain(m, TRUTH["lengths"], log=None)
     err = F.relative_errors(res.chain, truth, torch.as_tensor(m.q))
-    # measured with the defaults: M within 1.0 %, G within 3.5 % (the target is 2 %: not met yet), held-out
-    # second 0.0035 rad RMS, 73 s
+    # the acceptance targets; measured with the defaults (Adam shooting + L-BFGS polish): M 0.18 %, G 0.53 %,
+    # held-out second 0.0019 rad RMS (the fit took 99 s on 2 cores: timing is reported, not asserted)
     assert err["mass_matrix"] < 0.02, err
-    assert err["gravity"] < 0.05, err
+    assert err["gravity"] < 0.02, err
     assert res.holdout_rms < 0.01
-    assert res.wall_time < 240
 
 
 @pytest.mark.slow
@@ -100,6 +99,7 @@ def test_fits_data_from_mujoco():
     q = np.array(qs) + 1e-3 * np.random.default_rng(1).standard_normal((len(qs), 2))
     res = F.fit_planar_chain(F.Motion(ref.t, q, ref.tau), TRUTH["lengths"], log=None)
     err = F.relative_errors(res.chain, truth, torch.as_tensor(q))
-    assert err["mass_matrix"] < 0.03, err
-    assert err["gravity"] < 0.06, err
-    assert res.holdout_rms < 0.02
+    # an independent simulator (MuJoCo RK4 at 1 ms) behind the same targets; measured M 0.19 %, G 0.85 %, 0.0015 rad
+    assert err["mass_matrix"] < 0.02, err
+    assert err["gravity"] < 0.02, err
+    assert res.holdout_rms < 0.01

@@ -153,7 +153,7 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
 
 
 def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 200,
-                     lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 0, holdout: float = 1.0,
+                     lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 40, holdout: float = 1.0,
                      log=print) -> FitResult:
     """Fit a hanging planar chain's masses, COM offsets, inertias and damping to ``motion``.
 
@@ -219,7 +219,9 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: 
     if lbfgs_iters > 0:
         # stage 3: quasi-Newton polish of the same shooting loss (Adam's last steps crawl on its narrow valleys)
         params = [*model.parameters(), qd0]
-        lb = torch.optim.LBFGS(params, lr=1.0, max_iter=lbfgs_iters, history_size=20, line_search_fn="strong_wolfe")
+        # the loss is ~1e-6 rad² (the noise floor): the default tolerances (1e-9 change) would stop it at once
+        lb = torch.optim.LBFGS(params, lr=1.0, max_iter=lbfgs_iters, history_size=20, line_search_fn="strong_wolfe",
+                               tolerance_grad=1e-14, tolerance_change=1e-16)
 
         def closure():
             lb.zero_grad()

@@ -105,8 +105,11 @@ class FloatingSystem(nn.Module):
         check_last_dim(q, self.nq, name)
         if not q.is_floating_point():
             raise ValueError(f"{name} must be a floating-point tensor, got dtype {q.dtype}")
+        if torch.compiler.is_compiling():  # inside a compiled step the entry point has validated q (no host sync)
+            return q
         norm = torch.linalg.vector_norm(q[..., 3:7].detach(), dim=-1)
-        if bool(((norm - 1).abs() > 1e-6).any()):
+        tol = max(1e-6, 1e4 * torch.finfo(q.dtype).eps)  # 1e-6 in float64; float32 steps drift by ~eps each
+        if bool(((norm - 1).abs() > tol).any()):
             raise ValueError(f"{name}[..., 3:7] must be a unit quaternion (wxyz), got norms from "
                              f"{float(norm.min()):.6g} to {float(norm.max()):.6g}")
         return q
