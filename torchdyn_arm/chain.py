@@ -22,7 +22,7 @@ from torch.nn.utils import parametrize
 from . import quaternion as quat
 from ._batch import as_tensor, check_last_dim
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
-from .wrench import Wrench
+from .wrench import Wrench, check_wrenches, spatial_wrench_row
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
 
@@ -314,18 +314,7 @@ class SerialChain(nn.Module):
         raise NotImplementedError
 
     def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
-        if isinstance(wrenches, Wrench):
-            raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
-        for k, w in enumerate(wrenches):
-            if not isinstance(w, Wrench):
-                raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
-            if not (isinstance(w.link, int) and 0 <= w.link < self._n):
-                raise ValueError(f"wrenches[{k}].link must be an int in [0, {self._n - 1}], got {w.link!r}")
-            check_last_dim(w.force, self.dim, f"wrenches[{k}].force")
-            if w.point is not None:
-                check_last_dim(w.point, self.dim, f"wrenches[{k}].point")
-            if w.torque is not None and self.dim == 3:
-                check_last_dim(w.torque, 3, f"wrenches[{k}].torque")
+        check_wrenches(wrenches, self._n, self.dim)
 
     def _external(self, kin: Kinematics, wrenches: Sequence[Wrench], like: torch.Tensor):
         out = None
@@ -511,16 +500,7 @@ class SpatialChain(SerialChain):
         return joint_quaternions(q, self._like(q, self.axes), self._like(q, self.rotations))
 
     def _wrench_rows(self, kin, w, like):
-        f = as_tensor(w.force, like=like)
-        rt = kin.rot[..., w.link, :, :].transpose(-1, -2)
-        tb = torch.zeros_like(f)
-        if w.torque is not None:
-            tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
-        if w.point is not None:
-            fb = (rt @ f.unsqueeze(-1)).squeeze(-1)
-            tb = tb + torch.linalg.cross(*torch.broadcast_tensors(as_tensor(w.point, like=like), fb))
-        f, tb = torch.broadcast_tensors(f, tb)
-        return torch.cat([f, tb], dim=-1)
+        return spatial_wrench_row(kin.rot[..., w.link, :, :], w, like)
 
     @classmethod
     def from_urdf(cls, urdf, end_link: str | None = None, root_link: str | None = None, **kwargs) -> SpatialChain:

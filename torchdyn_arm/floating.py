@@ -33,7 +33,7 @@ from ._batch import as_tensor, check_last_dim
 from .chain import SpatialChain, _check_inertia, _check_positive, _param, mass_from_blocks
 from .discrete import forcing
 from .kinematics import Kinematics
-from .wrench import Wrench
+from .wrench import Wrench, check_wrenches, spatial_wrench_row
 
 __all__ = ["FloatingSystem", "RigidBody", "FloatingBaseChain"]
 
@@ -131,18 +131,7 @@ class FloatingSystem(nn.Module):
         return self._check_state(tau, name)
 
     def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
-        if isinstance(wrenches, Wrench):
-            raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
-        for k, w in enumerate(wrenches):
-            if not isinstance(w, Wrench):
-                raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
-            if not (isinstance(w.link, int) and 0 <= w.link <= self.num_joints):
-                raise ValueError(f"wrenches[{k}].link must be an int in [0, {self.num_joints}] (0 is the base), "
-                                 f"got {w.link!r}")
-            check_last_dim(w.force, 3, f"wrenches[{k}].force")
-            for f in ("torque", "point"):
-                if getattr(w, f) is not None:
-                    check_last_dim(getattr(w, f), 3, f"wrenches[{k}].{f}")
+        check_wrenches(wrenches, self.num_joints + 1, 3, base_note=" (0 is the base)")
 
     # -- the configuration group (hooks of the DEL residual and of Newton) --------------------------------------
 
@@ -255,19 +244,6 @@ class FloatingSystem(nn.Module):
         return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self.nv)).squeeze(-1)
 
 
-def _wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:
-    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]`` of a wrench on a link with rotation ``rot``."""
-    f = as_tensor(w.force, like=like)
-    rt = rot.transpose(-1, -2)
-    tb = torch.zeros_like(f)
-    if w.torque is not None:
-        tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
-    if w.point is not None:
-        tb = tb + _cross(as_tensor(w.point, like=like), (rt @ f.unsqueeze(-1)).squeeze(-1))
-    f, tb = torch.broadcast_tensors(f, tb)
-    return torch.cat([f, tb], dim=-1)
-
-
 class RigidBody(FloatingSystem):
     """One free rigid body (a satellite, a thrown object): ``q = [r, Q]`` (7), ``ν = [v (world), ω (body)]`` (6).
 
@@ -333,7 +309,7 @@ class RigidBody(FloatingSystem):
         R = quat.to_matrix(q[..., 3:7])
         out = torch.zeros(*q.shape[:-1], 6, dtype=q.dtype, device=q.device)
         for w in wrenches:
-            out = out + _wrench_row(R, w, q)
+            out = out + spatial_wrench_row(R, w, q)
         return out
 
     def forward_kinematics(self, q):
@@ -436,7 +412,7 @@ class FloatingBaseChain(FloatingSystem):
         kin = self.kinematics(q)
         out = torch.zeros(*q.shape[:-1], self.nv, dtype=q.dtype, device=q.device)
         for w in wrenches:
-            row = _wrench_row(kin.rot[..., w.link, :, :], w, q)
+            row = spatial_wrench_row(kin.rot[..., w.link, :, :], w, q)
             out = out + (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
         return out
 

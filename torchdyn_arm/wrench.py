@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Wrench"]
+from ._batch import as_tensor, check_last_dim
+
+__all__ = ["Wrench", "check_wrenches", "spatial_wrench_row"]
 
 
 @dataclass(frozen=True)
@@ -29,3 +32,35 @@ class Wrench:
     force: torch.Tensor
     torque: torch.Tensor | None = None
     point: torch.Tensor | None = None
+
+
+def check_wrenches(wrenches: Sequence[Wrench], links: int, dim: int, base_note: str = "") -> None:
+    """Raise ``ValueError`` unless ``wrenches`` is a sequence of :class:`Wrench` on links ``0 … links - 1`` with
+    ``(..., dim)`` forces and points (and ``(..., 3)`` torques in 3D)."""
+    if isinstance(wrenches, Wrench):
+        raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
+    for k, w in enumerate(wrenches):
+        if not isinstance(w, Wrench):
+            raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
+        if not (isinstance(w.link, int) and 0 <= w.link < links):
+            raise ValueError(f"wrenches[{k}].link must be an int in [0, {links - 1}]{base_note}, got {w.link!r}")
+        check_last_dim(w.force, dim, f"wrenches[{k}].force")
+        if w.point is not None:
+            check_last_dim(w.point, dim, f"wrenches[{k}].point")
+        if w.torque is not None and dim == 3:
+            check_last_dim(w.torque, 3, f"wrenches[{k}].torque")
+
+
+def spatial_wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:
+    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]``: the K-row form of a 3D wrench on a link with
+    rotation ``rot`` (link → world), ``(..., 6)``."""
+    f = as_tensor(w.force, like=like)
+    rt = rot.transpose(-1, -2)
+    tb = torch.zeros_like(f)
+    if w.torque is not None:
+        tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
+    if w.point is not None:
+        fb = (rt @ f.unsqueeze(-1)).squeeze(-1)
+        tb = tb + torch.linalg.cross(*torch.broadcast_tensors(as_tensor(w.point, like=like), fb))
+    f, tb = torch.broadcast_tensors(f, tb)
+    return torch.cat([f, tb], dim=-1)
