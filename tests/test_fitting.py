@@ -72,8 +72,8 @@ def test_recovers_mass_matrix_and_gravity_from_own_noisy_data():
     m = F.simulate_motion(truth, seconds=6.0, rate=100.0, noise=1e-3, seed=0, amplitude=2.0)
     res = F.fit_planar_chain(m, TRUTH["lengths"], log=None)
     err = F.relative_errors(res.chain, truth, torch.as_tensor(m.q))
-    # the acceptance targets; measured with the defaults (Adam shooting + L-BFGS polish): M 0.18 %, G 0.53 %,
-    # held-out second 0.0019 rad RMS (the fit took 99 s on 2 cores: timing is reported, not asserted)
+    # the acceptance targets; measured with the defaults (100 Adam shooting steps + 40 L-BFGS): M 0.32 %, G 0.73 %,
+    # held-out second 0.0026 rad RMS (the fit took 60 s on 2 cores: timing is reported, not asserted)
     assert err["mass_matrix"] < 0.02, err
     assert err["gravity"] < 0.02, err
     assert res.holdout_rms < 0.01
@@ -99,7 +99,7 @@ def test_fits_data_from_mujoco():
     q = np.array(qs) + 1e-3 * np.random.default_rng(1).standard_normal((len(qs), 2))
     res = F.fit_planar_chain(F.Motion(ref.t, q, ref.tau), TRUTH["lengths"], log=None)
     err = F.relative_errors(res.chain, truth, torch.as_tensor(q))
-    # an independent simulator (MuJoCo RK4 at 1 ms) behind the same targets; measured M 0.19 %, G 0.85 %, 0.0015 rad
+    # an independent simulator (MuJoCo RK4 at 1 ms) behind the same targets; measured M 0.16 %, G 1.01 %, 0.0020 rad
     assert err["mass_matrix"] < 0.02, err
     assert err["gravity"] < 0.02, err
     assert res.holdout_rms < 0.01

@@ -152,7 +152,7 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
     return vel, acc
 
 
-def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 200,
+def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 100,
                      lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 40, holdout: float = 1.0,
                      log=print) -> FitResult:
     """Fit a hanging planar chain's masses, COM offsets, inertias and damping to ``motion``.

@@ -24,7 +24,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--lengths", type=float, nargs="+", default=None, help="link lengths, m (default 1 each)")
     ap.add_argument("--gravity", type=float, default=9.81)
     ap.add_argument("--window", type=int, default=50, help="shooting window, samples")
-    ap.add_argument("--iters", type=int, default=200, help="shooting Adam iterations")
+    ap.add_argument("--iters", type=int, default=100, help="shooting Adam iterations")
     ap.add_argument("--lbfgs-iters", type=int, default=40, help="L-BFGS polish iterations (0: none)")
     ap.add_argument("--id-iters", type=int, default=1500, help="equation-error iterations")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
