@@ -171,7 +171,9 @@ class VariationalIntegrator(_Stepper):
     warm-started from ``q_k + h q̇_k + h²/2 q̈_k`` (``q̇_k = M⁻¹ p_k``).
 
     Args:
-        chain: a :class:`~torchdyn_arm.PlanarChain` or :class:`~torchdyn_arm.SpatialChain`.
+        chain: a :class:`~torchdyn_arm.PlanarChain`, :class:`~torchdyn_arm.SpatialChain`, or a floating system
+            (:class:`~torchdyn_arm.RigidBody`, :class:`~torchdyn_arm.FloatingBaseChain`: q on the group, Newton on
+            tangent increments through ``chain.retract``).
         dt: time step h, s (> 0).
         constraints: optional holonomic constraints ``c(q) -> (..., m)``; the step enforces ``c(q_{k+1}) = 0``
             with multipliers ``h Dc(q_k)ᵀ λ``. ``c`` must act per sample (batched).
