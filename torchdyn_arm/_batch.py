@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["as_tensor", "check_last_dim", "check_shape"]
+__all__ = ["as_tensor", "check_last_dim", "check_shape", "spd_solve"]
 
 
 def as_tensor(x, *, like: torch.Tensor | None = None, dtype=None, device=None) -> torch.Tensor:
@@ -35,3 +35,13 @@ def check_shape(x: torch.Tensor, shape: tuple, name: str) -> torch.Tensor:
     if tuple(x.shape) != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
     return x
+
+
+def spd_solve(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``M⁻¹ b`` for symmetric positive-definite ``M (..., n, n)`` and ``b (..., n)``, batch dims broadcast.
+
+    ``cholesky_ex``: a non-finite sample gives NaN in its own row instead of failing the whole batch.
+    """
+    shape = torch.broadcast_shapes(M.shape[:-1], b.shape)
+    L = torch.linalg.cholesky_ex(M).L
+    return torch.cholesky_solve(b.expand(shape).unsqueeze(-1), L.expand(*shape, M.shape[-1])).squeeze(-1)

@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn.utils import parametrize
 
 from . import quaternion as quat
-from ._batch import as_tensor, check_last_dim
+from ._batch import as_tensor, check_last_dim, spd_solve
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
 from .wrench import Wrench, check_wrenches, spatial_wrench_row
 
@@ -372,11 +372,7 @@ class SerialChain(nn.Module):
         ext = self._external(kin, wrenches, q)
         if ext is not None:
             rhs = rhs + ext
-        M = self._mass_from_jacobian(kin.K)
-        # cholesky_ex: a non-finite sample gives NaN in its own row instead of failing the whole batch
-        L = torch.linalg.cholesky_ex(M).L
-        shape = torch.broadcast_shapes(rhs.shape, M.shape[:-1])
-        return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self._n)).squeeze(-1)
+        return spd_solve(self._mass_from_jacobian(kin.K), rhs)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
         """Joint torques ``τ = M q̈ + C + G + D q̇ - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""

@@ -29,8 +29,8 @@ import torch
 from torch import nn
 
 from . import quaternion as quat
-from ._batch import as_tensor, check_last_dim
-from .chain import SpatialChain, _check_inertia, _check_positive, _param, mass_from_blocks
+from ._batch import as_tensor, check_last_dim, spd_solve
+from .chain import SpatialChain, _check_inertia, _check_positive, _param, euclidean_midpoint, mass_from_blocks
 from .discrete import forcing
 from .kinematics import Kinematics
 from .wrench import Wrench, check_wrenches, spatial_wrench_row
@@ -125,7 +125,7 @@ class FloatingSystem(nn.Module):
         n = self.num_joints
         if n > 0 and isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] == n:
             tau = torch.cat([torch.zeros(*tau.shape[:-1], 6, dtype=tau.dtype, device=tau.device), tau], dim=-1)
-        if isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] not in (self.nv,):
+        if isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] != self.nv:
             sizes = f"{self.nv} or {n}" if n > 0 else f"{self.nv}"
             raise ValueError(f"{name} must have shape (..., {sizes}), got {tuple(tau.shape)}")
         return self._check_state(tau, name)
@@ -151,15 +151,15 @@ class FloatingSystem(nn.Module):
         ``v = (r1 - r0)/h``, ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1``, ``θ̇ = (θ1 - θ0)/h``; ``pullback(a, b)`` maps covectors
         ``a`` (of q̄) and ``b`` (of ν) to those of tangent perturbations of q0 and q1."""
         Qm, w, attitude = attitude_midpoint(q0[..., 3:7], q1[..., 3:7], h)
-        rm, vr = 0.5 * (q0[..., :3] + q1[..., :3]), (q1[..., :3] - q0[..., :3]) / h
-        tm, vt = 0.5 * (q0[..., 7:] + q1[..., 7:]), (q1[..., 7:] - q0[..., 7:]) / h
+        rm, vr, position = euclidean_midpoint(q0[..., :3], q1[..., :3], h)
+        tm, vt, joints = euclidean_midpoint(q0[..., 7:], q1[..., 7:], h)
         qm, v = _cat(rm, Qm, tm), _cat(vr, w, vt)
 
         def pullback(a, b):
-            ar, aw, aj = a[..., :3], a[..., 3:6], a[..., 6:]
-            br, bw, bj = b[..., :3], b[..., 3:6], b[..., 6:]
-            w0, w1 = attitude(aw, bw)
-            return _cat(0.5 * ar - br / h, w0, 0.5 * aj - bj / h), _cat(0.5 * ar + br / h, w1, 0.5 * aj + bj / h)
+            r0, r1 = position(a[..., :3], b[..., :3])
+            w0, w1 = attitude(a[..., 3:6], b[..., 3:6])
+            j0, j1 = joints(a[..., 6:], b[..., 6:])
+            return _cat(r0, w0, j0), _cat(r1, w1, j1)
 
         return qm, v, pullback
 
@@ -237,11 +237,7 @@ class FloatingSystem(nn.Module):
         q, qd = self._check_config(q, "q"), self._check_state(qd, "qd")
         tau = None if tau is None else self._check_force(tau, "tau")
         self._check_wrenches(wrenches)
-        rhs = forcing(self, q, qd, tau, wrenches) + self._hamel_bias(q, qd)
-        M = self.mass_matrix(q)
-        shape = torch.broadcast_shapes(rhs.shape, M.shape[:-1])
-        L = torch.linalg.cholesky_ex(M).L
-        return torch.cholesky_solve(rhs.expand(shape).unsqueeze(-1), L.expand(*shape, self.nv)).squeeze(-1)
+        return spd_solve(self.mass_matrix(q), forcing(self, q, qd, tau, wrenches) + self._hamel_bias(q, qd))
 
 
 class RigidBody(FloatingSystem):

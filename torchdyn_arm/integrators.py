@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ._batch import spd_solve
 from .discrete import del_residual
 from .wrench import Wrench
 
@@ -242,10 +243,7 @@ class VariationalIntegrator(_Stepper):
     def velocity(self, q, p):
         """``q̇ = M(q)⁻¹ p``: ``(..., n)``."""
         q, p = self.chain._check_config(q, "q"), self._check(p, "p")
-        M = self.chain.mass_matrix(q)
-        shape = torch.broadcast_shapes(M.shape[:-1], p.shape)
-        L = torch.linalg.cholesky_ex(M).L  # M is SPD; a non-finite sample stays NaN in its own row
-        return torch.cholesky_solve(p.expand(shape).unsqueeze(-1), L.expand(*shape, self.n)).squeeze(-1)
+        return spd_solve(self.chain.mass_matrix(q), p)
 
     # -- one step ---------------------------------------------------------------------------------------------
 
@@ -307,11 +305,16 @@ class VariationalIntegrator(_Stepper):
         self.chain._check_wrenches(wrenches)
         return self._step(q, p, tau, wrenches, return_info)
 
-    def _fixed_step(self, q0, p0, tau, wrenches):
-        """``fast_iters`` Newton iterations from the warm start, with no host syncs: ``(q1, p1, scaled error)``."""
+    def _warm_start(self, q0, p0, tau, wrenches):
+        """Second-order explicit guess ``q + h q̇ + h²/2 q̈`` (on the group: retracted): close enough to stay in the
+        basin of the physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)."""
         h = self.dt
         v0 = self.velocity(q0, p0)
-        z = self.chain.retract(q0, h * v0 + 0.5 * h**2 * self.chain.forward_dynamics(q0, v0, tau, wrenches))
+        return self.chain.retract(q0, h * v0 + 0.5 * h**2 * self.chain.forward_dynamics(q0, v0, tau, wrenches))
+
+    def _fixed_step(self, q0, p0, tau, wrenches):
+        """``fast_iters`` Newton iterations from the warm start, with no host syncs: ``(q1, p1, scaled error)``."""
+        z = self._warm_start(q0, p0, tau, wrenches)
         R = self._system(q0, p0, tau, wrenches, None)
         for _ in range(self.fast_iters):
             (r, _), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
@@ -354,11 +357,7 @@ class VariationalIntegrator(_Stepper):
                 if bool(converged.all()):
                     return (q1, p1, StepInfo(converged, err, self.fast_iters)) if return_info else (q1, p1)
             dc0 = None
-            # second-order explicit warm start q + h q̇ + h²/2 q̈: close enough to stay in the basin of the
-            # physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)
-            v0 = self.velocity(q0d, p0d)
-            a0 = self.chain.forward_dynamics(q0d, v0, taud, wd)
-            z = self.chain.retract(q0d, self.dt * v0 + 0.5 * self.dt**2 * a0)
+            z = self._warm_start(q0d, p0d, taud, wd)
             if self.constraints is not None:
                 m = self._check_constraint(q0d)
                 dc0 = self._constraint_jacobian(q0d)
@@ -369,7 +368,7 @@ class VariationalIntegrator(_Stepper):
             last = torch.full_like(scale, float("inf"))  # size of the last Newton update
             k = self.n + z.shape[-1] - self.chain.nq
             fd = z[..., 0].numel() <= self.fd_max_batch
-            J, prev = None, None
+            J = prev = None
             for it in range(self.max_iters + 1):
                 if fd:  # the differences ride in the residual's batched call: a fresh Jacobian every iteration
                     (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
@@ -386,12 +385,13 @@ class VariationalIntegrator(_Stepper):
                 # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
                 # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
                 # the root is the same, fixed by the tolerance. Measured at 4096 rigid bodies: 55 -> 50 ms/step.
-                worst = float(err[~done].max())
-                if not fd and (J is None or prev is None or not worst <= 0.1 * prev):
-                    zg, (rg, _) = _with_graph(R, z, self._retract, k)
-                    with torch.enable_grad():
-                        J = _rows(rg, zg)
-                prev = worst
+                if not fd:
+                    worst = float(err[~done].max())
+                    if J is None or not worst <= 0.1 * prev:
+                        zg, (rg, _) = _with_graph(R, z, self._retract, k)
+                        with torch.enable_grad():
+                            J = _rows(rg, zg)
+                    prev = worst
                 dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
                 dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
                 last = dz.abs().amax(-1)
