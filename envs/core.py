@@ -7,21 +7,114 @@ API (spaces, seeding, autoreset, rendering). One home for the physics keeps sing
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 import torchdyn_arm as tda
+from torchdyn_arm import fused
 
-__all__ = ["PendulumCore", "ACTUATION", "TASKS"]
+__all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS"]
 
 ACTUATION = {"full": (0, 1), "acrobot": (1,), "pendubot": (0,)}
 TASKS = ("swingup", "balance")
 MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is treated as blown up
 
 
+class EnvConfig(NamedTuple):
+    """The static settings the compiled env step is specialized on (hashable)."""
+
+    dt: float
+    substeps: int
+    h: float
+    iters: int
+    task: str
+    joints: tuple
+    torque_limit: float
+    ctrl_cost: float
+    energy_cost: float
+    energy_top: float
+    energy_gap: float
+    length: float
+    success_steps: int
+    tol: float
+
+
+def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
+    """Joint torques ``(2, N)`` (N·m, column layout) of actions ``a (N, k)`` in [-1, 1] on the actuated joints."""
+    zero = torch.zeros_like(a[:, 0])
+    return torch.stack([a[:, joints.index(j)] * limit if j in joints else zero for j in range(2)])
+
+
+def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
+    """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
+
+    Column layout: ``q, p (2, N)``; ``a (N, k)`` clipped actions; ``t, on_target (N,)`` int64 counters;
+    pushes ``(N, K)``, ``(N, K, 2)``; ``physics(q, p, tau, force) -> (q, p, ok)`` advances one substep.
+    Returns ``(q, p, t, on_target, packed (N, 16))`` with packed = [obs (6), reward, terminated, failed,
+    is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
+    """
+    tau = joint_torques(a, cfg.joints, cfg.torque_limit)
+    time = (t * cfg.dt).to(q.dtype)[:, None]
+    active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)
+    force = (push_force * active.unsqueeze(-1)).sum(-2).t()  # (2, N) world force on the tip
+    q1, p1 = q, p
+    ok = torch.ones_like(q[0], dtype=torch.bool)
+    for _ in range(cfg.substeps):
+        q1, p1, good = physics(q1, p1, tau, (force, tip_point))
+        ok = ok & good
+    qd = fused.velocity(st, P, q1, p1)
+    ok = ok & torch.isfinite(q1).all(0) & torch.isfinite(p1).all(0) & (qd.abs() < 4 * MAX_SPEED).all(0)
+    q1, p1 = torch.where(ok, q1, q), torch.where(ok, p1, p)  # a failed env keeps its last good state
+    qd = torch.where(ok, qd, fused.velocity(st, P, q1, p1))
+    t = t + 1
+    energy, tip = fused.energy_and_tip(st, P, q1, qd)
+    height = tip[1] / cfg.length  # in [-1, 1], 1 = straight up
+    dist = torch.sqrt(tip[0] * tip[0] + (tip[1] - cfg.length) ** 2)
+    near = dist < 0.1 * cfg.length
+    on_target = torch.where(near, on_target + 1, torch.zeros_like(on_target))
+    ctrl = cfg.ctrl_cost * (a * a).sum(-1)
+    if cfg.task == "swingup":
+        reward = 0.5 * (1.0 + height) + near.to(q.dtype) - ctrl
+        if cfg.energy_cost > 0 and cfg.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
+            gap = (energy - cfg.energy_top).abs() / cfg.energy_gap
+            reward = reward - cfg.energy_cost * torch.clamp(gap, max=2.0)
+        terminated = torch.zeros_like(near)
+        success = on_target >= cfg.success_steps
+    else:
+        terminated = height < 0.75
+        reward = 1.0 - ctrl
+        success = ~terminated
+    failed = ~ok
+    reward = torch.where(failed, torch.zeros_like(reward), reward)
+    v = qd.clamp(-MAX_SPEED, MAX_SPEED)
+    c, s = torch.cos(q1), torch.sin(q1)
+    f = lambda x: x.to(q.dtype)
+    packed = torch.stack([c[0], s[0], c[1], s[1], v[0], v[1], reward, f(terminated), f(failed), f(success),
+                          force[0], force[1], tip[0], tip[1], f(t), f(on_target)], -1)
+    return q1, p1, t, on_target, packed
+
+
+def fused_physics(st, P, h: float, iters: int, tol: float):
+    """The substep of the compiled env: the fused DEL kernel, ``ok`` where the fixed iterations met ``tol``."""
+
+    def physics(q, p, tau, wv):
+        q1, p1, err = fused.del_step(st, P, q, p, tau, wv, h, iters)
+        return q1, p1, err <= tol
+
+    return physics
+
+
+def _compiled_env_step(cfg, st, P, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
+    return env_step(cfg, st, P, fused_physics(st, P, cfg.h, cfg.iters, cfg.tol), q, p, a, t, on_target,
+                    push_start, push_end, push_force, tip_point)
+
+
 class PendulumCore:
-    """N forced double pendulums stepped by one batched variational-integrator call per substep.
+    """N forced double pendulums; one control step (substeps, pushes, reward, bookkeeping, observation) is one
+    call of :func:`env_step`: compiled with the fused DEL kernel by default, or eager on the library's general
+    integrator (``compile=False``, or ``TORCHDYN_ARM_COMPILE=0``; same numbers to ~1e-12).
 
     Units: SI. Joint angles q (rad) from hanging down, counter-clockwise; the tip is the end of link 2.
     """
@@ -29,7 +122,7 @@ class PendulumCore:
     def __init__(self, num_envs: int, *, masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None,
                  gravity=9.81, damping=(0.0, 0.0), dt=0.05, substeps=4, actuation="full", task="swingup",
                  torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2,
-                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, compile=False, device="cpu"):
+                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, compile=None, device="cpu"):
         if actuation not in ACTUATION:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
@@ -44,6 +137,8 @@ class PendulumCore:
             raise ValueError(f"substeps must be a positive int, got {substeps!r}")
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if compile not in (None, True, False):
+            raise ValueError(f"compile must be None, True or False, got {compile!r}")
         self.n = num_envs
         self.device = torch.device(device)
         self.dtype = torch.float64
@@ -51,11 +146,9 @@ class PendulumCore:
                                          damping=damping).to(device=self.device)
         self.length = float(sum(lengths))
         self.dt, self.substeps = float(dt), substeps
-        # compile (training): a fixed-iteration Newton step, torch.compile'd (3 iterations from the O(h³) warm
-        # start meet the tolerance in practice; a batch where some env does not is re-solved adaptively).
-        # Eager, the adaptive solver was measured faster, so the fixed path is used only compiled.
-        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag",
-                                               fast_iters=3 if compile else None, compile=compile)
+        # the general integrator: the eager path, and the fallback for envs whose fixed iterations missed tol
+        self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag", compile=False)
+        self.compile = compile
         self.actuation, self.task = actuation, task
         self.joints = ACTUATION[actuation]
         if torque_limit is None:
@@ -76,14 +169,32 @@ class PendulumCore:
         T = max_episode_steps * self.dt
         self.K = int(push_rate * T + 6 * math.sqrt(push_rate * T + 1) + 2) if push_rate > 0 else 1
         z = lambda *s, dtype=self.dtype: torch.zeros(*s, dtype=dtype, device=self.device)
-        self.q, self.p = z(num_envs, 2), z(num_envs, 2)
-        self.t = np.zeros(num_envs, dtype=np.int64)  # control steps since reset
-        self.on_target = np.zeros(num_envs, dtype=np.int64)  # consecutive steps with the tip near the top
+        self.qc, self.pc = z(2, num_envs), z(2, num_envs)  # column layout (the fused kernels' own)
+        self._t = z(num_envs, dtype=torch.int64)  # control steps since reset (device)
+        self._on_target = z(num_envs, dtype=torch.int64)  # consecutive steps with the tip near the top
+        self.t = np.zeros(num_envs, dtype=np.int64)  # host copies, refreshed from each step's one transfer
+        self.on_target = np.zeros(num_envs, dtype=np.int64)
         self.push_start, self.push_end = z(num_envs, self.K), z(num_envs, self.K)
         self.push_force = z(num_envs, self.K, 2)
         self.tip_point = self.chain.b[1].to(self.device)  # COM of link 2 -> tip, in link 2's frame
         self.success_steps = round(2.0 / self.dt)
         self.last_force = z(num_envs, 2)
+        self.st = fused.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
+        self.P = fused.kernel_params(self.chain, z2)
+        # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
+        self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, 3, task, self.joints, self.torque_limit,
+                             float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.length,
+                             self.success_steps, 1e3 * torch.finfo(self.dtype).eps)
+
+    @property
+    def q(self) -> torch.Tensor:
+        """Joint angles ``(N, 2)`` (a view of the column-layout state)."""
+        return self.qc.t()
+
+    @property
+    def p(self) -> torch.Tensor:
+        """Discrete momenta ``(N, 2)``."""
+        return self.pc.t()
 
     # -- state ------------------------------------------------------------------------------------------------
 
@@ -118,6 +229,8 @@ class PendulumCore:
         self.last_force[ti] = 0.0
         self.t[idx] = 0
         self.on_target[idx] = 0
+        self._t[ti] = 0
+        self._on_target[ti] = 0
 
     def velocity(self) -> torch.Tensor:
         return self.integ.velocity(self.q, self.p)
@@ -125,9 +238,12 @@ class PendulumCore:
     def tip(self, q=None) -> torch.Tensor:
         return self.chain.joint_positions(self.q if q is None else q)[..., -1, :]
 
-    def observation(self) -> np.ndarray:
-        qd = self.velocity().clamp(-MAX_SPEED, MAX_SPEED)
-        c, s = torch.cos(self.q), torch.sin(self.q)
+    def observation(self, idx=None) -> np.ndarray:
+        """Observations ``(N, 6)`` float32 (or of the envs ``idx``), from the current state."""
+        q, p = (self.q, self.p) if idx is None else (self.q[torch.as_tensor(idx, device=self.device)],
+                                                     self.p[torch.as_tensor(idx, device=self.device)])
+        qd = self.integ.velocity(q, p).clamp(-MAX_SPEED, MAX_SPEED)
+        c, s = torch.cos(q), torch.sin(q)
         obs = torch.stack([c[:, 0], s[:, 0], c[:, 1], s[:, 1], qd[:, 0], qd[:, 1]], dim=-1)
         return obs.to(torch.float32).cpu().numpy()
 
@@ -142,62 +258,57 @@ class PendulumCore:
         return np.clip(a, -1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
 
     def torques(self, a: np.ndarray) -> torch.Tensor:
-        tau = torch.zeros(self.n, 2, dtype=self.dtype, device=self.device)
-        tau[:, list(self.joints)] = torch.as_tensor(a, dtype=self.dtype, device=self.device) * self.torque_limit
-        return tau
+        """Joint torques ``(N, 2)`` of clipped actions ``a (N, k)``."""
+        a = torch.as_tensor(a, dtype=self.dtype, device=self.device)
+        return joint_torques(a, self.joints, self.torque_limit).t()
 
-    def push(self) -> torch.Tensor:
-        """World force on the tip now: the sum of the active pulses, ``(N, 2)``."""
-        time = torch.as_tensor(self.t * self.dt, dtype=self.dtype, device=self.device)[:, None]
-        active = (self.push_start <= time + 1e-9) & (time + 1e-9 < self.push_end)
-        return (self.push_force * active.unsqueeze(-1)).sum(-2)
+    def _general_physics(self, q, p, tau, wv):
+        """A substep on the library's general integrator (adaptive Newton), column layout in and out."""
+        wrench = [tda.Wrench(1, wv[0].t(), point=wv[1])]
+        q1, p1, info = self.integ.step(q.t(), p.t(), tau.t(), wrench, return_info=True)
+        return q1.t(), p1.t(), info.converged
+
+    def _compiled(self) -> bool:
+        return self.compile is not False and fused.compile_enabled()
 
     def step(self, a: np.ndarray):
         """Advance all envs by one control step with clipped actions ``a (N, n_act)``.
 
-        Returns reward, terminated, failed (solver failure or blow-up), info dict of arrays.
+        Returns obs ``(N, 6)`` float32, reward, terminated, failed (solver failure or blow-up), info dict of
+        arrays. One call of :func:`env_step` (compiled by default) and one device→host copy; envs whose fixed
+        Newton iterations missed the tolerance in some substep are redone on the general adaptive solver.
         """
-        tau = self.torques(a)
-        force = self.push()
-        wrench = [tda.Wrench(1, force, point=self.tip_point)]
-        q, p = self.q, self.p
-        ok = torch.ones(self.n, dtype=torch.bool, device=self.device)
-        with torch.no_grad():
-            for _ in range(self.substeps):
-                q, p, info = self.integ.step(q, p, tau, wrench, return_info=True)
-                ok &= info.converged
-            qd = self.integ.velocity(q, p)
-            ok &= torch.isfinite(q).all(-1) & torch.isfinite(p).all(-1) & (qd.abs() < 4 * MAX_SPEED).all(-1)
-        okc = ok.unsqueeze(-1)
-        self.q = torch.where(okc, q, self.q)  # a failed env keeps its last good state (its episode is truncated)
-        self.p = torch.where(okc, p, self.p)
-        self.last_force = force
-        self.t += 1
-        tip = self.tip()
-        height = (tip[:, 1] / self.length).cpu().numpy()  # in [-1, 1], 1 = straight up
-        dist = torch.linalg.vector_norm(tip - torch.tensor([0.0, self.length], dtype=self.dtype,
-                                                           device=self.device), dim=-1).cpu().numpy()
-        near = dist < 0.1 * self.length
-        self.on_target = np.where(near, self.on_target + 1, 0)
-        ctrl = self.ctrl_cost * (np.asarray(a) ** 2).sum(-1)
-        if self.task == "swingup":
-            reward = 0.5 * (1.0 + height) + near.astype(np.float64) - ctrl
-            if self.energy_cost > 0 and self.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
-                gap = np.abs(self.energy() - self.energy_top) / self.energy_gap
-                reward = reward - self.energy_cost * np.minimum(gap, 2.0)
-            terminated = np.zeros(self.n, dtype=bool)
+        a = torch.as_tensor(a, dtype=self.dtype, device=self.device)
+        state = (self.qc, self.pc, a, self._t, self._on_target, self.push_start, self.push_end, self.push_force,
+                 self.tip_point)
+        if self._compiled():
+            out = fused.call(_compiled_env_step, ("env_step", self.cfg), self.cfg, self.st, self.P, *state)
+            packed = out[4].cpu().numpy()
+            redo = np.flatnonzero(packed[:, 8] > 0)  # failed in the fast path: redo on the general solver
+            if len(redo):
+                ti = torch.as_tensor(redo, device=self.device)
+                sub = env_step(self.cfg, self.st, self.P, self._general_physics, self.qc[:, ti], self.pc[:, ti],
+                               *(x[ti] for x in state[2:8]), self.tip_point)
+                out = [x.clone() for x in out]
+                for k in range(4):
+                    out[k][..., ti] = sub[k]
+                out[4][ti] = sub[4]
+                packed[redo] = sub[4].cpu().numpy()
         else:
-            terminated = height < 0.75
-            reward = 1.0 - ctrl
-        failed = ~ok.cpu().numpy()
-        reward = np.where(failed, 0.0, reward)
+            out = env_step(self.cfg, self.st, self.P, self._general_physics, *state)
+            packed = out[4].cpu().numpy()
+        self.qc, self.pc, self._t, self._on_target = out[:4]
+        self.t, self.on_target = packed[:, 14].astype(np.int64), packed[:, 15].astype(np.int64)
+        self.last_force = out[4][:, 10:12]
+        failed = packed[:, 8] > 0
+        terminated = packed[:, 7] > 0
         info = {
-            "push_force": force.cpu().numpy(),
-            "tip": tip.cpu().numpy(),
-            "is_success": self.on_target >= self.success_steps if self.task == "swingup" else ~terminated,
+            "push_force": packed[:, 10:12].copy(),
+            "tip": packed[:, 12:14].copy(),
+            "is_success": packed[:, 9] > 0,
             "solver_failed": failed,
         }
-        return reward, terminated, failed, info
+        return packed[:, :6].astype(np.float32), packed[:, 6].copy(), terminated, failed, info
 
     def energy(self) -> np.ndarray:
         return self.chain.energy(self.q, self.velocity()).cpu().numpy()

@@ -116,11 +116,11 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     def step(self, action):
         a = self.core.check_action(action, self.action_space.shape)
-        reward, terminated, failed, info = self.core.step(a[None])
+        obs, reward, terminated, failed, info = self.core.step(a[None])
         self._trail.append(info["tip"][0])
         if self.render_mode == "human":
             self.render()
-        return (self.core.observation()[0], float(reward[0]), bool(terminated[0]), bool(failed[0]),
+        return (obs[0], float(reward[0]), bool(terminated[0]), bool(failed[0]),
                 self._info(info))
 
     def render(self):

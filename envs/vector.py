@@ -84,7 +84,7 @@ class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions):
         a = self.core.check_action(actions, self.action_space.shape)
-        reward, terminated, failed, info = self.core.step(a)
+        obs, reward, terminated, failed, info = self.core.step(a)
         truncated = failed | (self.core.t >= self.max_episode_steps)
         info.pop("tip")
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
@@ -96,15 +96,14 @@ class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
                 truncated[restart] = False
                 for v in info.values():
                     v[restart] = 0
-            obs = self.core.observation()
+                obs[restart] = self.core.observation(restart)
             self._prev_done = terminated | truncated
         else:
             done = np.flatnonzero(terminated | truncated)
-            obs = self.core.observation()
             if len(done):
                 final_obs, final_info = obs.copy(), self._masked({k: v.copy() for k, v in info.items()})
                 self._reset_envs(done)
-                obs = self.core.observation()
+                obs[done] = self.core.observation(done)
                 info["final_obs"] = final_obs
                 info["final_info"] = final_info
                 mask = np.zeros(self.num_envs, dtype=bool)

@@ -1,7 +1,13 @@
 """Shared test setup: float64 everywhere; random chains come from torchdyn_arm.testing."""
 
+import os
+
 import torch
 
 from torchdyn_arm.testing import random_planar_chain, random_spatial_chain  # noqa: F401  (re-exported)
 
 torch.set_default_dtype(torch.float64)
+
+# The suite checks the general eager code (the oracle) by default; tests/test_fused.py runs the fused kernels,
+# eagerly and compiled, against it. Compiling every chain of every test would cost minutes of CI.
+os.environ.setdefault("TORCHDYN_ARM_COMPILE", "0")

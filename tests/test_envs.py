@@ -211,3 +211,30 @@ def test_sb3_adapter_reports_terminal_observation_and_trains_ppo():
     finally:
         torch.set_default_dtype(torch.float64)
     assert model.num_timesteps >= 64
+
+
+@pytest.mark.slow
+def test_compiled_env_step_equals_the_eager_env(monkeypatch):
+    """The default env step (one compiled call: fused DEL substeps, pushes, reward, bookkeeping, observation)
+    against the env on the general integrator, over episodes with pushes and an autoreset, single and vector;
+    an env whose fixed iterations miss the tolerance is redone on the general solver with the same result."""
+    actions = np.random.default_rng(2).uniform(-1, 1, (40, 3, 2)).astype(np.float32)
+    kw = dict(num_envs=3, vectorization_mode="vector_entry_point", push_rate=2.0, push_magnitude=5.0,
+              max_episode_steps=25)
+    eager = rollout(gym.make_vec(ENV_ID, compile=False, **kw), actions, seed=7)
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    venv = gym.make_vec(ENV_ID, **kw)
+    fast = rollout(venv, actions, seed=7)
+    np.testing.assert_allclose(fast[0], eager[0], atol=1e-6)  # float32 observations
+    np.testing.assert_allclose(fast[1], eager[1], atol=1e-9)
+    for key in ("is_success", "solver_failed", "push_force"):
+        np.testing.assert_allclose([i[key] for i in fast[2]], [i[key] for i in eager[2]])
+    # force the fallback: a zero tolerance on the fast path fails every env; the general solver redoes them
+    venv.unwrapped.core.cfg = venv.unwrapped.core.cfg._replace(tol=0.0)
+    redo = rollout(venv, actions[:5], seed=7)
+    np.testing.assert_allclose(redo[0], eager[0][:6], atol=1e-6)
+    assert not any(i["solver_failed"].any() for i in redo[2])
+    single = rollout(gym.make(ENV_ID, push_rate=2.0), actions[:, 0], seed=7)
+    single_eager = rollout(gym.make(ENV_ID, push_rate=2.0, compile=False), actions[:, 0], seed=7)
+    np.testing.assert_allclose(single[0], single_eager[0], atol=1e-6)
+    np.testing.assert_allclose(single[1], single_eager[1], atol=1e-9)

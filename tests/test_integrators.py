@@ -281,7 +281,9 @@ def test_bad_input_raises_value_error():
     with pytest.raises(ValueError, match="fast_iters"):
         tda.VariationalIntegrator(chain, 0.05, fast_iters=0)
     with pytest.raises(ValueError, match="needs fast_iters"):
-        tda.VariationalIntegrator(chain, 0.05, compile=True)
+        tda.VariationalIntegrator(tda.RigidBody(1.0, [1.0, 1.0, 1.0]), 0.05, compile=True)
+    with pytest.raises(ValueError, match="compile"):
+        tda.VariationalIntegrator(chain, 0.05, compile="yes")
 
 
 def fast_case():
@@ -301,13 +303,13 @@ def test_fixed_iteration_fast_path_equals_the_adaptive_solve():
     ref = tda.VariationalIntegrator(chain, h)
     p = ref.momentum(q, qd)
     q1, p1 = ref.step(q, p, tau, push)
-    fast = tda.VariationalIntegrator(chain, h, fast_iters=3)
+    fast = tda.VariationalIntegrator(chain, h, fast_iters=3, compile=False)  # the fused kernel, eager
     q2, p2, info = fast.step(q, p, tau, push, return_info=True)
     assert bool(info.converged.all()) and info.iterations == 3
     torch.testing.assert_close(q2, q1, atol=1e-13, rtol=0)
     torch.testing.assert_close(p2, p1, atol=1e-12, rtol=0)
     # one iteration is not enough at h = 0.05: the step falls back to the adaptive solver
-    coarse = tda.VariationalIntegrator(chain, 0.05, fast_iters=1)
+    coarse = tda.VariationalIntegrator(chain, 0.05, fast_iters=1, compile=False)
     q3, _, info = coarse.step(q, p, tau, push, return_info=True)
     assert bool(info.converged.all()) and info.iterations > 1
     torch.testing.assert_close(q3, tda.VariationalIntegrator(chain, 0.05).step(q, p, tau, push)[0], atol=1e-13,
@@ -317,18 +319,3 @@ def test_fixed_iteration_fast_path_equals_the_adaptive_solve():
     (g_fast,) = torch.autograd.grad(fast.step(q, p, tg, push)[0].sum(), tg)
     (g_ref,) = torch.autograd.grad(ref.step(q, p, tg, push)[0].sum(), tg)
     torch.testing.assert_close(g_fast, g_ref)
-
-
-@pytest.mark.slow
-def test_compiled_fast_path_matches_eager():
-    chain, q, qd, tau, push = fast_case()
-    eager = tda.VariationalIntegrator(chain, 0.0125, fast_iters=3)
-    compiled = tda.VariationalIntegrator(chain, 0.0125, fast_iters=3, compile=True)
-    p = eager.momentum(q, qd)
-    with torch.no_grad():
-        for _ in range(3):
-            q1, p1 = eager.step(q, p, tau, push)
-            q2, p2 = compiled.step(q, p, tau, push)
-            torch.testing.assert_close(q2, q1, atol=1e-13, rtol=0)
-            torch.testing.assert_close(p2, p1, atol=1e-12, rtol=0)
-            q, p = q1, p1

@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 import torch
 
+from . import fused
 from ._batch import spd_solve
+from .chain import SerialChain
 from .discrete import del_residual
 from .wrench import Wrench
 
@@ -108,6 +110,18 @@ def _with_graph(f, x, retract, k: int, create_graph: bool = False):
         return d, f(retract(x, d))
 
 
+def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
+    """The wrench restricted to the samples ``idx`` of the flattened ``batch`` (unbatched fields stay)."""
+    planar = w.force.shape[-1] == 2
+    out = []
+    for t, scalar in ((w.force, False), (w.torque, planar), (w.point, False)):
+        if t is not None and t.dim() > (0 if scalar else 1):
+            tail = () if scalar else t.shape[-1:]
+            t = t.expand(*batch, *tail).reshape(-1, *tail)[idx]
+        out.append(t)
+    return Wrench(w.link, *out)
+
+
 def _check_dt(dt) -> float:
     if isinstance(dt, torch.Tensor):
         dt = float(dt)
@@ -188,14 +202,24 @@ class VariationalIntegrator(_Stepper):
             ``"differences"`` (central differences evaluated in the same batched call as the residual; the root
             is the same, fixed by the residual tolerance) or ``"auto"`` (differences up to 2048 samples, where
             they were measured 1.3-2.8x faster; autograd above). The implicit gradient always uses autograd.
-        fast_iters: if set, steps without gradients first try a fixed number of Newton iterations with no
-            data-dependent control flow (no host syncs; the form torch.compile can fuse) and accept the result
-            where every sample meets ``tol``; otherwise the step is redone by the adaptive solver above, so the
-            answer is the same. For fixed-shape workloads such as environments (3 suffices for the double
-            pendulum at h = 0.0125 s).
-        compile: compile that fixed-iteration step with ``torch.compile`` (needs ``fast_iters``; the first call
-            per batch shape compiles, ~30 s on 2 CPU cores; measured 11x faster than eager per substep at 64
-            envs). Falls back to eager, with a warning, if compilation is unavailable.
+        fast_iters: Newton iterations of the fused fast path (fixed count, no data-dependent control flow);
+            default 3 (quadratic convergence from the O(h³) warm start meets ``tol`` at the step sizes of
+            rollouts and environments). Samples that miss ``tol`` after them are re-solved, alone, by the
+            adaptive solver above, so the answer and the convergence flag are the same.
+        compile: the fast path for :class:`~torchdyn_arm.PlanarChain` and :class:`~torchdyn_arm.SpatialChain`
+            without constraints is a fused kernel generated from the chain's structure
+            (:mod:`torchdyn_arm.fused`: kinematics, exact dual-number Newton Jacobian and unrolled solves in
+            one elementwise graph) and ``torch.compile``d once per structure and dtype, with a dynamic batch
+            size. ``None`` (default): use it for structures small enough to compile in about a minute
+            (:func:`torchdyn_arm.fused.trace_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 3
+            links, e.g. the double pendulum), the general code otherwise; ``True``: use it for any chain
+            (a 3-link spatial chain takes minutes to compile); ``False``: the general eager code, or the
+            fused kernel run eagerly if ``fast_iters`` is given (for debugging and tests). The environment
+            variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call per structure
+            compiles (20-50 s for the double pendulum on 2 CPU cores, announced on stderr; inductor's disk
+            cache shortens later processes); if compilation fails, a warning and the eager code.
+            Floating systems keep the previous fast path: ``fast_iters`` with ``compile=True`` compiles the
+            general fixed-iteration step.
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
@@ -204,7 +228,7 @@ class VariationalIntegrator(_Stepper):
 
     def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,
                  max_iters: int = 20, on_failure: str = "raise", newton_jacobian: str = "auto",
-                 fast_iters: int | None = None, compile: bool = False):
+                 fast_iters: int | None = None, compile: bool | None = None):
         super().__init__(chain, dt)
         if constraints is not None and not callable(constraints):
             raise ValueError(f"constraints must be a callable c(q) -> (..., m), got {type(constraints).__name__}")
@@ -222,16 +246,33 @@ class VariationalIntegrator(_Stepper):
             raise ValueError(f"newton_jacobian must be 'auto', 'differences' or 'autograd', got {newton_jacobian!r}")
         # measured crossover (double pendulum, 2 threads): differences win below ~2-4k samples
         self.fd_max_batch = {"auto": 2048, "differences": float("inf"), "autograd": -1}[newton_jacobian]
-        if fast_iters is not None and not (isinstance(fast_iters, int) and fast_iters >= 1):
+        if fast_iters is not None and not (isinstance(fast_iters, int) and not isinstance(fast_iters, bool)
+                                           and fast_iters >= 1):
             raise ValueError(f"fast_iters must be a positive int or None, got {fast_iters!r}")
-        if compile and fast_iters is None:
-            raise ValueError("compile=True needs fast_iters (the fixed-iteration step is what gets compiled)")
+        if compile not in (None, True, False):
+            raise ValueError(f"compile must be None, True or False, got {compile!r}")
+        fixed_base = isinstance(chain, SerialChain)
+        if not fixed_base and compile and fast_iters is None:
+            raise ValueError("compile=True needs fast_iters for a floating system (the fixed-iteration step is "
+                             "what gets compiled)")
         if fast_iters is not None and constraints is not None:
             raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
+        self.compile = compile
+        # the fused kernel serves fixed-base chains without constraints; floating systems keep the general
+        # fixed-iteration step (compiled on request) until their analytic kernels exist
+        self._fusable = fixed_base and constraints is None
         self.fast_iters = fast_iters
-        self._fast = self._fixed_step
-        if compile:
-            self._fast = torch.compile(self._fixed_step, dynamic=False)
+        self._fast = None
+        if not fixed_base and fast_iters is not None:
+            self._fast = torch.compile(self._fixed_step, dynamic=False) if compile else self._fixed_step
+
+    def _fused_mode(self, wrenches=()) -> str | None:
+        """How this call steps: ``"compiled"`` / ``"eager"`` fused kernel, or None (the general code)."""
+        if not self._fusable:
+            return None
+        if fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile):
+            return "compiled"
+        return "eager" if self.compile is False and self.fast_iters is not None else None
 
     # -- continuous Legendre transforms ---------------------------------------------------------------------
 
@@ -335,72 +376,31 @@ class VariationalIntegrator(_Stepper):
             self._fast = self._fixed_step
             return self._fast(q0, p0, tau, wrenches)
 
-    def _step(self, q, p, tau, wrenches, return_info=False):
-        batch = torch.broadcast_shapes(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
-        q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
-        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
-        needs_grad = torch.is_grad_enabled() and (
-            any(t is not None and t.requires_grad for t in (q, p, tau))
+    def _needs_grad(self, tensors, wrenches) -> bool:
+        return torch.is_grad_enabled() and (
+            any(t is not None and t.requires_grad for t in tensors)
             or any(t.requires_grad for t in self.chain.parameters())
             or any(t.requires_grad for t in self.chain.buffers())
             or any(getattr(w, f) is not None and getattr(w, f).requires_grad
                    for w in wrenches for f in ("force", "torque", "point"))
         )
+
+    def _step(self, q, p, tau, wrenches, return_info=False):
+        batch = torch.broadcast_shapes(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
+        q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
+        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+        needs_grad = self._needs_grad((q, p, tau), wrenches)
+        mode = self._fused_mode(wrenches)
         with torch.no_grad():
             q0d, p0d = q0.detach(), p0.detach()
-            taud = None if tau is None else tau.detach()
+            taud = None if tau is None else tau.detach().expand(*batch, tau.shape[-1])
             wd = [Wrench(w.link, *(None if getattr(w, f) is None else getattr(w, f).detach()
                                    for f in ("force", "torque", "point"))) for w in wrenches]
-            if self.fast_iters is not None and not needs_grad:
-                q1, p1, err = self._try_fast(q0d, p0d, taud, wd)
-                converged = err <= tol
-                if bool(converged.all()):
-                    return (q1, p1, StepInfo(converged, err, self.fast_iters)) if return_info else (q1, p1)
-            dc0 = None
-            z = self._warm_start(q0d, p0d, taud, wd)
-            if self.constraints is not None:
-                m = self._check_constraint(q0d)
-                dc0 = self._constraint_jacobian(q0d)
-                z = torch.cat([z, torch.zeros(*batch, m, dtype=q.dtype, device=q.device)], dim=-1)
-            R = self._system(q0d, p0d, taud, wd, dc0)
-            scale = 1.0 + p0d.abs().amax(-1)
-            eps = torch.finfo(q.dtype).eps
-            last = torch.full_like(scale, float("inf"))  # size of the last Newton update
-            k = self.n + z.shape[-1] - self.chain.nq
-            fd = z[..., 0].numel() <= self.fd_max_batch
-            J = prev = None
-            for it in range(self.max_iters + 1):
-                if fd:  # the differences ride in the residual's batched call: a fresh Jacobian every iteration
-                    (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
-                else:
-                    r, p1 = R(z)
-                err = r.abs().amax(-1) / scale
-                # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
-                # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
-                stalled = (last <= 8 * eps * (1 + z.abs().amax(-1))) & (err <= 1e6 * tol)
-                converged = (err <= tol) | stalled
-                done = converged | ~torch.isfinite(err)  # a non-finite sample stops iterating (flagged below)
-                if bool(done.all()) or it == self.max_iters:
-                    break
-                # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
-                # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
-                # the root is the same, fixed by the tolerance. Measured at 4096 rigid bodies: 55 -> 50 ms/step.
-                if not fd:
-                    worst = float(err[~done].max())
-                    if J is None or not worst <= 0.1 * prev:
-                        zg, (rg, _) = _with_graph(R, z, self._retract, k)
-                        with torch.enable_grad():
-                            J = _rows(rg, zg)
-                    prev = worst
-                dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
-                dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
-                last = dz.abs().amax(-1)
-                z = self._retract(z, -dz)
-            converged = converged & torch.isfinite(z).all(-1)
-            if needs_grad:  # the implicit gradient gets the exact Jacobian at the root
-                zg, (rg, _) = _with_graph(R, z, self._retract, k)
-                with torch.enable_grad():
-                    J = _rows(rg, zg)
+            if mode is not None:
+                z, p1, converged, err, it = self._fused_solve(q0d, p0d, taud, wd, batch, tol, mode)
+                J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode) if needs_grad else None
+            else:
+                z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
         if not bool(converged.all()) and self.on_failure == "raise":
             bad = (~converged).nonzero().tolist()[:5]
             raise ConvergenceError(
@@ -419,8 +419,113 @@ class VariationalIntegrator(_Stepper):
             return q1, p1, StepInfo(converged, err, it)
         return q1, p1
 
+    # -- the fused fast path (fixed-base chains) --------------------------------------------------------------
+
+    def _kernel_args(self, q0, p0, tau, wrenches, batch):
+        """Static structure, parameters and the column-layout ``(n, B)`` state of a flat batch."""
+        n = self.chain.nq
+        st = fused.structure_of(self.chain, wrenches, tau)
+        cols = lambda x: x.reshape(-1, n).t().contiguous()
+        return (st, fused.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
+                fused.wrench_values(wrenches, batch, q0))
+
+    def _fused_solve(self, q0, p0, tau, wrenches, batch, tol, mode):
+        """The fused fixed-iteration step; samples that miss ``tol`` are re-solved alone by the general solver."""
+        n, iters = self.chain.nq, self.fast_iters or 3
+        st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
+        q1c, p1c, err = fused.call(fused.step_kernel, ("del_step", st, q0.dtype), st, self.dt, iters, P, q0c, p0c,
+                                   tauc, wv, compile=mode == "compiled")
+        z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, n)
+        err = err.reshape(batch)
+        converged = err <= tol  # NaN compares False
+        it = iters
+        if not bool(converged.all()):
+            bad = (~converged).reshape(-1).nonzero().squeeze(-1)
+            flat = lambda x: x.reshape(-1, x.shape[-1])[bad]
+            wsub = [_subset_wrench(w, batch, bad) for w in wrenches]
+            zb, pb, cb, eb, it_b, _ = self._general_solve(flat(q0), flat(p0), None if tau is None else flat(tau),
+                                                          wsub, bad.shape, tol, False)
+            z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, n).clone()
+            z[bad], p1[bad] = zb, pb
+            z, p1 = z.reshape(*batch, n), p1.reshape(*batch, n)
+            err, converged = err.reshape(-1).clone(), converged.reshape(-1).clone()
+            err[bad], converged[bad] = eb, cb
+            err, converged = err.reshape(batch), converged.reshape(batch)
+            it = max(iters, it_b)
+        return z, p1, converged, err, it
+
+    def _fused_jacobian(self, q0, p0, q1, tau, wrenches, batch, mode):
+        """Exact DEL Jacobian at the root from the fused kernel, for the implicit gradient: ``(..., n, n)``."""
+        n = self.chain.nq
+        st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
+        q1c = q1.reshape(-1, n).t().contiguous()
+        J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
+                       wv, compile=mode == "compiled")
+        return J.reshape(*batch, n, n)
+
+    # -- the general solver (the oracle; constraints, floating systems, fallback of the fused path) ---------
+
+    def _general_solve(self, q0d, p0d, taud, wd, batch, tol, needs_grad):
+        """Adaptive Newton on the whole (detached) batch: ``(z, p1, converged, err, iterations, J or None)``."""
+        if self._fast is not None and not needs_grad:
+            q1, p1, err = self._try_fast(q0d, p0d, taud, wd)
+            converged = err <= tol
+            if bool(converged.all()):
+                return q1, p1, converged, err, self.fast_iters, None
+        dc0 = None
+        z = self._warm_start(q0d, p0d, taud, wd)
+        if self.constraints is not None:
+            m = self._check_constraint(q0d)
+            dc0 = self._constraint_jacobian(q0d)
+            z = torch.cat([z, torch.zeros(*batch, m, dtype=q0d.dtype, device=q0d.device)], dim=-1)
+        R = self._system(q0d, p0d, taud, wd, dc0)
+        scale = 1.0 + p0d.abs().amax(-1)
+        eps = torch.finfo(q0d.dtype).eps
+        last = torch.full_like(scale, float("inf"))  # size of the last Newton update
+        k = self.n + z.shape[-1] - self.chain.nq
+        fd = z[..., 0].numel() <= self.fd_max_batch
+        J = prev = None
+        for it in range(self.max_iters + 1):
+            if fd:  # the differences ride in the residual's batched call: a fresh Jacobian every iteration
+                (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
+            else:
+                r, p1 = R(z)
+            err = r.abs().amax(-1) / scale
+            # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
+            # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
+            stalled = (last <= 8 * eps * (1 + z.abs().amax(-1))) & (err <= 1e6 * tol)
+            converged = (err <= tol) | stalled
+            done = converged | ~torch.isfinite(err)  # a non-finite sample stops iterating (flagged below)
+            if bool(done.all()) or it == self.max_iters:
+                break
+            # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
+            # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
+            # the root is the same, fixed by the tolerance. Measured at 4096 rigid bodies: 55 -> 50 ms/step.
+            if not fd:
+                worst = float(err[~done].max())
+                if J is None or not worst <= 0.1 * prev:
+                    zg, (rg, _) = _with_graph(R, z, self._retract, k)
+                    with torch.enable_grad():
+                        J = _rows(rg, zg)
+                prev = worst
+            dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
+            dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
+            last = dz.abs().amax(-1)
+            z = self._retract(z, -dz)
+        converged = converged & torch.isfinite(z).all(-1)
+        J = None
+        if needs_grad:  # the implicit gradient gets the exact Jacobian at the root
+            zg, (rg, _) = _with_graph(R, z, self._retract, k)
+            with torch.enable_grad():
+                J = _rows(rg, zg)
+        return z, p1, converged, err, it, J
+
     def _rollout(self, q0, qd0, controls, wrenches):
-        q, p = q0, self.momentum(q0, qd0)
+        p0 = self.momentum(q0, qd0)
+        mode = self._fused_mode(wrenches)
+        if mode is not None and controls and not self._needs_grad((q0, qd0, *controls), wrenches):
+            return self._fused_rollout(q0, p0, controls, wrenches, mode)
+        q, p = q0, p0
         qs, ps, conv = [q], [p], []
         for tau in controls:
             q, p, info = self._step(q, p, tau, wrenches, return_info=True)
@@ -430,8 +535,52 @@ class VariationalIntegrator(_Stepper):
         Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
         P = torch.stack(torch.broadcast_tensors(*ps), dim=-2)
         C = torch.stack(conv, dim=-1) if conv else torch.ones(*Q.shape[:-2], 0, dtype=torch.bool)
-        t = self.dt * torch.arange(len(qs), dtype=q0.dtype, device=q0.device)
-        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=t)
+        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=self._times(len(qs), q0))
+
+    def _times(self, count, like):
+        return self.dt * torch.arange(count, dtype=like.dtype, device=like.device)
+
+    def _fused_rollout(self, q0, p0, controls, wrenches, mode):
+        """All steps on the fused kernel in column layout (no per-step validation, conversion or host sync);
+        afterwards, samples with a step that missed the tolerance are re-simulated from that step by
+        :meth:`_step` (fused, with the per-sample adaptive fallback)."""
+        n = self.chain.nq
+        batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
+                                                                       for t in controls))
+        with torch.no_grad():
+            q0, p0 = q0.expand(*batch, n), p0.expand(*batch, n)
+            tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q0.dtype).eps
+            wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
+            st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
+            st = st._replace(has_tau=controls[0] is not None)
+            cols = lambda t: None if t is None else t.expand(*batch, n).reshape(-1, n).t().contiguous()
+            key, iters = ("del_step", st, q0.dtype), self.fast_iters or 3
+            qs, ps, errs = [q], [p], []
+            for tau in controls:
+                q, p, err = fused.call(fused.step_kernel, key, st, self.dt, iters, P, q, p, cols(tau), wv,
+                                       compile=mode == "compiled")
+                qs.append(q)
+                ps.append(p)
+                errs.append(err)
+            Q, Pm = torch.stack(qs, 1), torch.stack(ps, 1)  # (n, T + 1, B)
+            C = torch.stack(errs, 0) <= tol  # (T, B)
+            if not bool(C.all()):  # redo the samples that failed, together, from the first failed step
+                bad = (~C.all(0)).nonzero().squeeze(-1)
+                first = int((~C[:, bad]).any(1).nonzero()[0])
+                qb, pb = Q[:, first, bad].t(), Pm[:, first, bad].t()
+                wb = [_subset_wrench(w, batch, bad) for w in wd]
+                for k in range(first, len(controls)):
+                    tau = controls[k]
+                    tb = None if tau is None else tau.expand(*batch, n).reshape(-1, n)[bad]
+                    qb, pb, info = self._step(qb, pb, tb, wb, return_info=True)
+                    Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
+            T1 = Q.shape[1]
+            sv = st._replace(wrenches=(), has_tau=False)
+            V = fused.call(fused.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
+                           Pm.reshape(n, -1), compile=mode == "compiled")
+            back = lambda X: X.reshape(n, T1, -1).permute(2, 1, 0).reshape(*batch, T1, n)
+            return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
+                              t=self._times(T1, q0))
 
 
 class RK4(_Stepper):
@@ -439,19 +588,51 @@ class RK4(_Stepper):
 
     The baseline users know; it has no energy or momentum guarantees. Same ``step``/``rollout`` interface.
     Vector-space configurations only (``q + h q̇``); floating bases step with :class:`VariationalIntegrator`.
+    ``compile``: as for :class:`VariationalIntegrator`: without gradients, fixed-base chains step on the fused
+    compiled kernel by default (same numbers as the general code, to rounding).
     """
 
-    def __init__(self, chain, dt):
+    def __init__(self, chain, dt, compile: bool | None = None):
         if chain.nq != chain.nv:
             raise ValueError(f"RK4 integrates vector-space configurations (nq == nv), got nq={chain.nq}, "
                              f"nv={chain.nv}; use VariationalIntegrator for a floating base")
+        if compile not in (None, True, False):
+            raise ValueError(f"compile must be None, True or False, got {compile!r}")
         super().__init__(chain, dt)
+        self.compile = compile
+
+    def _fused(self, tensors, wrenches) -> bool:
+        return (isinstance(self.chain, SerialChain)
+                and fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile)
+                and not VariationalIntegrator._needs_grad(self, tensors, wrenches))
 
     def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
         """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``."""
         q, qd = self._check(q, "q"), self._check(qd, "qd")
+        if tau is not None:
+            tau = self.chain._check_force(tau, "tau")
         self.chain._check_wrenches(wrenches)
+        if self._fused((q, qd, tau), wrenches):
+            batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
+            out = self._fused_steps(q, qd, [tau], wrenches, batch)
+            return out[0][..., -1, :], out[1][..., -1, :]
         return self._step(q, qd, tau, wrenches)
+
+    def _fused_steps(self, q, qd, controls, wrenches, batch):
+        """Steps on the fused RK4 kernel in column layout: ``(Q, V)`` each ``(*batch, T + 1, n)``."""
+        n = self.chain.nq
+        with torch.no_grad():
+            cols = lambda t: None if t is None else t.expand(*batch, n).reshape(-1, n).t().contiguous()
+            st = fused.structure_of(self.chain, wrenches, controls[0] if controls else None)
+            P, wv = fused.kernel_params(self.chain, q), fused.wrench_values(wrenches, batch, q)
+            x, v = cols(q), cols(qd)
+            xs, vs = [x], [v]
+            for tau in controls:
+                x, v = fused.call(fused.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv)
+                xs.append(x)
+                vs.append(v)
+            back = lambda X: X.permute(2, 1, 0).reshape(*batch, len(xs), n)
+            return back(torch.stack(xs, 1)), back(torch.stack(vs, 1))
 
     def _step(self, q, qd, tau, wrenches):
         h, f = self.dt, lambda q, v: self.chain.forward_dynamics(q, v, tau, wrenches)
@@ -466,14 +647,19 @@ class RK4(_Stepper):
                 qd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
 
     def _rollout(self, q0, qd0, controls, wrenches):
-        q, qd = q0, qd0
-        qs, vs = [q], [qd]
-        for tau in controls:
-            q, qd = self._step(q, qd, tau, wrenches)
-            qs.append(q)
-            vs.append(qd)
-        Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
-        V = torch.stack(torch.broadcast_tensors(*vs), dim=-2)
+        if controls and self._fused((q0, qd0, *controls), wrenches):
+            batch = torch.broadcast_shapes(q0.shape[:-1], qd0.shape[:-1],
+                                           *(() if t is None else t.shape[:-1] for t in controls))
+            Q, V = self._fused_steps(q0, qd0, controls, wrenches, batch)
+        else:
+            q, qd = q0, qd0
+            qs, vs = [q], [qd]
+            for tau in controls:
+                q, qd = self._step(q, qd, tau, wrenches)
+                qs.append(q)
+                vs.append(qd)
+            Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
+            V = torch.stack(torch.broadcast_tensors(*vs), dim=-2)
         P = (self.chain.mass_matrix(Q) @ V.unsqueeze(-1)).squeeze(-1)
-        t = self.dt * torch.arange(len(qs), dtype=q0.dtype, device=q0.device)
+        t = self.dt * torch.arange(Q.shape[-2], dtype=q0.dtype, device=q0.device)
         return Trajectory(q=Q, qd=V, p=P, converged=torch.ones(*Q.shape[:-2], len(controls), dtype=torch.bool), t=t)

@@ -1,0 +1,152 @@
+"""The fused kernels (torchdyn_arm.fused) against the general eager code, their oracle: dynamics terms, mass
+matrix, forward dynamics, the DEL step and its exact Jacobian, the integrators' fast paths (eager and compiled),
+the per-sample fallback, implicit gradients, and the compile-failure fallback."""
+
+import pytest
+import torch
+
+import torchdyn_arm as tda
+from torchdyn_arm import fused
+from torchdyn_arm.discrete import del_residual, forcing
+
+CASES = [("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 3, 7)]
+
+
+def make_case(kind, n, B=5, seed=0):
+    """A random chain with damping, joint torques and two wrenches (batched force at a point on the last link;
+    unbatched force plus pure torque on the first)."""
+    g = torch.Generator().manual_seed(100 * n + seed)
+    if kind == "planar":
+        chain = tda.testing.random_planar_chain(n, seed=n)
+        chain.damping.copy_(0.1 * torch.rand(n, generator=g))
+    else:
+        chain = tda.testing.random_spatial_chain(n, seed=n, damping=True)
+    d = chain.dim
+    r = lambda *s: torch.randn(*s, generator=g)
+    q, v, tau = r(B, n), r(B, n), r(B, n)
+    wrenches = [tda.Wrench(n - 1, r(B, d), point=r(d)),
+                tda.Wrench(0, r(d), torque=r(B) if d == 2 else r(3))]
+    return chain, q, v, tau, wrenches
+
+
+def kernel_inputs(chain, q, tau, wrenches):
+    cols = lambda x: x.t().contiguous()
+    st = fused.structure_of(chain, wrenches, tau)
+    return st, fused.kernel_params(chain, q), cols, fused.wrench_values(wrenches, q.shape[:-1], q)
+
+
+@pytest.mark.parametrize("kind,n", CASES)
+def test_dynamics_terms_mass_matrix_forward_dynamics_energy(kind, n):
+    chain, q, v, tau, wrenches = make_case(kind, n)
+    st, P, cols, wv = kernel_inputs(chain, q, tau, wrenches)
+    Q, V = fused._entries(cols(q), n), fused._entries(cols(v), n)
+    A, B = fused.dynamics_terms(st, P, Q, V, cols(tau), wv)
+    stack = lambda xs: torch.stack([x.v if isinstance(x, fused.Dual) else x for x in xs], -1)
+    dL_dq, dL_dv = chain.lagrangian_gradient(q, v)
+    tol = dict(atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(stack(A), dL_dq + forcing(chain, q, v, tau, wrenches), **tol)
+    torch.testing.assert_close(stack(B), dL_dv, **tol)
+    M = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)
+    torch.testing.assert_close(M, chain.mass_matrix(q), **tol)
+    acc = stack(fused.forward_dynamics(st, P, Q, list(cols(v).unbind(0)), cols(tau), wv))
+    torch.testing.assert_close(acc, chain.forward_dynamics(q, v, tau, wrenches), **tol)
+    E, tip = fused.energy_and_tip(st, P, cols(q), cols(v))
+    torch.testing.assert_close(E, chain.energy(q, v), **tol)
+    torch.testing.assert_close(torch.stack(tip, -1), chain.joint_positions(q)[..., -1, :], **tol)
+
+
+@pytest.mark.parametrize("kind,n", CASES)
+def test_del_step_and_exact_jacobian(kind, n):
+    chain, q, v, tau, wrenches = make_case(kind, n)
+    h = 0.01
+    st, P, cols, wv = kernel_inputs(chain, q, tau, wrenches)
+    vi = tda.VariationalIntegrator(chain, h, compile=False)
+    p = vi.momentum(q, v)
+    q1, p1 = vi.step(q, p, tau, wrenches)
+    z, pz, err = fused.del_step(st, P, cols(q), cols(p), cols(tau), wv, h, 3)
+    assert float(err.max()) < 1e3 * torch.finfo(torch.float64).eps  # the integrator's default tol
+    torch.testing.assert_close(z.t(), q1, atol=1e-12, rtol=0)
+    torch.testing.assert_close(pz.t(), p1, atol=1e-12, rtol=1e-12)
+    # the dual-number Jacobian is the exact derivative of the one DEL residual (autograd reference)
+    J = fused.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
+    ref = torch.autograd.functional.jacobian(lambda x: del_residual(chain, q, p, x, h, tau, wrenches)[0].sum(0), q1)
+    torch.testing.assert_close(J, ref.movedim(1, 0), atol=1e-10, rtol=1e-12)
+
+
+def test_quadratic_convergence_of_the_fused_newton():
+    chain, q, v, tau, wrenches = make_case("spatial", 3)
+    st, P, cols, wv = kernel_inputs(chain, q, tau, wrenches)
+    p = tda.VariationalIntegrator(chain, 0.05, compile=False).momentum(q, v)
+    errs = [float(fused.del_step(st, P, cols(q), cols(p), cols(tau), wv, 0.05, k)[2].max()) for k in range(4)]
+    # each iteration roughly squares the error until rounding: e1 < 1e-4, e2 <~ e1², e3 at the rounding level
+    assert errs[1] < 1e-3 * errs[0] and errs[2] < max(100 * errs[1] ** 2, 1e-14) and errs[3] < 1e-13, errs
+
+
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("spatial", 3)])
+def test_integrator_fused_path_equals_general_code(kind, n):
+    """VariationalIntegrator's fused path (run eagerly here) = its general adaptive solver: steps with batch
+    dims, rollouts, implicit gradients with the fused exact Jacobian, and the per-sample fallback."""
+    chain, q, v, tau, wrenches = make_case(kind, n, B=6)
+    ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(chain, 0.01, compile=False, fast_iters=3)
+    p = ref.momentum(q, v)
+    qb, pb, taub = q.reshape(2, 3, n), p.reshape(2, 3, n), tau.reshape(2, 3, n)
+    batched = lambda t, d: t.reshape(2, 3, *t.shape[1:]) if t is not None and t.dim() > d else t
+    wb = [tda.Wrench(w.link, batched(w.force, 1), batched(w.torque, 0 if chain.dim == 2 else 1), w.point)
+          for w in wrenches]
+    a = ref.step(qb, pb, taub, wb)
+    b = fast.step(qb, pb, taub, wb, return_info=True)
+    assert b[0].shape == (2, 3, n) and b[2].iterations == 3 and bool(b[2].converged.all())
+    torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    ra = ref.rollout(q, v, tau, steps=15, wrenches=wrenches)
+    rb = fast.rollout(q, v, tau, steps=15, wrenches=wrenches)
+    for x, y in ((ra.q, rb.q), (ra.qd, rb.qd), (ra.p, rb.p)):
+        torch.testing.assert_close(y, x, atol=1e-11, rtol=1e-11)
+    assert bool(rb.converged.all()) and rb.converged.shape == (6, 15)
+    tg = tau.clone().requires_grad_(True)
+    (g_ref,) = torch.autograd.grad(ref.step(q, p, tg, wrenches)[0].sum(), tg)
+    (g_fast,) = torch.autograd.grad(fast.step(q, p, tg, wrenches)[0].sum(), tg)
+    torch.testing.assert_close(g_fast, g_ref, atol=1e-13, rtol=1e-10)
+    # one iteration at h = 0.2 misses the tolerance: those samples are re-solved by the adaptive solver
+    coarse = tda.VariationalIntegrator(chain, 0.2, compile=False, fast_iters=1)
+    c = coarse.step(q, p, tau, wrenches, return_info=True)
+    assert c[2].iterations > 1 and bool(c[2].converged.all())
+    torch.testing.assert_close(c[0], tda.VariationalIntegrator(chain, 0.2, compile=False).step(q, p, tau, wrenches)[0],
+                               atol=1e-12, rtol=0)
+
+
+def test_compiled_kernels_equal_the_general_code(monkeypatch):
+    """The compiled path (the default outside this test suite): one graph serves several batch sizes."""
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    chain, q, v, tau, wrenches = make_case("planar", 2, B=7)
+    ref = tda.VariationalIntegrator(chain, 0.0125, compile=False)
+    fast = tda.VariationalIntegrator(chain, 0.0125)
+    for B in (7, 5):
+        wb = [tda.Wrench(w.link, w.force[:B] if w.force.dim() > 1 else w.force,
+                         None if w.torque is None else w.torque[:B], w.point) for w in wrenches]
+        p = ref.momentum(q[:B], v[:B])
+        a, b = ref.step(q[:B], p, tau[:B], wb), fast.step(q[:B], p, tau[:B], wb)
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+
+
+def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch):
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    monkeypatch.setattr(fused, "_COMPILED", {})
+    monkeypatch.setattr(fused, "_BROKEN", [])
+
+    def broken(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("no C++ compiler")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    chain, q, v, tau, wrenches = make_case("planar", 2)
+    vi = tda.VariationalIntegrator(chain, 0.01)
+    p = vi.momentum(q, v)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        q1, _ = vi.step(q, p, tau, wrenches)
+    assert not fused.compile_enabled()
+    torch.testing.assert_close(q1, tda.VariationalIntegrator(chain, 0.01, compile=False).step(q, p, tau, wrenches)[0],
+                               atol=1e-12, rtol=0)

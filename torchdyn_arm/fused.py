@@ -1,0 +1,746 @@
+"""Fused kernels: the chain's dynamics and the DEL step as straight-line elementwise code, generated from the
+chain's structure at trace time, for ``torch.compile`` to fuse into a few loops over the batch.
+
+Why a second formulation of the same physics: the general code (``chain.py``, ``kinematics.py``) works on
+``(..., n, w, n)`` blocks, batched matmuls, cumsum and ``linalg`` solves; each is a separate ATen call that
+inductor cannot fuse, so a step costs dozens of passes over memory (and the finite-difference Newton Jacobian
+multiplies the batch by 2n + 1). Here every quantity is a tuple of ``(B,)`` tensors (one per scalar entry),
+the loops over links, joints and matrix entries are Python loops unrolled while tracing, and the tiny linear
+solves are unrolled eliminations, so the traced graph is purely elementwise. The general code stays the
+oracle: ``tests/test_fused.py`` holds fused = eager to ~1e-12 on random planar and spatial chains.
+
+The formulation is O(n) recursive (screw theory, world frame). With ``ξ_j`` the screw of joint j (axis ``z_j``
+through ``p_j``) and ``h_i`` the spatial momentum of link i (linear ``m_i ṙ_i``, angular ``R_i J_i ω_i`` about
+its COM), summed over the subtree ``i ≥ j`` into the linear momentum ``P_j`` and the angular momentum ``Λ_j``
+about ``p_j``:
+
+- ``∂L/∂q̇_j = z_j · Λ_j`` (= (M q̇)_j);
+- ``∂T/∂q_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j`` (from ``∂T/∂q_j = Σ_{i≥j} h_iᵀ [V_j, ξ_j]``; planar: ``-ṗ_j × P_j``);
+- generalized forces (gravity, external forces at points, pure torques): ``z_j · N_j`` with ``N_j`` the moment
+  about ``p_j`` of all forces on the subtree.
+
+The exact Newton Jacobian of the DEL residual comes from forward-mode differentiation of that code by
+:class:`Dual` numbers carrying the ``n`` directional derivatives along ``q_{k+1}`` (no finite differences,
+no second copy of the formulas): one pass gives the residual and its Jacobian.
+
+Public entry points are internal to the library (``VariationalIntegrator``, the environments); nothing here is
+part of the documented API, and every input is validated before it reaches this module.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from typing import NamedTuple
+
+import torch
+
+from . import quaternion as quat
+
+__all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values", "dynamics_terms", "mass_matrix",
+           "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity", "rk4_step",
+           "step_kernel", "jacobian_kernel", "rk4_kernel", "velocity_kernel", "call", "compile_enabled",
+           "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling"]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# forward-mode dual numbers over batched tensors
+
+
+class Dual:
+    """``v + Σ_j ε_j t_j``: a value ``v`` (a tensor of the batch shape, or 0-d for a parameter) and ``k``
+    directional derivatives ``t`` (a tuple; an entry is a tensor, a Python number, or None for zero; ``t`` None:
+    no tangents), with ``ε_i ε_j = 0``.
+
+    Every scalar in the kernels is a Dual (plain values have ``t = None``), so the same code computes values
+    alone or values with exact derivatives. Tangents are separate tensors of the batch shape, not a stacked
+    ``(k, B)`` tensor, so that every op of the traced graph has the same iteration space and inductor fuses them
+    into one loop (measured: 7x faster than stacked tangents on the double pendulum); zero entries (a joint's
+    angle does not depend on the joints after it) are skipped at trace time.
+    """
+
+    __slots__ = ("v", "t")
+
+    def __init__(self, v, t=None):
+        self.v, self.t = v, t
+
+    def __add__(self, o):
+        if not isinstance(o, Dual):
+            return Dual(self.v + o, self.t)
+        return Dual(self.v + o.v, _tadd(self.t, o.t))
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        if not isinstance(o, Dual):
+            return Dual(self.v - o, self.t)
+        return Dual(self.v - o.v, _tadd(self.t, _tscale(o.t, -1.0)))
+
+    def __rsub__(self, o):
+        return Dual(o - self.v, _tscale(self.t, -1.0))
+
+    def __neg__(self):
+        return Dual(-self.v, _tscale(self.t, -1.0))
+
+    def __mul__(self, o):
+        if not isinstance(o, Dual):
+            return Dual(self.v * o, _tscale(self.t, o))
+        return Dual(self.v * o.v, _tadd(_tscale(self.t, o.v), _tscale(o.t, self.v)))
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        if isinstance(o, Dual):
+            raise TypeError("division by a Dual is not used by the kernels")
+        return Dual(self.v / o, _tscale(self.t, 1.0 / o))
+
+    def tangent(self, j: int):
+        """The j-th directional derivative as a tensor of the value's shape."""
+        x = None if self.t is None else self.t[j]
+        if x is None:
+            return torch.zeros_like(self.v)
+        return x if isinstance(x, torch.Tensor) else torch.full_like(self.v, x)
+
+
+def _tadd(a, b):
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return tuple(y if x is None else x if y is None else x + y for x, y in zip(a, b, strict=True))
+
+
+def _tscale(a, s):
+    if a is None:
+        return None
+    return tuple(None if x is None else x * s for x in a)
+
+
+def _sin(x):
+    if isinstance(x, Stacked):
+        return x.sin()
+    return Dual(torch.sin(x.v), _tscale(x.t, torch.cos(x.v)))
+
+
+def _cos(x):
+    if isinstance(x, Stacked):
+        return x.cos()
+    return Dual(torch.cos(x.v), _tscale(x.t, -torch.sin(x.v)))
+
+
+class Stacked:
+    """The same dual numbers with the value and the ``k`` tangents stacked in one tensor ``x (1 + k, *batch)``
+    (``k = 0``: a plain value of the batch shape). Every op is one to five tensor ops whatever ``k``, so the
+    traced graph stays small for long chains (compile time), at the cost of computing structurally zero
+    tangents; see :class:`Dual` for the other trade-off."""
+
+    __slots__ = ("x", "k")
+
+    def __init__(self, v, t=None, k=None):
+        if k is not None:  # v is already the stacked tensor
+            self.x, self.k = v, k
+        elif t is None:
+            self.x, self.k = v, 0
+        else:
+            rows = [v] + [torch.zeros_like(v) if e is None else e if isinstance(e, torch.Tensor)
+                          else torch.full_like(v, e) for e in t]
+            self.x, self.k = torch.stack(rows), len(t)
+
+    def _masks(self):
+        e0 = torch.zeros(self.k + 1, *([1] * (self.x.dim() - 1)), dtype=self.x.dtype, device=self.x.device)
+        e0[0] = 1.0
+        return e0, 1.0 - e0
+
+    # (dynamo cannot trace ``stacked + tensor`` written as an operator inside these methods: the helpers below
+    # are called explicitly)
+    def _add_plain(self, o):
+        if self.k == 0:
+            return Stacked(self.x + o, k=0)
+        return Stacked(self.x + o * self._masks()[0], k=self.k)
+
+    def _mul_plain(self, o):
+        return Stacked(self.x * o, k=self.k)
+
+    def __add__(self, o):
+        if not isinstance(o, Stacked):
+            return self._add_plain(o)
+        if o.k == 0:
+            return self._add_plain(o.x)
+        if self.k == 0:
+            return o._add_plain(self.x)
+        return Stacked(self.x + o.x, k=self.k)
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return Stacked(-self.x, k=self.k)
+
+    def __sub__(self, o):
+        return self.__add__(o.__neg__() if isinstance(o, Stacked) else -o)
+
+    def __rsub__(self, o):
+        return self.__neg__().__add__(o)
+
+    def __mul__(self, o):
+        if not isinstance(o, Stacked):
+            return self._mul_plain(o)
+        if o.k == 0:
+            return self._mul_plain(o.x)
+        if self.k == 0:
+            return o._mul_plain(self.x)
+        return Stacked(self.x[:1] * o.x + self.x * o.x[:1] * self._masks()[1], k=self.k)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        if isinstance(o, Stacked):
+            raise TypeError("division by a dual number is not used by the kernels")
+        return Stacked(self.x / o, k=self.k)
+
+    def sin(self):
+        if self.k == 0:
+            return Stacked(torch.sin(self.x), k=0)
+        v = self.x[:1]
+        e0, m = self._masks()
+        return Stacked(torch.sin(v) * e0 + torch.cos(v) * self.x * m, k=self.k)
+
+    def cos(self):
+        if self.k == 0:
+            return Stacked(torch.cos(self.x), k=0)
+        v = self.x[:1]
+        e0, m = self._masks()
+        return Stacked(torch.cos(v) * e0 - torch.sin(v) * self.x * m, k=self.k)
+
+    @property
+    def v(self):
+        return self.x[0] if self.k else self.x
+
+    def tangent(self, j: int):
+        return self.x[1 + j] if self.k else torch.zeros_like(self.x)
+
+
+# small vector algebra on tuples of scalars (tensors or Duals)
+
+
+def _add(a, b):
+    return tuple(x + y for x, y in zip(a, b, strict=True))
+
+
+def _sub(a, b):
+    return tuple(x - y for x, y in zip(a, b, strict=True))
+
+
+def _scale(s, a):
+    return tuple(s * x for x in a)
+
+
+def _dot(a, b):
+    out = a[0] * b[0]
+    for x, y in zip(a[1:], b[1:], strict=True):
+        out = out + x * y
+    return out
+
+
+def _cross(a, b):
+    """3D cross product; planar (2D) vectors give the scalar z component."""
+    if len(a) == 2:
+        return a[0] * b[1] - a[1] * b[0]
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _perp(a):
+    """``e_z × a`` for planar vectors."""
+    return (-a[1], a[0])
+
+
+def _matvec(R, x):
+    """``R x`` for ``R`` a 3×3 tuple of rows."""
+    return tuple(_dot(row, x) for row in R)
+
+
+def _tmatvec(R, x):
+    """``Rᵀ x``."""
+    return tuple(R[0][c] * x[0] + R[1][c] * x[1] + R[2][c] * x[2] for c in range(3))
+
+
+def _matmul(A, B):
+    return tuple(tuple(A[r][0] * B[0][c] + A[r][1] * B[1][c] + A[r][2] * B[2][c] for c in range(3)) for r in range(3))
+
+
+def solve(A, b):
+    """``A⁻¹ b`` for a small ``A`` (list of rows of ``(B,)`` tensors) by Gaussian elimination unrolled for the
+    static size, without pivoting: the systems here are mass matrices (SPD) and DEL Jacobians ``≈ -M/h``
+    (definite for the step sizes the integrator converges at). A zero pivot gives a non-finite sample, which
+    the caller flags and re-solves with the pivoting solver."""
+    n = len(b)
+    A = [list(r) for r in A]
+    x = list(b)
+    for k in range(n):
+        inv = 1.0 / A[k][k]
+        for i in range(k + 1, n):
+            f = A[i][k] * inv
+            for j in range(k + 1, n):
+                A[i][j] = A[i][j] - f * A[k][j]
+            x[i] = x[i] - f * x[k]
+    out = [None] * n
+    for i in reversed(range(n)):
+        s = x[i]
+        for j in range(i + 1, n):
+            s = s - A[i][j] * out[j]
+        out[i] = s / A[i][i]
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------------
+# structure and parameters
+
+
+class Structure(NamedTuple):
+    """Static description of a chain and its forcing: everything the trace unrolls over (hashable)."""
+
+    kind: str  # "planar" | "spatial"
+    n: int
+    wrenches: tuple  # per wrench: (link, has_torque, has_point)
+    has_tau: bool
+
+
+def structure_of(chain, wrenches=(), tau=None) -> Structure:
+    kind = "planar" if chain.dim == 2 else "spatial"
+    return Structure(kind, chain.num_dof, tuple((w.link, w.torque is not None, w.point is not None)
+                                                  for w in wrenches), tau is not None)
+
+
+def trace_size(st: Structure) -> int:
+    """A rough count of the scalar ops one traced DEL step holds (six passes over the chain, each carrying up
+    to n tangents): compile time grows with it. Measured on 2 cores, cold cache: the double pendulum step
+    (~1.4k) compiles in 20-50 s; one Newton iteration of a 3-link spatial chain (~9k) in 177 s."""
+    per_link = 40 if st.kind == "planar" else 250
+    return 6 * st.n * (st.n + 1) * per_link + 200 * len(st.wrenches)
+
+
+# above this, ``compile=None`` keeps the general code (a compile would take minutes); ``compile=True`` forces it
+DEFAULT_TRACE_BUDGET = 3200
+
+
+def kernel_params(chain, like: torch.Tensor) -> tuple:
+    """The chain's parameters as tensors in ``like``'s dtype/device, in the layout the kernels index.
+
+    Planar: ``(a, b, mass, inertia, gravity, base, damping)``. Spatial: the joint factor
+    ``F_i S_i(q) = E0_i + sin q E1_i + cos q E2_i`` (``E0 = F (I + S²)``, ``E1 = F S``, ``E2 = -F S²`` with
+    ``S = [s_i]×``), then ``(axes, a, b, mass, inertia, gravity, base, damping)``.
+    """
+    c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
+    if chain.dim == 2:
+        return tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base,
+                                    chain.damping))
+    s = c(chain.axes)
+    S = torch.zeros(*s.shape[:-1], 3, 3, dtype=s.dtype, device=s.device)
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -s[..., 2], s[..., 1], -s[..., 0]
+    S = S - S.transpose(-1, -2)
+    F = quat.to_matrix(c(chain.rotations))
+    S2 = S @ S
+    E0 = F @ (torch.eye(3, dtype=s.dtype, device=s.device) + S2)
+    return (E0, F @ S, -(F @ S2), s) + tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia,
+                                                            chain.gravity, chain.base, chain.damping))
+
+
+def wrench_values(wrenches, batch: tuple, like: torch.Tensor) -> tuple:
+    """The tensors of validated wrenches in :class:`Structure` order (force, [torque], [point]), in column
+    layout for a step over ``batch`` flattened to B: ``(d, B)`` (planar torque ``(B,)``) for a batched tensor,
+    ``(d,)`` (planar torque 0-d) for an unbatched one, which broadcasts in the kernel."""
+    out = []
+    for w in wrenches:
+        planar = w.force.shape[-1] == 2
+        for t, scalar in ((w.force, False), (w.torque, planar), (w.point, False)):
+            if t is None:
+                continue
+            t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
+            if scalar and t.dim() > 0:
+                t = t.expand(batch).reshape(-1).contiguous()
+            elif not scalar and t.dim() > 1:
+                t = t.expand(*batch, t.shape[-1]).reshape(-1, t.shape[-1]).t().contiguous()
+            out.append(t)
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the physics
+
+
+def _entries(x, d: int):
+    """A column-layout ``(d, *batch)`` tensor as a tuple of its ``d`` rows, each a tangent-free :class:`Dual`."""
+    return tuple(Dual(x[i]) for i in range(d))
+
+
+def _tree(t: torch.Tensor, dims: int):
+    """The leading ``dims`` dims of a parameter tensor as nested tuples of (0-d) Duals."""
+    if dims == 0:
+        return Dual(t)
+    return tuple(_tree(t[i], dims - 1) for i in range(t.shape[0]))
+
+
+class _Params(NamedTuple):
+    a: tuple  # (n, d)
+    b: tuple  # (n, d)
+    mass: tuple  # (n,)
+    inertia: tuple  # planar (n,), spatial (n, 3, 3)
+    gravity: tuple  # (d,)
+    base: tuple  # (d,)
+    damping: tuple  # (n,)
+    E: tuple  # spatial joint factors (E0, E1, E2), each (n, 3, 3); planar ()
+    axes: tuple  # spatial (n, 3); planar ()
+
+
+def _unpack(st: Structure, P: tuple) -> _Params:
+    if st.kind == "planar":
+        a, b, m, J, g, base, dmp = P
+        return _Params(_tree(a, 2), _tree(b, 2), _tree(m, 1), _tree(J, 1), _tree(g, 1), _tree(base, 1),
+                       _tree(dmp, 1), (), ())
+    E0, E1, E2, axes, a, b, m, J, g, base, dmp = P
+    return _Params(_tree(a, 2), _tree(b, 2), _tree(m, 1), _tree(J, 3), _tree(g, 1), _tree(base, 1),
+                   _tree(dmp, 1), (_tree(E0, 3), _tree(E1, 3), _tree(E2, 3)), _tree(axes, 2))
+
+
+class _Kin(NamedTuple):
+    """Per-link results of the forward recursion (world frame): joint points p_i and their velocities ṗ_i
+    (None for the fixed base joint), COMs r_i and ṙ_i, angular velocities (planar θ̇_i, spatial Ω_i),
+    rotations (planar (cos θ, sin θ), spatial 3×3 rows), world joint axes z_i and ż_i (spatial; ż_1 None),
+    and the tip point."""
+
+    p: list
+    pd: list
+    r: list
+    rd: list
+    w: list
+    rot: list
+    z: list
+    zd: list
+    tip: tuple
+
+
+def _kinematics(st: Structure, K: _Params, q, v) -> _Kin:
+    n = st.n
+    out = _Kin([], [], [], [], [], [], [], [], None)
+    p, pd = K.base, None
+    if st.kind == "planar":
+        th = w = None
+        for i in range(n):
+            th = q[i] if th is None else th + q[i]
+            w = v[i] if w is None else w + v[i]
+            c, s = _cos(th), _sin(th)
+            ab = _add(K.a[i], K.b[i])
+            ra = (c * K.a[i][0] - s * K.a[i][1], s * K.a[i][0] + c * K.a[i][1])
+            rab = (c * ab[0] - s * ab[1], s * ab[0] + c * ab[1])
+            wra, wrab = _scale(w, _perp(ra)), _scale(w, _perp(rab))
+            for lst, x in zip(out[:6], (p, pd, _add(p, ra), wra if pd is None else _add(pd, wra), w, (c, s)),
+                              strict=True):
+                lst.append(x)
+            p = _add(p, rab)
+            pd = wrab if pd is None else _add(pd, wrab)
+        return out._replace(tip=p)
+    E0, E1, E2 = K.E
+    R = Om = None
+    for i in range(n):
+        c, s = _cos(q[i]), _sin(q[i])
+        E = tuple(tuple(E0[i][r][k] + s * E1[i][r][k] + c * E2[i][r][k] for k in range(3)) for r in range(3))
+        R = E if R is None else _matmul(R, E)  # R_i = R_{i-1} F_i S_i(q_i)
+        z = _matvec(R, K.axes[i])
+        zd = None if Om is None else _cross(Om, z)  # z_i turns with link i-1
+        Om = _scale(v[i], z) if Om is None else _add(Om, _scale(v[i], z))
+        ra, rab = _matvec(R, K.a[i]), _matvec(R, _add(K.a[i], K.b[i]))
+        rd = _cross(Om, ra) if pd is None else _add(pd, _cross(Om, ra))
+        for lst, x in zip(out[:8], (p, pd, _add(p, ra), rd, Om, R, z, zd), strict=True):
+            lst.append(x)
+        p = _add(p, rab)
+        pd = _cross(Om, rab) if pd is None else _add(pd, _cross(Om, rab))
+    return out._replace(tip=p)
+
+
+def _link_point(st: Structure, kin: _Kin, link: int, point):
+    """World position of ``point`` (link frame, offset from the COM; None: the COM) on ``link``."""
+    r, R = kin.r[link], kin.rot[link]
+    if point is None:
+        return r
+    if st.kind == "planar":
+        c, s = R
+        return (r[0] + c * point[0] - s * point[1], r[1] + s * point[0] + c * point[1])
+    return _add(r, _matvec(R, point))
+
+
+def _loads(st: Structure, K: _Params, kin: _Kin, wv) -> list:
+    """Per link, the forces acting on it: ``(world point, world force, world torque or None)``: gravity at the
+    COM, then the wrenches (``wv``: tensors in :class:`Structure` order)."""
+    d = 2 if st.kind == "planar" else 3
+    loads = [[(kin.r[i], _scale(K.mass[i], K.gravity), None)] for i in range(st.n)]
+    k = 0
+    for link, has_torque, has_point in st.wrenches:
+        f = _entries(wv[k], d)
+        k += 1
+        t = pt = None
+        if has_torque:
+            t = Dual(wv[k]) if d == 2 else _entries(wv[k], 3)
+            k += 1
+        if has_point:
+            pt = _entries(wv[k], d)
+            k += 1
+        loads[link].append((_link_point(st, kin, link, pt), f, t))
+    return loads
+
+
+def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False):
+    """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext - D q̇``) and ``B = ∂L/∂q̇ = M q̇``, lists of n
+    :class:`Dual`. ``P``: :func:`kernel_params`; ``q``, ``v``: sequences of n Duals; ``tau``: ``(..., n)``
+    tensor or None; ``wv``: :func:`wrench_values`. ``momentum_only`` computes B alone (A is None)."""
+    n, planar = st.n, st.kind == "planar"
+    K = _unpack(st, P)
+    kin = _kinematics(st, K, q, v)
+    mom = [_scale(K.mass[i], kin.rd[i]) for i in range(n)]  # linear momenta m_i ṙ_i
+    if planar:
+        ang = [K.inertia[i] * kin.w[i] for i in range(n)]  # J_i θ̇_i
+    else:  # R_i J_i R_iᵀ Ω_i
+        ang = []
+        for i in range(n):
+            R, wb = kin.rot[i], _tmatvec(kin.rot[i], kin.w[i])
+            ang.append(_matvec(R, tuple(_dot(K.inertia[i][r], wb) for r in range(3))))
+    loads = None if momentum_only else _loads(st, K, kin, wv)
+    A, B = [None] * n, [None] * n
+    Psum = Lam = Fsum = N = None  # subtree sums: momentum, angular momentum about p_j, force, moment about p_j
+    for j in reversed(range(n)):
+        pj = kin.p[j]
+        if j < n - 1:  # move the moments of the subtree beyond joint j+1 from p_{j+1} to p_j
+            arm = _sub(kin.p[j + 1], pj)
+            Lam = _add_any(Lam, _cross(arm, Psum))
+            if not momentum_only:
+                N = _add_any(N, _cross(arm, Fsum))
+        Lam = _add_any(Lam, _add_any(_cross(_sub(kin.r[j], pj), mom[j]), ang[j]))
+        Psum = mom[j] if Psum is None else _add(Psum, mom[j])
+        B[j] = Lam if planar else _dot(kin.z[j], Lam)
+        if momentum_only:
+            continue
+        for x, f, t in loads[j]:
+            N = _add_any(N, _add_any(_cross(_sub(x, pj), f), t))
+            Fsum = f if Fsum is None else _add(Fsum, f)
+        pd = kin.pd[j]
+        if planar:  # ∂T/∂q_j = -ṗ_j × P_j
+            a = N if pd is None else N - _cross(pd, Psum)
+        else:  # ∂T/∂q_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j
+            z = kin.z[j]
+            a = _dot(z, N)
+            if pd is not None:
+                a = a + _dot(_cross(pd, z), Psum)
+            if kin.zd[j] is not None:
+                a = a + _dot(kin.zd[j], Lam)
+        a = a - K.damping[j] * v[j]
+        if tau is not None:
+            a = a + Dual(tau[j])
+        A[j] = a
+    return (None if momentum_only else A), B
+
+
+def _add_any(x, y):
+    """``x + y`` where either may be None (nothing yet); scalars or tuples."""
+    if x is None:
+        return y
+    if y is None:
+        return x
+    return _add(x, y) if isinstance(x, tuple) else x + y
+
+
+def _seed(x, k: int):
+    """Duals of ``x`` (n tensors) with unit tangents ``e_i`` in ``k = n`` slots."""
+    return [Dual(xi, tuple(1.0 if j == i else None for j in range(k))) for i, xi in enumerate(x)]
+
+
+def mass_matrix(st: Structure, P, q):
+    """``M(q)`` as a list of rows of tensors: the tangents of ``B = M q̇`` along unit velocities. ``q``:
+    n Duals."""
+    n = st.n
+    _, B = dynamics_terms(st, P, q, _seed([torch.zeros_like(q[0].v)] * n, n), momentum_only=True)
+    return [[B[i].tangent(j) for j in range(n)] for i in range(n)]
+
+
+def forward_dynamics(st: Structure, P, q, v, tau=None, wv=(), M=None):
+    """``q̈ = M⁻¹ (A - (∂B/∂q) q̇)`` (Euler–Lagrange: ``d/dt ∂L/∂q̇ - ∂L/∂q = F``) as n tensors. ``q``: n Duals,
+    ``v``: n tensors."""
+    n = st.n
+    if M is None:
+        M = mass_matrix(st, P, q)
+    qd = [Dual(q[i].v, (v[i],)) for i in range(n)]  # one tangent: the direction q̇
+    A, B = dynamics_terms(st, P, qd, [Dual(x) for x in v], tau, wv)
+    return solve(M, [A[i].v - B[i].tangent(0) for i in range(n)])
+
+
+def _residual(st, P, Q0, Pk, z, tau, wv, h):
+    """DEL residual ``r = p0 + (h/2) A(q̄, v) - B(q̄, v)`` and ``p1 = (h/2) A + B`` (lists of Duals) at ``q1 = z``
+    (Duals: tangents give ∂r/∂q1); the one home of the DEL equations is ``discrete.del_residual``, which this
+    equals (tested)."""
+    qm = [0.5 * (Q0[i] + z[i]) for i in range(st.n)]
+    v = [(z[i] - Q0[i]) / h for i in range(st.n)]
+    A, B = dynamics_terms(st, P, qm, v, tau, wv)
+    return [Pk[i] + (0.5 * h) * A[i] - B[i] for i in range(st.n)], [(0.5 * h) * A[i] + B[i] for i in range(st.n)]
+
+
+def del_step(st: Structure, P, q0: torch.Tensor, p0: torch.Tensor, tau, wv, h: float, iters: int):
+    """One forced midpoint DEL step in column layout: ``q0, p0, tau (n, B)`` → ``(q1, p1 (n, B), scaled
+    residual (B,))``.
+
+    Warm start ``q0 + h q̇ + h²/2 q̈`` (``q̇ = M⁻¹ p0``), then ``iters`` Newton iterations with the exact
+    Jacobian ``∂r/∂q1`` from one dual pass each; no data-dependent control flow.
+    """
+    n = st.n
+    Q0, Pk = _entries(q0, n), _entries(p0, n)
+    M = mass_matrix(st, P, Q0)
+    v0 = solve(M, [x.v for x in Pk])
+    acc = forward_dynamics(st, P, Q0, v0, tau, wv, M)
+    z = [Q0[i].v + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(n)]
+    for _ in range(iters):
+        r, _ = _residual(st, P, Q0, Pk, _seed(z, n), tau, wv, h)
+        dz = solve([[r[i].tangent(j) for j in range(n)] for i in range(n)], [x.v for x in r])
+        z = [z[i] - dz[i] for i in range(n)]
+    r, p1 = _residual(st, P, Q0, Pk, [Dual(x) for x in z], tau, wv, h)
+    err = _amax([x.v.abs() for x in r]) / (1.0 + _amax([x.v.abs() for x in Pk]))
+    return torch.stack(z), torch.stack([x.v for x in p1]), err
+
+
+def _amax(xs):
+    """Elementwise maximum of a list of tensors (an unrolled reduction: no reduction kernel)."""
+    out = xs[0]
+    for x in xs[1:]:
+        out = torch.maximum(out, x)
+    return out
+
+
+def del_jacobian(st: Structure, P, q0, p0, q1, tau, wv, h: float) -> torch.Tensor:
+    """Exact ``∂r/∂q1`` of the DEL residual at ``q1`` (column layout ``(n, B)`` inputs): ``(B, n, n)``."""
+    n = st.n
+    r, _ = _residual(st, P, _entries(q0, n), _entries(p0, n), _seed(list(q1.unbind(0)), n), tau, wv, h)
+    return torch.stack([torch.stack([x.tangent(j) for j in range(n)], -1) for x in r], -2)
+
+
+def energy_and_tip(st: Structure, P, q, v):
+    """Mechanical energy ``T + U`` ``(B,)`` and the tip point (world, ``d`` tensors) at column-layout ``q, v``."""
+    n = st.n
+    K = _unpack(st, P)
+    Q, V = _entries(q, n), _entries(v, n)
+    _, B = dynamics_terms(st, P, Q, V, momentum_only=True)
+    kin = _kinematics(st, K, Q, V)
+    E = 0.5 * _dot(V, B)
+    for i in range(n):
+        E = E - K.mass[i] * _dot(K.gravity, kin.r[i])
+    return E.v, tuple(x.v for x in kin.tip)
+
+
+def velocity(st: Structure, P, q, p) -> torch.Tensor:
+    """``q̇ = M(q)⁻¹ p`` in column layout: ``(n, B)``."""
+    n = st.n
+    Q = _entries(q, n)
+    return torch.stack(solve(mass_matrix(st, P, Q), list(p.unbind(0))))
+
+
+def rk4_step(st: Structure, P, q, v, tau, wv, h: float):
+    """One classic RK4 step of ``forward_dynamics`` in column layout: ``(q, v) (n, B)`` → ``(q', v')``."""
+    n = st.n
+
+    def f(x, y):
+        return torch.stack(forward_dynamics(st, P, _entries(x, n), list(y.unbind(0)), tau, wv))
+
+    a1 = f(q, v)
+    v2 = v + 0.5 * h * a1
+    a2 = f(q + 0.5 * h * v, v2)
+    v3 = v + 0.5 * h * a2
+    a3 = f(q + 0.5 * h * v2, v3)
+    v4 = v + h * a3
+    a4 = f(q + h * v3, v4)
+    return q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+# entry points that get compiled (static arguments first: they key dynamo's graph cache)
+
+
+def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
+    """:func:`del_step`: ``(q1, p1, err)``."""
+    return del_step(st, P, q0, p0, tau, wv, h, iters)
+
+
+def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
+    """:func:`del_jacobian`: ``(B, n, n)``."""
+    return del_jacobian(st, P, q0, p0, q1, tau, wv, h)
+
+
+def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):
+    """:func:`rk4_step`: ``(q', v')``."""
+    return rk4_step(st, P, q, v, tau, wv, h)
+
+
+def velocity_kernel(st: Structure, P, q, p):
+    """:func:`velocity`: ``(n, B)``."""
+    return velocity(st, P, q, p)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# compilation: once per structure (and dtype/device), a dynamic batch dimension, persistent caches
+
+_ENV_FLAG = "TORCHDYN_ARM_COMPILE"
+# inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
+# loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
+_OPTIONS = {"max_fusion_size": 100_000}
+
+
+def compile_enabled() -> bool:
+    """Whether fused kernels are ``torch.compile``d: on unless the environment variable ``TORCHDYN_ARM_COMPILE``
+    is ``0`` (then the library runs its general eager code, with the same answers), and not after a failed
+    compile in this process."""
+    return os.environ.get(_ENV_FLAG, "1").lower() not in ("0", "false", "no", "off") and not _BROKEN
+
+
+def worth_compiling(st: Structure, compile) -> bool:
+    """Whether the fused compiled path serves a call: ``compile=True`` always (when enabled), ``None`` (the
+    default) for structures within :data:`DEFAULT_TRACE_BUDGET`, ``False`` never."""
+    if compile is False or not compile_enabled():
+        return False
+    return compile is True or trace_size(st) <= DEFAULT_TRACE_BUDGET
+
+
+_COMPILED: dict = {}
+_NOTICED: set = set()
+_BROKEN: list = []
+
+
+def _configure_dynamo() -> None:
+    import torch._dynamo
+
+    # one graph per chain structure and dtype: a test suite or a user with many chains exceeds the default 8
+    cfg = torch._dynamo.config
+    for name in ("recompile_limit", "cache_size_limit"):
+        if hasattr(cfg, name):
+            setattr(cfg, name, max(getattr(cfg, name), 64))
+
+
+def call(fn, key, *args, compile: bool = True):
+    """``fn(*args)``, through ``torch.compile`` when ``compile`` and :func:`compile_enabled` (one compiled
+    function shared by every chain; dynamo caches a graph per static key, dtype and device, inductor caches
+    the kernels on disk so a later process skips code generation). Dim -1 of the tensor arguments (the flat
+    batch) is marked dynamic, so a new batch size does not recompile (B = 1 is specialized once). A one-line
+    notice goes to stderr the first time per ``key``. If compiling fails, warns once and runs ``fn`` eagerly
+    (the same code, so the same numbers)."""
+    if not (compile and compile_enabled()):
+        return fn(*args)
+    if fn not in _COMPILED:
+        _configure_dynamo()
+        _COMPILED[fn] = torch.compile(fn, dynamic=False, fullgraph=True, options=_OPTIONS)
+    if key not in _NOTICED:
+        _NOTICED.add(key)
+        print(f"torchdyn_arm: compiling {fn.__name__} for {key} (once per structure, dtype and device; "
+              "kernels are cached on disk)", file=sys.stderr, flush=True)
+    for a in args:
+        if isinstance(a, torch.Tensor) and a.dim() >= 1 and a.shape[-1] > 1:
+            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+    try:
+        return _COMPILED[fn](*args)
+    except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
+        _BROKEN.append(exc)
+        warnings.warn(f"torchdyn_arm: torch.compile of the fused kernels failed ({type(exc).__name__}: "
+                      f"{str(exc)[:300]}); using eager code from now on (same results, slower)",
+                      RuntimeWarning, stacklevel=3)
+        return fn(*args)
