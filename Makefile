@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrators.py
 	$(BIN)/python benchmarks/bench_envs.py
 	$(BIN)/python benchmarks/bench_floating.py
+	$(BIN)/python benchmarks/bench_compile.py
 
 train: $(STAMP)         ## the main job: SAC swing-up on the forced double pendulum (writes runs/sac_full/)
 	$(BIN)/python -m train.sac

@@ -30,12 +30,15 @@ def acrobot_chain():
 
 
 def throughput(quick):
+    """Steps per second of the default (fused, compiled) DEL step, the general eager code (``compile=False``:
+    the library before the fused kernels) and MuJoCo's 2-thread rollout; the first compile is excluded (it is
+    measured by bench_compile.py)."""
     import mujoco
     from mujoco import rollout
 
     chain = tda.double_pendulum()
     dt, T = 0.01, 20
-    vi = tda.VariationalIntegrator(chain, dt)
+    fast, general = tda.VariationalIntegrator(chain, dt), tda.VariationalIntegrator(chain, dt, compile=False)
     m = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=dt, integrator="RK4"))
     datas = [mujoco.MjData(m) for _ in range(2)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -44,26 +47,45 @@ def throughput(quick):
     for B in [1, 64, 4096] + ([] if quick else [65536]):
         g = torch.Generator().manual_seed(B)
         q0 = 0.5 * torch.randn(B, 2, generator=g)
-        p0 = vi.momentum(q0, torch.zeros_like(q0))
-        steps = 5 if B >= 65536 else T
+        p0 = fast.momentum(q0, torch.zeros_like(q0))
 
-        def run_vi():
+        def run(vi, steps):
             q, p = q0, p0
             for _ in range(steps):
                 q, p = vi.step(q, p)
 
-        t_vi = median_time(run_vi, repeats=3, min_time=0.0) / steps
+        steps = 200 if B == 1 else T
+        t_fast = median_time(lambda: run(fast, steps), repeats=5, min_time=0.0) / steps
+        t_gen = median_time(lambda: run(general, 5), repeats=3, min_time=0.0) / 5
         x0 = np.zeros((B, ns))
         d = mujoco.MjData(m)
         for i in range(B):
             d.qpos[:] = q0[i].numpy()
             mujoco.mj_getState(m, d, x0[i], spec)
-        ctrl = np.zeros((B, steps, m.nu))
+        ctrl = np.zeros((B, T, m.nu))
         with rollout.Rollout(nthread=2) as r:
-            t_mj = median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / steps
-        rows.append([B, f"{B / t_vi:,.0f}", f"{B / t_mj:,.0f}", f"{t_mj / t_vi:.2f}x"])
-    print("double pendulum, steps per second (batch x steps / wall time); ratio = ours / MuJoCo")
-    print(table(rows, ["batch", "DEL (torchdyn_arm)", "mujoco.rollout RK4 (2 thr)", "ratio"]))
+            t_mj = median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / T
+        rows.append([B, f"{B / t_fast:,.0f}", f"{B / t_gen:,.0f}", f"{B / t_mj:,.0f}", f"{t_mj / t_fast:.1f}x",
+                     f"{t_gen / t_fast:.0f}x", f"{1e6 * t_fast:.1f}"])
+    print("double pendulum (dt 0.01 s), steps per second (batch x steps / wall time); ratios: MuJoCo / fused "
+          "time and general / fused time")
+    print(table(rows, ["batch", "DEL fused (default)", "DEL general (compile=False)", "mujoco.rollout RK4 (2 thr)",
+                       "fused vs MuJoCo", "fused vs general", "µs per step call"]))
+
+
+def readme_rollout():
+    """The README's example: 1024 pendulums, 500 steps with held torques (fused default vs general code)."""
+    chain = tda.double_pendulum()
+    q, qd = torch.randn(1024, 2), torch.randn(1024, 2)
+    tau = torch.zeros(1024, 2)
+    out = []
+    for vi in (tda.VariationalIntegrator(chain, 0.01), tda.VariationalIntegrator(chain, 0.01, compile=False)):
+        vi.rollout(q, qd, tau=tau, steps=2)  # warm-up (compile)
+        t0 = time.perf_counter()
+        vi.rollout(q, qd, tau=tau, steps=500)
+        out.append(time.perf_counter() - t0)
+    print(f"\nREADME rollout example (1024 x 500 steps): fused {out[0]:.2f} s, general code {out[1]:.1f} s "
+          f"({out[1] / out[0]:.0f}x)")
 
 
 def single_step():
@@ -73,11 +95,12 @@ def single_step():
     env.reset(seed=0)
     t_acro = median_time(lambda: env.step(1), repeats=7)
     chain = acrobot_chain()
-    vi = tda.VariationalIntegrator(chain, 0.2)
     q, p = torch.tensor([0.1, 0.1]), torch.zeros(2)
-    t_del = median_time(lambda: vi.step(q, p, torch.tensor([0.0, 1.0])), repeats=7)
-    print(f"\none step at batch 1: DEL {1e6 * t_del:.0f} µs, Acrobot-v1 env.step (its RK4) {1e6 * t_acro:.0f} µs, "
-          f"ratio {t_del / t_acro:.1f}x")
+    times = []
+    for vi in (tda.VariationalIntegrator(chain, 0.2), tda.VariationalIntegrator(chain, 0.2, compile=False)):
+        times.append(median_time(lambda: vi.step(q, p, torch.tensor([0.0, 1.0])), repeats=7))
+    print(f"\none step at batch 1, dt 0.2 s: DEL fused {1e6 * times[0]:.0f} µs, general {1e6 * times[1]:.0f} µs; "
+          f"Acrobot-v1 env.step (its RK4) {1e6 * t_acro:.0f} µs")
 
 
 def energy(quick):
@@ -134,10 +157,12 @@ def gradient_memory(quick):
     chain = tda.double_pendulum()
     h = 0.01
 
-    def implicit():
-        q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
-        tr = tda.VariationalIntegrator(chain, h).rollout(q0, torch.zeros(B, 2), steps=T)
-        tr.q[:, -1].sum().backward()
+    def implicit(compile):
+        def run():
+            q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
+            tr = tda.VariationalIntegrator(chain, h, compile=compile).rollout(q0, torch.zeros(B, 2), steps=T)
+            tr.q[:, -1].sum().backward()
+        return run
 
     def unrolled():
         q = (0.5 * torch.ones(B, 2)).requires_grad_(True)
@@ -148,21 +173,23 @@ def gradient_memory(quick):
         q.sum().backward()
         return q0.grad
 
-    t0 = time.perf_counter()
-    m_imp = peak_memory(implicit)
-    t_imp = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    m_unr = peak_memory(unrolled)
-    t_unr = time.perf_counter() - t0
-    print(f"\n{T}-step rollout at batch {B} with backward: implicit gradients {m_imp / 2**20:.0f} MiB "
-          f"({t_imp:.1f} s), unrolled Newton autograd {m_unr / 2**20:.0f} MiB ({t_unr:.1f} s): "
-          f"{m_unr / max(m_imp, 1):.1f}x the memory")
+    implicit(None)  # compile the fused solve and Jacobian outside the timing
+    res = {}
+    for name, fn in (("fused", implicit(None)), ("general", implicit(False)), ("unrolled", unrolled)):
+        t0 = time.perf_counter()
+        m = peak_memory(fn)
+        res[name] = (m, time.perf_counter() - t0)
+    (mf, tf), (mg, tg), (mu, tu) = res["fused"], res["general"], res["unrolled"]
+    print(f"\n{T}-step rollout at batch {B} with backward (implicit gradients): fused solve + exact dual-number "
+          f"Jacobian {tf:.1f} s, {mf / 2**20:.0f} MiB; general code {tg:.1f} s, {mg / 2**20:.0f} MiB "
+          f"({tg / tf:.1f}x the time); unrolled Newton autograd {tu:.1f} s, {mu / 2**20:.0f} MiB")
 
 
 def main(quick=False):
     setup_threads(2)
     torch.set_default_dtype(torch.float64)
     throughput(quick)
+    readme_rollout()
     single_step()
     energy(quick)
     gradient_memory(quick)

@@ -38,7 +38,6 @@ class EnvConfig(NamedTuple):
     energy_gap: float
     length: float
     success_steps: int
-    tol: float
 
 
 def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
@@ -50,24 +49,33 @@ def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
 def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
     """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
 
-    Column layout: ``q, p (2, N)``; ``a (N, k)`` clipped actions; ``t, on_target (N,)`` int64 counters;
-    pushes ``(N, K)``, ``(N, K, 2)``; ``physics(q, p, tau, force) -> (q, p, ok)`` advances one substep.
-    Returns ``(q, p, t, on_target, packed (N, 16))`` with packed = [obs (6), reward, terminated, failed,
-    is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
+    ``q, p (2, N)`` in column layout; ``a (N, k)`` clipped actions; ``t, on_target (N,)`` int64 counters;
+    pushes ``(N, K)`` start and end times and ``(N, K, 2)`` forces; ``physics(q, p, tau, (force, point)) ->
+    (q, p, ok)`` advances one substep, with q and p as lists of ``(N,)`` rows. Returns ``(q, p, t, on_target,
+    packed (N, 16))`` with packed = [obs (6), reward, terminated, failed, is_success, push force (2), tip (2),
+    t, on_target] (float64): the one device→host copy of a step.
+
+    (The actions, pushes and packed output stay row-major: with them in column layout too, inductor vectorizes
+    the whole step and g++ 12 crashes on the resulting function (internal compiler error in its loop-splitting
+    pass), so the step would run eagerly.)
     """
     tau = joint_torques(a, cfg.joints, cfg.torque_limit)
     time = (t * cfg.dt).to(q.dtype)[:, None]
     active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)
     force = (push_force * active.unsqueeze(-1)).sum(-2).t()  # (2, N) world force on the tip
-    q1, p1 = q, p
+    q1, p1 = list(q), list(p)  # rows: nothing is materialized between the substeps
     ok = torch.ones_like(q[0], dtype=torch.bool)
     for _ in range(cfg.substeps):
         q1, p1, good = physics(q1, p1, tau, (force, tip_point))
         ok = ok & good
-    qd = fused.velocity(st, P, q1, p1)
-    ok = ok & torch.isfinite(q1).all(0) & torch.isfinite(p1).all(0) & (qd.abs() < 4 * MAX_SPEED).all(0)
-    q1, p1 = torch.where(ok, q1, q), torch.where(ok, p1, p)  # a failed env keeps its last good state
-    qd = torch.where(ok, qd, fused.velocity(st, P, q1, p1))
+    qd = fused.velocity(st, P, q1, p1, stack=False)
+    for x in (*q1, *p1, *qd):
+        ok = ok & torch.isfinite(x)
+    for x in qd:
+        ok = ok & (x.abs() < 4 * MAX_SPEED)
+    q1 = torch.where(ok, torch.stack(q1), q)  # a failed env keeps its last good state
+    p1 = torch.where(ok, torch.stack(p1), p)
+    qd = torch.where(ok, torch.stack(qd), fused.velocity(st, P, q1, p1))
     t = t + 1
     energy, tip = fused.energy_and_tip(st, P, q1, qd)
     height = tip[1] / cfg.length  # in [-1, 1], 1 = straight up
@@ -100,14 +108,14 @@ def fused_physics(st, P, h: float, iters: int, tol: float):
     """The substep of the compiled env: the fused DEL kernel, ``ok`` where the fixed iterations met ``tol``."""
 
     def physics(q, p, tau, wv):
-        q1, p1, err = fused.del_step(st, P, q, p, tau, wv, h, iters)
+        q1, p1, err = fused.del_step(st, P, q, p, tau, wv, h, iters, stack=False)
         return q1, p1, err <= tol
 
     return physics
 
 
-def _compiled_env_step(cfg, st, P, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
-    return env_step(cfg, st, P, fused_physics(st, P, cfg.h, cfg.iters, cfg.tol), q, p, a, t, on_target,
+def _compiled_env_step(cfg, st, P, tol, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
+    return env_step(cfg, st, P, fused_physics(st, P, cfg.h, cfg.iters, tol), q, p, a, t, on_target,
                     push_start, push_end, push_force, tip_point)
 
 
@@ -184,7 +192,9 @@ class PendulumCore:
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
         self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, 3, task, self.joints, self.torque_limit,
                              float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.length,
-                             self.success_steps, 1e3 * torch.finfo(self.dtype).eps)
+                             self.success_steps)
+        # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
+        self.fast_tol = torch.tensor(1e3 * torch.finfo(self.dtype).eps, dtype=self.dtype, device=self.device)
 
     @property
     def q(self) -> torch.Tensor:
@@ -263,10 +273,10 @@ class PendulumCore:
         return joint_torques(a, self.joints, self.torque_limit).t()
 
     def _general_physics(self, q, p, tau, wv):
-        """A substep on the library's general integrator (adaptive Newton), column layout in and out."""
+        """A substep on the library's general integrator (adaptive Newton): rows in and out."""
         wrench = [tda.Wrench(1, wv[0].t(), point=wv[1])]
-        q1, p1, info = self.integ.step(q.t(), p.t(), tau.t(), wrench, return_info=True)
-        return q1.t(), p1.t(), info.converged
+        q1, p1, info = self.integ.step(torch.stack(q, -1), torch.stack(p, -1), tau.t(), wrench, return_info=True)
+        return list(q1.unbind(-1)), list(p1.unbind(-1)), info.converged
 
     def _compiled(self) -> bool:
         return self.compile is not False and fused.compile_enabled()
@@ -282,7 +292,8 @@ class PendulumCore:
         state = (self.qc, self.pc, a, self._t, self._on_target, self.push_start, self.push_end, self.push_force,
                  self.tip_point)
         if self._compiled():
-            out = fused.call(_compiled_env_step, ("env_step", self.cfg), self.cfg, self.st, self.P, *state)
+            out = fused.call(_compiled_env_step, ("env_step", self.cfg), self.cfg, self.st, self.P, self.fast_tol,
+                             *state)
             packed = out[4].cpu().numpy()
             redo = np.flatnonzero(packed[:, 8] > 0)  # failed in the fast path: redo on the general solver
             if len(redo):
@@ -293,7 +304,7 @@ class PendulumCore:
                 for k in range(4):
                     out[k][..., ti] = sub[k]
                 out[4][ti] = sub[4]
-                packed[redo] = sub[4].cpu().numpy()
+                packed = out[4].cpu().numpy()
         else:
             out = env_step(self.cfg, self.st, self.P, self._general_physics, *state)
             packed = out[4].cpu().numpy()

@@ -71,18 +71,22 @@ class ForcedDoublePendulumEnv(gym.Env):
     ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0", actuation="full", task="swingup", masses=(1, 1),
     lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
     torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
-    compile=False, render_mode=None)``
+    compile=None, render_mode=None)``
 
     - physics: the ``tda.double_pendulum`` preset (COM mid-link, uniform-rod inertia unless given), ``dt`` the
       control period (s), ``substeps`` integrator steps per control step;
     - ``torque_limit`` (N·m): default 4 for ``"full"``, 6 for the underactuated modes;
     - pushes: pulses of ``push_magnitude · U(0.5, 1)`` N in a random direction, ``push_duration`` s long, arriving
       as a Poisson process of ``push_rate`` per second (0 disables); the current push is ``info["push_force"]``.
+    - ``compile``: ``None`` (default) runs each step as one compiled call (fused DEL kernels); ``False`` runs
+      the same step eagerly on the library's general integrator (also with ``TORCHDYN_ARM_COMPILE=0``).
 
     ## Version History
 
-    * v0: Initial version (swing-up reward with the energy term; ``compile=True`` torch.compiles the physics
-      step for training: one ~30 s compile, then ~4x faster steps).
+    * v0: Initial version (swing-up reward with the energy term). Later in v0, same dynamics and rewards: the
+      whole step is one compiled call by default (``compile=None``: fused DEL kernels, pushes, reward and
+      observation; the first step of a configuration compiles it, announced on stderr); ``compile=False`` runs
+      the same step eagerly on the general integrator (equal to ~1e-9 in rewards, tested).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

@@ -6,6 +6,7 @@ import pytest
 from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
 
 import torchdyn_arm  # noqa: F401  (registers the env)
+from torchdyn_arm import fused
 
 
 def rollout(env, actions, seed):
@@ -225,12 +226,13 @@ def test_compiled_env_step_equals_the_eager_env(monkeypatch):
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     venv = gym.make_vec(ENV_ID, **kw)
     fast = rollout(venv, actions, seed=7)
+    assert not fused._BROKEN, fused._BROKEN  # the compiled path ran (a failed compile would fall back)
     np.testing.assert_allclose(fast[0], eager[0], atol=1e-6)  # float32 observations
     np.testing.assert_allclose(fast[1], eager[1], atol=1e-9)
     for key in ("is_success", "solver_failed", "push_force"):
         np.testing.assert_allclose([i[key] for i in fast[2]], [i[key] for i in eager[2]])
     # force the fallback: a zero tolerance on the fast path fails every env; the general solver redoes them
-    venv.unwrapped.core.cfg = venv.unwrapped.core.cfg._replace(tol=0.0)
+    venv.unwrapped.core.fast_tol.fill_(0.0)
     redo = rollout(venv, actions[:5], seed=7)
     np.testing.assert_allclose(redo[0], eager[0][:6], atol=1e-6)
     assert not any(i["solver_failed"].any() for i in redo[2])

@@ -129,6 +129,7 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         a, b = ref.step(q[:B], p, tau[:B], wb), fast.step(q[:B], p, tau[:B], wb)
         torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    assert not fused._BROKEN, fused._BROKEN  # compiled, not the eager fallback
 
 
 def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch):

@@ -32,6 +32,7 @@ from __future__ import annotations
 import os
 import sys
 import warnings
+import weakref
 from typing import NamedTuple
 
 import torch
@@ -56,8 +57,10 @@ class Dual:
     Every scalar in the kernels is a Dual (plain values have ``t = None``), so the same code computes values
     alone or values with exact derivatives. Tangents are separate tensors of the batch shape, not a stacked
     ``(k, B)`` tensor, so that every op of the traced graph has the same iteration space and inductor fuses them
-    into one loop (measured: 7x faster than stacked tangents on the double pendulum); zero entries (a joint's
-    angle does not depend on the joints after it) are skipped at trace time.
+    into one loop (measured 3.8x faster than one stacked (1 + k, B) tensor on the double pendulum at batch
+    65536); zero entries (a joint's angle does not depend on the joints after it) are skipped at trace time.
+    (Inside these methods a tensor is never the left operand of an operator with a Dual: dynamo cannot trace
+    that reflected dispatch.)
     """
 
     __slots__ = ("v", "t")
@@ -118,106 +121,11 @@ def _tscale(a, s):
 
 
 def _sin(x):
-    if isinstance(x, Stacked):
-        return x.sin()
     return Dual(torch.sin(x.v), _tscale(x.t, torch.cos(x.v)))
 
 
 def _cos(x):
-    if isinstance(x, Stacked):
-        return x.cos()
     return Dual(torch.cos(x.v), _tscale(x.t, -torch.sin(x.v)))
-
-
-class Stacked:
-    """The same dual numbers with the value and the ``k`` tangents stacked in one tensor ``x (1 + k, *batch)``
-    (``k = 0``: a plain value of the batch shape). Every op is one to five tensor ops whatever ``k``, so the
-    traced graph stays small for long chains (compile time), at the cost of computing structurally zero
-    tangents; see :class:`Dual` for the other trade-off."""
-
-    __slots__ = ("x", "k")
-
-    def __init__(self, v, t=None, k=None):
-        if k is not None:  # v is already the stacked tensor
-            self.x, self.k = v, k
-        elif t is None:
-            self.x, self.k = v, 0
-        else:
-            rows = [v] + [torch.zeros_like(v) if e is None else e if isinstance(e, torch.Tensor)
-                          else torch.full_like(v, e) for e in t]
-            self.x, self.k = torch.stack(rows), len(t)
-
-    def _masks(self):
-        e0 = torch.zeros(self.k + 1, *([1] * (self.x.dim() - 1)), dtype=self.x.dtype, device=self.x.device)
-        e0[0] = 1.0
-        return e0, 1.0 - e0
-
-    # (dynamo cannot trace ``stacked + tensor`` written as an operator inside these methods: the helpers below
-    # are called explicitly)
-    def _add_plain(self, o):
-        if self.k == 0:
-            return Stacked(self.x + o, k=0)
-        return Stacked(self.x + o * self._masks()[0], k=self.k)
-
-    def _mul_plain(self, o):
-        return Stacked(self.x * o, k=self.k)
-
-    def __add__(self, o):
-        if not isinstance(o, Stacked):
-            return self._add_plain(o)
-        if o.k == 0:
-            return self._add_plain(o.x)
-        if self.k == 0:
-            return o._add_plain(self.x)
-        return Stacked(self.x + o.x, k=self.k)
-
-    __radd__ = __add__
-
-    def __neg__(self):
-        return Stacked(-self.x, k=self.k)
-
-    def __sub__(self, o):
-        return self.__add__(o.__neg__() if isinstance(o, Stacked) else -o)
-
-    def __rsub__(self, o):
-        return self.__neg__().__add__(o)
-
-    def __mul__(self, o):
-        if not isinstance(o, Stacked):
-            return self._mul_plain(o)
-        if o.k == 0:
-            return self._mul_plain(o.x)
-        if self.k == 0:
-            return o._mul_plain(self.x)
-        return Stacked(self.x[:1] * o.x + self.x * o.x[:1] * self._masks()[1], k=self.k)
-
-    __rmul__ = __mul__
-
-    def __truediv__(self, o):
-        if isinstance(o, Stacked):
-            raise TypeError("division by a dual number is not used by the kernels")
-        return Stacked(self.x / o, k=self.k)
-
-    def sin(self):
-        if self.k == 0:
-            return Stacked(torch.sin(self.x), k=0)
-        v = self.x[:1]
-        e0, m = self._masks()
-        return Stacked(torch.sin(v) * e0 + torch.cos(v) * self.x * m, k=self.k)
-
-    def cos(self):
-        if self.k == 0:
-            return Stacked(torch.cos(self.x), k=0)
-        v = self.x[:1]
-        e0, m = self._masks()
-        return Stacked(torch.cos(v) * e0 - torch.sin(v) * self.x * m, k=self.k)
-
-    @property
-    def v(self):
-        return self.x[0] if self.k else self.x
-
-    def tangent(self, j: int):
-        return self.x[1 + j] if self.k else torch.zeros_like(self.x)
 
 
 # small vector algebra on tuples of scalars (tensors or Duals)
@@ -323,7 +231,23 @@ def trace_size(st: Structure) -> int:
 DEFAULT_TRACE_BUDGET = 3200
 
 
+_PARAMS_CACHE: dict = {}
+
+
 def kernel_params(chain, like: torch.Tensor) -> tuple:
+    """:func:`_kernel_params`, cached per chain, dtype and device while the chain's tensors are unchanged (same
+    storage, same in-place version): at batch 1 rebuilding them was a fifth of a step's time."""
+    tensors = (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, chain.damping,
+               *((chain.axes, chain.rotations) if chain.dim == 3 else ()))
+    key = (like.dtype, like.device, tuple((t.data_ptr(), t._version) for t in tensors))
+    hit = _PARAMS_CACHE.get(id(chain))
+    if hit is None or hit[0]() is not chain or hit[1] != key:  # the weakref: ids are reused after a chain dies
+        hit = (weakref.ref(chain), key, _kernel_params(chain, like))
+        _PARAMS_CACHE[id(chain)] = hit
+    return hit[2]
+
+
+def _kernel_params(chain, like: torch.Tensor) -> tuple:
     """The chain's parameters as tensors in ``like``'s dtype/device, in the layout the kernels index.
 
     Planar: ``(a, b, mass, inertia, gravity, base, damping)``. Spatial: the joint factor
@@ -581,9 +505,10 @@ def _residual(st, P, Q0, Pk, z, tau, wv, h):
     return [Pk[i] + (0.5 * h) * A[i] - B[i] for i in range(st.n)], [(0.5 * h) * A[i] + B[i] for i in range(st.n)]
 
 
-def del_step(st: Structure, P, q0: torch.Tensor, p0: torch.Tensor, tau, wv, h: float, iters: int):
+def del_step(st: Structure, P, q0, p0, tau, wv, h: float, iters: int, stack: bool = True):
     """One forced midpoint DEL step in column layout: ``q0, p0, tau (n, B)`` → ``(q1, p1 (n, B), scaled
-    residual (B,))``.
+    residual (B,))``. The state may also be lists of n ``(B,)`` rows, and ``stack=False`` returns lists (a
+    caller chaining steps in one graph then materializes nothing between them).
 
     Warm start ``q0 + h q̇ + h²/2 q̈`` (``q̇ = M⁻¹ p0``), then ``iters`` Newton iterations with the exact
     Jacobian ``∂r/∂q1`` from one dual pass each; no data-dependent control flow.
@@ -600,7 +525,8 @@ def del_step(st: Structure, P, q0: torch.Tensor, p0: torch.Tensor, tau, wv, h: f
         z = [z[i] - dz[i] for i in range(n)]
     r, p1 = _residual(st, P, Q0, Pk, [Dual(x) for x in z], tau, wv, h)
     err = _amax([x.v.abs() for x in r]) / (1.0 + _amax([x.v.abs() for x in Pk]))
-    return torch.stack(z), torch.stack([x.v for x in p1]), err
+    p1 = [x.v for x in p1]
+    return (torch.stack(z), torch.stack(p1), err) if stack else (z, p1, err)
 
 
 def _amax(xs):
@@ -631,11 +557,11 @@ def energy_and_tip(st: Structure, P, q, v):
     return E.v, tuple(x.v for x in kin.tip)
 
 
-def velocity(st: Structure, P, q, p) -> torch.Tensor:
-    """``q̇ = M(q)⁻¹ p`` in column layout: ``(n, B)``."""
-    n = st.n
-    Q = _entries(q, n)
-    return torch.stack(solve(mass_matrix(st, P, Q), list(p.unbind(0))))
+def velocity(st: Structure, P, q, p, stack: bool = True):
+    """``q̇ = M(q)⁻¹ p`` in column layout: ``(n, B)`` (``q``, ``p`` may be lists of rows; ``stack=False``
+    returns a list)."""
+    v = solve(mass_matrix(st, P, _entries(q, st.n)), [p[i] for i in range(st.n)])
+    return torch.stack(v) if stack else v
 
 
 def rk4_step(st: Structure, P, q, v, tau, wv, h: float):
@@ -729,13 +655,13 @@ def call(fn, key, *args, compile: bool = True):
     if fn not in _COMPILED:
         _configure_dynamo()
         _COMPILED[fn] = torch.compile(fn, dynamic=False, fullgraph=True, options=_OPTIONS)
-    if key not in _NOTICED:
+    if key not in _NOTICED:  # first call: the compile (marking is needed only for it; it costs µs per tensor)
         _NOTICED.add(key)
         print(f"torchdyn_arm: compiling {fn.__name__} for {key} (once per structure, dtype and device; "
               "kernels are cached on disk)", file=sys.stderr, flush=True)
-    for a in args:
-        if isinstance(a, torch.Tensor) and a.dim() >= 1 and a.shape[-1] > 1:
-            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+        for a in args:
+            if isinstance(a, torch.Tensor) and a.dim() >= 1 and a.shape[-1] > 1:
+                torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
     try:
         return _COMPILED[fn](*args)
     except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping

@@ -110,6 +110,14 @@ def _with_graph(f, x, retract, k: int, create_graph: bool = False):
         return d, f(retract(x, d))
 
 
+def _broadcast(*shapes):
+    """``torch.broadcast_shapes``, with the common case of equal shapes answered without it (µs at batch 1)."""
+    shapes = [s for s in shapes if len(s)] or [()]
+    if all(s == shapes[0] for s in shapes[1:]):
+        return shapes[0]
+    return torch.broadcast_shapes(*shapes)
+
+
 def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
     """The wrench restricted to the samples ``idx`` of the flattened ``batch`` (unbatched fields stay)."""
     planar = w.force.shape[-1] == 2
@@ -386,7 +394,7 @@ class VariationalIntegrator(_Stepper):
         )
 
     def _step(self, q, p, tau, wrenches, return_info=False):
-        batch = torch.broadcast_shapes(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
+        batch = _broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
         q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         needs_grad = self._needs_grad((q, p, tau), wrenches)
@@ -461,7 +469,8 @@ class VariationalIntegrator(_Stepper):
         q1c = q1.reshape(-1, n).t().contiguous()
         J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
                        wv, compile=mode == "compiled")
-        return J.reshape(*batch, n, n)
+        # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
+        return J.reshape(*batch, n, n).clone()
 
     # -- the general solver (the oracle; constraints, floating systems, fallback of the fused path) ---------
 
