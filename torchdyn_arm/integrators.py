@@ -209,7 +209,8 @@ class VariationalIntegrator(_Stepper):
         newton_jacobian: how Newton gets ``∂r/∂q_{k+1}``: ``"autograd"`` (exact, one reverse pass per row),
             ``"differences"`` (central differences evaluated in the same batched call as the residual; the root
             is the same, fixed by the residual tolerance) or ``"auto"`` (differences up to 2048 samples, where
-            they were measured 1.3-2.8x faster; autograd above). The implicit gradient always uses autograd.
+            they were measured 1.3-2.8x faster; autograd above). The implicit gradient's Jacobian is exact: the fused
+            kernel's dual numbers on the fused path, reverse-mode autograd otherwise.
         fast_iters: Newton iterations of the fused fast path (fixed count, no data-dependent control flow);
             default 3 (quadratic convergence from the O(h³) warm start meets ``tol`` at the step sizes of
             rollouts and environments). Samples that miss ``tol`` after them are re-solved, alone, by the
@@ -224,8 +225,8 @@ class VariationalIntegrator(_Stepper):
             (a 3-link spatial chain takes minutes to compile); ``False``: the general eager code, or the
             fused kernel run eagerly if ``fast_iters`` is given (for debugging and tests). The environment
             variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call per structure
-            compiles (20-50 s for the double pendulum on 2 CPU cores, announced on stderr; inductor's disk
-            cache shortens later processes); if compilation fails, a warning and the eager code.
+            compiles (double pendulum, 2 CPU cores: 42 s cold, 11 s in a later process with inductor's disk
+            cache; announced on stderr); if compilation fails, a warning and the eager code.
             Floating systems keep the previous fast path: ``fast_iters`` with ``compile=True`` compiles the
             general fixed-iteration step.
 
