@@ -32,7 +32,10 @@ def main(argv=None) -> dict:
     print(f"  C + G at rest = {chain.bias_forces(q0, qd0).tolist()} N·m")
     print(f"  q̈(q0) = {chain.forward_dynamics(q0, qd0).tolist()} rad/s²")
     results = {}
-    for name, integ in (("variational (DEL)", tda.VariationalIntegrator(chain, dt)), ("RK4", tda.RK4(chain, dt))):
+    # one pendulum for 2000 steps: the general eager code finishes in seconds, where the fused kernels would first
+    # spend ~40 s compiling (they pay off for batches and long runs; benchmarks/bench_integrators.py)
+    for name, integ in (("variational (DEL)", tda.VariationalIntegrator(chain, dt, compile=False)),
+                        ("RK4", tda.RK4(chain, dt, compile=False))):
         t0 = time.perf_counter()
         traj = integ.rollout(q0, qd0, steps=args.steps)
         wall = time.perf_counter() - t0
@@ -66,7 +69,8 @@ def main(argv=None) -> dict:
         import gymnasium as gym
         from PIL import Image
 
-        env = gym.make("torchdyn_arm/ForcedDoublePendulum-v0", render_mode="rgb_array", push_rate=2.0)
+        env = gym.make("torchdyn_arm/ForcedDoublePendulum-v0", render_mode="rgb_array", push_rate=2.0,
+                       compile=False)  # 30 steps: not worth a compile
         env.reset(seed=0)
         for _ in range(30):
             env.step(env.action_space.sample())
