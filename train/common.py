@@ -38,7 +38,8 @@ def parser(algo: str) -> argparse.ArgumentParser:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--no-compile", action="store_true",
-                    help="do not torch.compile the training env's physics step (it compiles once, ~30 s)")
+                    help="run the training env's step on the general integrator instead of the compiled fused "
+                         "step (which compiles once, ~110 s cold)")
     return ap
 
 
@@ -51,7 +52,7 @@ def evaluate(model, kwargs: dict, episodes: int, seed: int) -> dict:
     """Deterministic evaluation on ``episodes`` batched envs at once: mean return and success rate."""
     from torchdyn_arm.envs import ForcedDoublePendulumVectorEnv
 
-    venv = ForcedDoublePendulumVectorEnv(episodes, autoreset_mode="SameStep", **kwargs)
+    venv = ForcedDoublePendulumVectorEnv(episodes, autoreset_mode="SameStep", compile=False, **kwargs)
     obs, _ = venv.reset(seed=seed)
     ret = np.zeros(episodes)
     done = np.zeros(episodes, dtype=bool)
@@ -73,7 +74,7 @@ def write_gif(model, kwargs: dict, path: Path, seed: int) -> None:
     from PIL import Image
     from torchdyn_arm.envs import ForcedDoublePendulumEnv
 
-    env = ForcedDoublePendulumEnv(render_mode="rgb_array", **kwargs)
+    env = ForcedDoublePendulumEnv(render_mode="rgb_array", compile=False, **kwargs)
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]
     for _ in range(kwargs.get("max_episode_steps", 200)):
@@ -133,9 +134,11 @@ def train(algo: str, args, make_model) -> dict:
     config = {"algo": algo, "env_kwargs": kwargs, "seed": args.seed, "timesteps": args.timesteps,
               "num_envs": args.num_envs}
     (out / "config.json").write_text(json.dumps(config, indent=2))
-    # only the training env is compiled (one batch shape); evaluation and the GIF run eager
-    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, compile=not args.no_compile, **kwargs))
-    eval_env = VecMonitor(SB3VecEnv(10, seed=10_000 + args.seed, **kwargs))
+    # only the training env is compiled (one batch shape, ~110 s cold); evaluation and the GIF run on the general
+    # integrator (same numbers; each further batch size would cost another compile)
+    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, compile=False if args.no_compile else None,
+                               **kwargs))
+    eval_env = VecMonitor(SB3VecEnv(10, seed=10_000 + args.seed, compile=False, **kwargs))
     model = make_model(env, args)
     model.set_logger(configure(str(out), ["stdout", "csv"]))
     eval_cb = EvalCallback(eval_env, n_eval_episodes=10,
