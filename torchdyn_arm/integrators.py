@@ -407,7 +407,10 @@ class VariationalIntegrator(_Stepper):
                                    for f in ("force", "torque", "point"))) for w in wrenches]
             if mode is not None:
                 z, p1, converged, err, it = self._fused_solve(q0d, p0d, taud, wd, batch, tol, mode)
-                J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode) if needs_grad else None
+                J = None
+                if needs_grad:  # own copies: the graph keeps z, and compiled outputs can view larger buffers
+                    z = z.clone()
+                    J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:
                 z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
         if not bool(converged.all()) and self.on_failure == "raise":
