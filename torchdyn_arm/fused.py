@@ -42,7 +42,7 @@ from . import quaternion as quat
 __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values", "dynamics_terms", "mass_matrix",
            "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity", "rk4_step",
            "step_kernel", "jacobian_kernel", "rk4_kernel", "velocity_kernel", "call", "compile_enabled",
-           "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling"]
+           "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -269,22 +269,32 @@ def _kernel_params(chain, like: torch.Tensor) -> tuple:
                                                             chain.gravity, chain.base, chain.damping))
 
 
+def flat_wrench(w, batch: tuple):
+    """``w`` with each batched field broadcast to ``batch`` and flattened to ``(B, ...)`` (a planar torque is a
+    scalar per sample, ``(B,)``); unbatched fields stay as given. Shared by the kernels' column layout and the
+    integrator's per-sample fallback."""
+    planar = w.force.shape[-1] == 2
+    out = []
+    for t, scalar in ((w.force, False), (w.torque, planar), (w.point, False)):
+        if t is not None and t.dim() > (0 if scalar else 1):
+            tail = () if scalar else t.shape[-1:]
+            t = t.expand(*batch, *tail).reshape(-1, *tail)
+        out.append(t)
+    return type(w)(w.link, *out)
+
+
 def wrench_values(wrenches, batch: tuple, like: torch.Tensor) -> tuple:
     """The tensors of validated wrenches in :class:`Structure` order (force, [torque], [point]), in column
     layout for a step over ``batch`` flattened to B: ``(d, B)`` (planar torque ``(B,)``) for a batched tensor,
     ``(d,)`` (planar torque 0-d) for an unbatched one, which broadcasts in the kernel."""
     out = []
     for w in wrenches:
-        planar = w.force.shape[-1] == 2
-        for t, scalar in ((w.force, False), (w.torque, planar), (w.point, False)):
-            if t is None:
+        f = flat_wrench(w, batch)
+        for given, flat in zip((w.force, w.torque, w.point), (f.force, f.torque, f.point), strict=True):
+            if flat is None:
                 continue
-            t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
-            if scalar and t.dim() > 0:
-                t = t.expand(batch).reshape(-1).contiguous()
-            elif not scalar and t.dim() > 1:
-                t = t.expand(*batch, t.shape[-1]).reshape(-1, t.shape[-1]).t().contiguous()
-            out.append(t)
+            t = torch.as_tensor(flat, dtype=like.dtype, device=like.device)
+            out.append(t if flat is given else t.movedim(0, -1).contiguous())  # batched: (B, d) -> (d, B)
     return tuple(out)
 
 

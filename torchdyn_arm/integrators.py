@@ -120,14 +120,10 @@ def _broadcast(*shapes):
 
 def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
     """The wrench restricted to the samples ``idx`` of the flattened ``batch`` (unbatched fields stay)."""
-    planar = w.force.shape[-1] == 2
-    out = []
-    for t, scalar in ((w.force, False), (w.torque, planar), (w.point, False)):
-        if t is not None and t.dim() > (0 if scalar else 1):
-            tail = () if scalar else t.shape[-1:]
-            t = t.expand(*batch, *tail).reshape(-1, *tail)[idx]
-        out.append(t)
-    return Wrench(w.link, *out)
+    flat = fused.flat_wrench(w, batch)
+    return Wrench(w.link, *(t if t is None or t is g else t[idx]
+                            for t, g in zip((flat.force, flat.torque, flat.point), (w.force, w.torque, w.point),
+                                            strict=True)))
 
 
 def _check_dt(dt) -> float:
