@@ -157,10 +157,10 @@ def gradient_memory(quick):
     chain = tda.double_pendulum()
     h = 0.01
 
-    def implicit(compile):
+    def implicit(compile, steps=T):
         def run():
             q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
-            tr = tda.VariationalIntegrator(chain, h, compile=compile).rollout(q0, torch.zeros(B, 2), steps=T)
+            tr = tda.VariationalIntegrator(chain, h, compile=compile).rollout(q0, torch.zeros(B, 2), steps=steps)
             tr.q[:, -1].sum().backward()
         return run
 
@@ -173,7 +173,7 @@ def gradient_memory(quick):
         q.sum().backward()
         return q0.grad
 
-    implicit(None)  # compile the fused solve and Jacobian outside the timing
+    implicit(None, steps=2)()  # compile (or load) the fused solve and Jacobian outside the timing
     res = {}
     for name, fn in (("fused", implicit(None)), ("general", implicit(False)), ("unrolled", unrolled)):
         t0 = time.perf_counter()

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import fused
+from torchdyn_arm import aot, fused
 
 __all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS"]
 
@@ -49,16 +49,17 @@ def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
 def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
     """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
 
-    ``q, p (2, N)`` in column layout; ``a (N, k)`` clipped actions; ``t, on_target (N,)`` int64 counters;
-    pushes ``(N, K)`` start and end times and ``(N, K, 2)`` forces; ``physics(q, p, tau, (force, point)) ->
-    (q, p, ok)`` advances one substep, with q and p as lists of ``(N,)`` rows. Returns ``(q, p, t, on_target,
-    packed (N, 16))`` with packed = [obs (6), reward, terminated, failed, is_success, push force (2), tip (2),
-    t, on_target] (float64): the one device→host copy of a step.
+    ``q, p (2, N)`` in column layout; ``a (N, k)`` actions (clipped to [-1, 1] here); ``t, on_target (N,)``
+    int64 counters; pushes ``(N, K)`` start and end times and ``(N, K, 2)`` forces;
+    ``physics(q, p, tau, (force, point)) -> (q, p, ok)`` advances one substep, with q and p as lists of
+    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (N, 16))`` with packed = [obs (6), reward, terminated,
+    failed, is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
 
     (The actions, pushes and packed output stay row-major: with them in column layout too, inductor vectorizes
     the whole step and g++ 12 crashes on the resulting function (internal compiler error in its loop-splitting
     pass), so the step would run eagerly.)
     """
+    a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
     tau = joint_torques(a, cfg.joints, cfg.torque_limit)
     time = (t * cfg.dt).to(q.dtype)[:, None]
     active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)
@@ -180,13 +181,12 @@ class PendulumCore:
         self.qc, self.pc = z(2, num_envs), z(2, num_envs)  # column layout (the fused kernels' own)
         self._t = z(num_envs, dtype=torch.int64)  # control steps since reset (device)
         self._on_target = z(num_envs, dtype=torch.int64)  # consecutive steps with the tip near the top
-        self.t = np.zeros(num_envs, dtype=np.int64)  # host copies, refreshed from each step's one transfer
-        self.on_target = np.zeros(num_envs, dtype=np.int64)
+        self.t = np.zeros(num_envs, dtype=np.int64)  # host copy, refreshed from each step's one transfer
         self.push_start, self.push_end = z(num_envs, self.K), z(num_envs, self.K)
         self.push_force = z(num_envs, self.K, 2)
         self.tip_point = self.chain.b[1].to(self.device)  # COM of link 2 -> tip, in link 2's frame
         self.success_steps = round(2.0 / self.dt)
-        self.last_force = z(num_envs, 2)
+        self._packed = z(num_envs, 16)  # the last step's packed output (device)
         self.st = fused.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
         self.P = fused.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
@@ -195,11 +195,17 @@ class PendulumCore:
                              self.success_steps)
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
         self.fast_tol = torch.tensor(1e3 * torch.finfo(self.dtype).eps, dtype=self.dtype, device=self.device)
+        self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step
 
     @property
     def q(self) -> torch.Tensor:
         """Joint angles ``(N, 2)`` (a view of the column-layout state)."""
         return self.qc.t()
+
+    @property
+    def last_force(self) -> torch.Tensor:
+        """The push force ``(N, 2)`` (N, world frame) on each tip during the last step (zero after a reset)."""
+        return self._packed[:, 10:12]
 
     @property
     def p(self) -> torch.Tensor:
@@ -236,9 +242,8 @@ class PendulumCore:
         self.push_start[ti] = tt(starts)
         self.push_end[ti] = tt(starts + self.push_duration)
         self.push_force[ti] = tt(forces)
-        self.last_force[ti] = 0.0
+        self._packed[ti, 10:12] = 0.0
         self.t[idx] = 0
-        self.on_target[idx] = 0
         self._t[ti] = 0
         self._on_target[ti] = 0
 
@@ -265,7 +270,7 @@ class PendulumCore:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {action!r}")
-        return np.clip(a, -1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
+        return a  # out-of-bound actions are clipped in the step (on the device)
 
     def torques(self, a: np.ndarray) -> torch.Tensor:
         """Joint torques ``(N, 2)`` of clipped actions ``a (N, k)``."""
@@ -282,22 +287,25 @@ class PendulumCore:
         return self.compile is not False and fused.compile_enabled()
 
     def step(self, a: np.ndarray):
-        """Advance all envs by one control step with clipped actions ``a (N, n_act)``.
+        """Advance all envs by one control step with actions ``a (N, n_act)`` (validated by :meth:`check_action`;
+        clipped to [-1, 1] in the step).
 
         Returns obs ``(N, 6)`` float32, reward, terminated, failed (solver failure or blow-up), info dict of
         arrays. One call of :func:`env_step` (compiled by default) and one device→host copy; envs whose fixed
         Newton iterations missed the tolerance in some substep are redone on the general adaptive solver.
         """
-        a = torch.as_tensor(a, dtype=self.dtype, device=self.device)
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        a = torch.from_numpy(a) if self.device.type == "cpu" else torch.as_tensor(a, device=self.device)
         state = (self.qc, self.pc, a, self._t, self._on_target, self.push_start, self.push_end, self.push_force,
                  self.tip_point)
-        if self._compiled():
-            out = fused.call(_compiled_env_step, ("env_step", self.cfg), self.cfg, self.st, self.P, self.fast_tol,
-                             *state)
+        if self._kernel is None:  # decided at the first step: the compiled package, or False (eager)
+            self._kernel = self._compiled() and aot.compiled(_compiled_env_step, ("env_step", self.cfg), self.cfg,
+                                                             self.st, self.P, self.fast_tol, *state) or False
+        if self._kernel:
+            out = self._kernel([*self.P, self.fast_tol, *state])  # the flat tensor arguments, in argument order
             packed = out[4].cpu().numpy()
-            redo = np.flatnonzero(packed[:, 8] > 0)  # failed in the fast path: redo on the general solver
-            if len(redo):
-                ti = torch.as_tensor(redo, device=self.device)
+            if packed[:, 8].any():  # failed in the fast path: redo those envs on the general solver
+                ti = torch.as_tensor(np.flatnonzero(packed[:, 8] > 0), device=self.device)
                 sub = env_step(self.cfg, self.st, self.P, self._general_physics, self.qc[:, ti], self.pc[:, ti],
                                *(x[ti] for x in state[2:8]), self.tip_point)
                 out = [x.clone() for x in out]
@@ -309,8 +317,8 @@ class PendulumCore:
             out = env_step(self.cfg, self.st, self.P, self._general_physics, *state)
             packed = out[4].cpu().numpy()
         self.qc, self.pc, self._t, self._on_target = out[:4]
-        self.t, self.on_target = packed[:, 14].astype(np.int64), packed[:, 15].astype(np.int64)
-        self.last_force = out[4][:, 10:12]
+        self.t = packed[:, 14].astype(np.int64)
+        self._packed = out[4]
         failed = packed[:, 8] > 0
         terminated = packed[:, 7] > 0
         info = {

@@ -6,7 +6,7 @@ import pytest
 from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
 
 import torchdyn_arm  # noqa: F401  (registers the env)
-from torchdyn_arm import fused
+from torchdyn_arm import aot
 
 
 def rollout(env, actions, seed):
@@ -226,7 +226,7 @@ def test_compiled_env_step_equals_the_eager_env(monkeypatch):
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     venv = gym.make_vec(ENV_ID, **kw)
     fast = rollout(venv, actions, seed=7)
-    assert not fused._BROKEN, fused._BROKEN  # the compiled path ran (a failed compile would fall back)
+    assert not aot._BROKEN, aot._BROKEN  # the compiled path ran (a failed compile would fall back)
     np.testing.assert_allclose(fast[0], eager[0], atol=1e-6)  # float32 observations
     np.testing.assert_allclose(fast[1], eager[1], atol=1e-9)
     for key in ("is_success", "solver_failed", "push_force"):

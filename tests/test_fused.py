@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import fused
+from torchdyn_arm import aot, fused
 from torchdyn_arm.discrete import del_residual, forcing
 
 CASES = [("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 3, 7)]
@@ -129,20 +129,20 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         a, b = ref.step(q[:B], p, tau[:B], wb), fast.step(q[:B], p, tau[:B], wb)
         torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
-    assert not fused._BROKEN, fused._BROKEN  # compiled, not the eager fallback
+    assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
 
 
-def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch):
+def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
-    monkeypatch.setattr(fused, "_COMPILED", {})
-    monkeypatch.setattr(fused, "_BROKEN", [])
+    monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))  # no package to load: it must be built
+    monkeypatch.setattr(aot, "_RUNNERS", {})
+    monkeypatch.setattr(aot, "_PACKAGES", {})
+    monkeypatch.setattr(aot, "_BROKEN", [])
 
-    def broken(fn, **kwargs):
-        def run(*args):
-            raise RuntimeError("no C++ compiler")
-        return run
+    def broken(*args):
+        raise RuntimeError("no C++ compiler")
 
-    monkeypatch.setattr(torch, "compile", broken)
+    monkeypatch.setattr(aot, "_build", broken)
     chain, q, v, tau, wrenches = make_case("planar", 2)
     vi = tda.VariationalIntegrator(chain, 0.01)
     p = vi.momentum(q, v)

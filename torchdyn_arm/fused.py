@@ -1,5 +1,6 @@
 """Fused kernels: the chain's dynamics and the DEL step as straight-line elementwise code, generated from the
-chain's structure at trace time, for ``torch.compile`` to fuse into a few loops over the batch.
+chain's structure at trace time, for inductor to fuse into a few loops over the batch (compiled ahead of time
+by :mod:`torchdyn_arm.aot`).
 
 Why a second formulation of the same physics: the general code (``chain.py``, ``kinematics.py``) works on
 ``(..., n, w, n)`` blocks, batched matmuls, cumsum and ``linalg`` solves; each is a separate ATen call that
@@ -29,15 +30,13 @@ part of the documented API, and every input is validated before it reaches this 
 
 from __future__ import annotations
 
-import os
-import sys
-import warnings
 import weakref
 from typing import NamedTuple
 
 import torch
 
 from . import quaternion as quat
+from .aot import call, compile_enabled
 
 __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values", "dynamics_terms", "mass_matrix",
            "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity", "rk4_step",
@@ -591,7 +590,7 @@ def rk4_step(st: Structure, P, q, v, tau, wv, h: float):
     return q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
 
 
-# entry points that get compiled (static arguments first: they key dynamo's graph cache)
+# entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
 
 
 def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
@@ -615,19 +614,7 @@ def velocity_kernel(st: Structure, P, q, p):
 
 
 # --------------------------------------------------------------------------------------------------------------
-# compilation: once per structure (and dtype/device), a dynamic batch dimension, persistent caches
-
-_ENV_FLAG = "TORCHDYN_ARM_COMPILE"
-# inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
-# loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
-_OPTIONS = {"max_fusion_size": 100_000}
-
-
-def compile_enabled() -> bool:
-    """Whether fused kernels are ``torch.compile``d: on unless the environment variable ``TORCHDYN_ARM_COMPILE``
-    is ``0`` (then the library runs its general eager code, with the same answers), and not after a failed
-    compile in this process."""
-    return os.environ.get(_ENV_FLAG, "1").lower() not in ("0", "false", "no", "off") and not _BROKEN
+# compilation: ahead of time, once per signature (torchdyn_arm/aot.py)
 
 
 def worth_compiling(st: Structure, compile) -> bool:
@@ -636,47 +623,3 @@ def worth_compiling(st: Structure, compile) -> bool:
     if compile is False or not compile_enabled():
         return False
     return compile is True or trace_size(st) <= DEFAULT_TRACE_BUDGET
-
-
-_COMPILED: dict = {}
-_NOTICED: set = set()
-_BROKEN: list = []
-
-
-def _configure_dynamo() -> None:
-    import torch._dynamo
-
-    # one graph per chain structure and dtype: a test suite or a user with many chains exceeds the default 8
-    cfg = torch._dynamo.config
-    for name in ("recompile_limit", "cache_size_limit"):
-        if hasattr(cfg, name):
-            setattr(cfg, name, max(getattr(cfg, name), 64))
-
-
-def call(fn, key, *args, compile: bool = True):
-    """``fn(*args)``, through ``torch.compile`` when ``compile`` and :func:`compile_enabled` (one compiled
-    function shared by every chain; dynamo caches a graph per static key, dtype and device, inductor caches
-    the kernels on disk so a later process skips code generation). Dim -1 of the tensor arguments (the flat
-    batch) is marked dynamic, so a new batch size does not recompile (B = 1 is specialized once). A one-line
-    notice goes to stderr the first time per ``key``. If compiling fails, warns once and runs ``fn`` eagerly
-    (the same code, so the same numbers)."""
-    if not (compile and compile_enabled()):
-        return fn(*args)
-    if fn not in _COMPILED:
-        _configure_dynamo()
-        _COMPILED[fn] = torch.compile(fn, dynamic=False, fullgraph=True, options=_OPTIONS)
-    if key not in _NOTICED:  # first call: the compile (marking is needed only for it; it costs µs per tensor)
-        _NOTICED.add(key)
-        print(f"torchdyn_arm: compiling {fn.__name__} for {key} (once per structure, dtype and device; "
-              "kernels are cached on disk)", file=sys.stderr, flush=True)
-        for a in args:
-            if isinstance(a, torch.Tensor) and a.dim() >= 1 and a.shape[-1] > 1:
-                torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
-    try:
-        return _COMPILED[fn](*args)
-    except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
-        _BROKEN.append(exc)
-        warnings.warn(f"torchdyn_arm: torch.compile of the fused kernels failed ({type(exc).__name__}: "
-                      f"{str(exc)[:300]}); using eager code from now on (same results, slower)",
-                      RuntimeWarning, stacklevel=3)
-        return fn(*args)

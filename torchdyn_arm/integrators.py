@@ -214,15 +214,17 @@ class VariationalIntegrator(_Stepper):
         compile: the fast path for :class:`~torchdyn_arm.PlanarChain` and :class:`~torchdyn_arm.SpatialChain`
             without constraints is a fused kernel generated from the chain's structure
             (:mod:`torchdyn_arm.fused`: kinematics, exact dual-number Newton Jacobian and unrolled solves in
-            one elementwise graph) and ``torch.compile``d once per structure and dtype, with a dynamic batch
-            size. ``None`` (default): use it for structures small enough to compile in about a minute
+            one elementwise graph), compiled ahead of time by AOTInductor (:mod:`torchdyn_arm.aot`) once per
+            structure, dtype and device, for every batch size > 1 (batch 1 gets its own) and every ``dt``.
+            ``None`` (default): use it for structures small enough to compile in about a minute
             (:func:`torchdyn_arm.fused.trace_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 3
             links, e.g. the double pendulum), the general code otherwise; ``True``: use it for any chain
             (a 3-link spatial chain takes minutes to compile); ``False``: the general eager code, or the
             fused kernel run eagerly if ``fast_iters`` is given (for debugging and tests). The environment
-            variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call per structure
-            compiles (double pendulum, 2 CPU cores: 42 s cold, 11 s in a later process with inductor's disk
-            cache; announced on stderr); if compilation fails, a warning and the eager code.
+            variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call of a new
+            signature compiles (announced on stderr; times in the README) and stores the package in
+            :func:`torchdyn_arm.aot.cache_dir`, from which any later process loads it in milliseconds; if
+            compilation fails, a warning and the eager code.
             Floating systems keep the previous fast path: ``fast_iters`` with ``compile=True`` compiles the
             general fixed-iteration step.
 
@@ -384,8 +386,7 @@ class VariationalIntegrator(_Stepper):
     def _needs_grad(self, tensors, wrenches) -> bool:
         return torch.is_grad_enabled() and (
             any(t is not None and t.requires_grad for t in tensors)
-            or any(t.requires_grad for t in self.chain.parameters())
-            or any(t.requires_grad for t in self.chain.buffers())
+            or _module_requires_grad(self.chain)
             or any(getattr(w, f) is not None and getattr(w, f).requires_grad
                    for w in wrenches for f in ("force", "torque", "point"))
         )
@@ -433,7 +434,7 @@ class VariationalIntegrator(_Stepper):
         """Static structure, parameters and the column-layout ``(n, B)`` state of a flat batch."""
         n = self.chain.nq
         st = fused.structure_of(self.chain, wrenches, tau)
-        cols = lambda x: x.reshape(-1, n).t().contiguous()
+        cols = lambda x: x.reshape(-1, n).t()  # (n, B); made contiguous by the kernel call where needed
         return (st, fused.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
                 fused.wrench_values(wrenches, batch, q0))
 
@@ -466,7 +467,7 @@ class VariationalIntegrator(_Stepper):
         """Exact DEL Jacobian at the root from the fused kernel, for the implicit gradient: ``(..., n, n)``."""
         n = self.chain.nq
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-        q1c = q1.reshape(-1, n).t().contiguous()
+        q1c = q1.reshape(-1, n).t()
         J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
                        wv, compile=mode == "compiled")
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
@@ -590,6 +591,14 @@ class VariationalIntegrator(_Stepper):
             back = lambda X: X.reshape(n, T1, -1).permute(2, 1, 0).reshape(*batch, T1, n)
             return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
                               t=self._times(T1, q0))
+
+
+def _module_requires_grad(m: torch.nn.Module) -> bool:
+    """Whether a parameter or buffer of ``m`` (or its submodules) requires grad: a direct walk of the module's
+    dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step)."""
+    return (any(t is not None and t.requires_grad for t in m._parameters.values())
+            or any(t is not None and t.requires_grad for t in m._buffers.values())
+            or any(_module_requires_grad(c) for c in m._modules.values()))
 
 
 class RK4(_Stepper):

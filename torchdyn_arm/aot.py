@@ -1,0 +1,228 @@
+"""Ahead-of-time compiled kernels: the fused kernels exported once per signature, compiled by AOTInductor into
+a package on disk, and called through its C++ runner.
+
+Why not ``torch.compile`` at each call: its per-call machinery (dynamo's guards, the autograd wrappers, a
+Python wrapper that allocates every buffer) cost ~70-125 µs per call of the env step, whose kernel itself runs
+in ~3 µs at batch 1; the AOTInductor runner does the same work in C++ in ~15 µs. Its packages are also a
+persistent cache that loads in milliseconds, where a warm ``torch.compile`` re-traced for 11-26 s.
+
+A *signature* is what a package is specialized on: the kernel, its static arguments (anything that is not a
+tensor, a tuple/list of them or None: chain :class:`~torchdyn_arm.fused.Structure`, step size, iteration count,
+env settings; all baked into the code), and per tensor argument its dtype, device, rank and which dims have
+size 1. Every other dim is dynamic (``Dim.AUTO``: the trace makes static what the code unrolls over, the batch
+stays symbolic), so one package serves every batch size > 1; batch 1 gets its own, as in ``torch.compile``.
+Packages live under :func:`cache_dir`, named by a hash of the signature, the torch version and the source of
+the modules that define the kernels (editing them invalidates the cache).
+
+Kernels take no gradients (the callers pass detached tensors and attach implicit gradients themselves).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+import sys
+import warnings
+
+import torch
+
+__all__ = ["call", "compiled", "compile_enabled", "cache_dir"]
+
+_ENV_FLAG = "TORCHDYN_ARM_COMPILE"
+# inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
+# loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
+_OPTIONS = {"max_fusion_size": 100_000}
+
+_PACKAGES: dict = {}  # package path -> (run, unflatten)
+_RUNNERS: dict = {}  # the exact shapes of a call -> its package's (run, unflatten)
+_BROKEN: list = []  # exceptions of failed compiles: after one, the process stays eager
+
+
+class _Slot:
+    """Placeholder of a tensor argument in an argument template."""
+
+    def __repr__(self) -> str:
+        return "<tensor>"
+
+
+_T = _Slot()
+
+
+def compile_enabled() -> bool:
+    """Whether fused kernels are compiled: on unless the environment variable ``TORCHDYN_ARM_COMPILE`` is ``0``
+    (then the library runs its general eager code, with the same answers), and not after a failed compile in
+    this process."""
+    return os.environ.get(_ENV_FLAG, "1").lower() not in ("0", "false", "no", "off") and not _BROKEN
+
+
+def cache_dir() -> str:
+    """Where compiled packages are kept: ``$TORCHDYN_ARM_CACHE_DIR``, else ``torchdyn_arm/`` in inductor's cache
+    directory (``$TORCHINDUCTOR_CACHE_DIR``, by default ``/tmp/torchinductor_<user>``). Delete it to recompile."""
+    env = os.environ.get("TORCHDYN_ARM_CACHE_DIR")
+    if env:
+        return env
+    from torch._inductor.runtime.cache_dir_utils import cache_dir as inductor_cache
+
+    return os.path.join(inductor_cache(), "torchdyn_arm")
+
+
+def _flatten(args, tensors: list):
+    """The argument template of the tuple ``args``: tensors and Python floats (step sizes) replaced by
+    :data:`_T` (and appended to ``tensors``), plain tuples and lists recursed into, everything else (ints,
+    bools, NamedTuples of settings) kept: static."""
+    out = []
+    for x in args:
+        if isinstance(x, torch.Tensor) or type(x) is float:
+            tensors.append(x)
+            out.append(_T)
+        elif type(x) is tuple or type(x) is list:
+            out.append(type(x)(_flatten(x, tensors)))
+        else:
+            out.append(x)
+    return tuple(out)
+
+
+_SCALARS: dict = {}
+
+
+def _tensor_args(tensors: list) -> list:
+    """``tensors`` with Python floats as 0-d float64 tensors on the device of the tensors: a new step size runs
+    the same package (the float64 scalar does not promote float32 tensors)."""
+    device = None
+    for t in tensors:
+        if isinstance(t, torch.Tensor):
+            device = t.device
+            break
+    out = []
+    for t in tensors:
+        if type(t) is float:
+            key = (t, device)
+            s = _SCALARS.get(key)
+            if s is None:
+                s = _SCALARS[key] = torch.tensor(t, dtype=torch.float64, device=device)
+            t = s
+        out.append(t)
+    return out
+
+
+def _fill(template, it):
+    if template is _T:
+        return next(it)
+    if type(template) is tuple or type(template) is list:
+        return type(template)(_fill(e, it) for e in template)
+    return template
+
+
+class _Kernel(torch.nn.Module):
+    """``fn`` with its static arguments bound: ``forward(tensors)`` takes the flat list of tensor arguments."""
+
+    def __init__(self, fn, template):
+        super().__init__()
+        self.fn, self.template = fn, template
+
+    def forward(self, tensors):
+        return self.fn(*_fill(self.template, iter(tensors)))
+
+
+_SOURCE_DIGESTS: dict = {}
+
+
+def _source_digest(fn) -> str:
+    """Digest of the source files the kernel's code comes from (its own module and the fused kernels)."""
+    files = {inspect.getsourcefile(fn), os.path.join(os.path.dirname(__file__), "fused.py")}
+    h = hashlib.sha256()
+    for f in sorted(files):
+        if f not in _SOURCE_DIGESTS:
+            with open(f, "rb") as fh:
+                _SOURCE_DIGESTS[f] = hashlib.sha256(fh.read()).hexdigest()
+        h.update(_SOURCE_DIGESTS[f].encode())
+    return h.hexdigest()
+
+
+def _package_path(fn, template, tsig) -> str:
+    text = repr((torch.__version__, fn.__module__, fn.__qualname__, template, tsig, _OPTIONS, _source_digest(fn)))
+    name = f"{fn.__name__}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.pt2"
+    return os.path.join(cache_dir(), name)
+
+
+def _build(fn, template, tensors: list, path: str, label) -> None:
+    print(f"torchdyn_arm: compiling {fn.__name__} for {label} (once per structure, dtype, device and batch size "
+          f"1 or more; the package is kept in {cache_dir()})", file=sys.stderr, flush=True)
+    dims = [{i: torch.export.Dim.AUTO for i, s in enumerate(t.shape) if s > 1} or None for t in tensors]
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # torch-internal deprecations printed while exporting
+        ep = torch.export.export(_Kernel(fn, template), (list(tensors),), dynamic_shapes=(dims,), strict=False)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path[:-4]}.{os.getpid()}.tmp.pt2"  # written aside, then renamed: a reader never sees half a file
+        torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=dict(_OPTIONS))
+        os.replace(tmp, path)
+
+
+def _load(path: str, device: torch.device):
+    index = device.index if device.type != "cpu" and device.index is not None else -1
+    model = torch._inductor.aoti_load_package(path, device_index=index)
+    out_spec = torch.utils._pytree.treespec_loads(model.loader.get_call_spec()[1])
+    run = model.loader.run
+    if out_spec.is_leaf():
+        return run, lambda flat: flat[0]
+    if out_spec.type is tuple and all(c.is_leaf() for c in out_spec.children()):
+        return run, tuple
+    return run, lambda flat: torch.utils._pytree.tree_unflatten(flat, out_spec)
+
+
+def _runner(fn, template, tensors: list, label):
+    """The loaded package of a call's signature: from memory, else from disk, else built."""
+    tsig = tuple((t.dtype, t.device, tuple(s == 1 for s in t.shape)) for t in tensors)
+    path = _package_path(fn, template, tsig)
+    if path not in _PACKAGES:
+        if not os.path.exists(path):
+            _build(fn, template, [t.contiguous() for t in tensors], path, label)
+        _PACKAGES[path] = _load(path, tensors[0].device)
+    return _PACKAGES[path]
+
+
+def compiled(fn, label, *args):
+    """The compiled ``fn`` for calls shaped like ``fn(*args)``: a function of the flat list of the tensor
+    arguments (in argument order, tuples flattened) returning what ``fn`` returns; None when compiling is off
+    or fails (with :func:`call`'s warning). For a hot loop whose arguments keep their shapes (an env's step):
+    it skips :func:`call`'s per-call signature lookup (~10 µs)."""
+    if not compile_enabled():
+        return None
+    tensors: list = []
+    template = _flatten(args, tensors)
+    tensors = _tensor_args(tensors)
+    try:
+        run, unflatten = _runner(fn, template, tensors, label)
+    except Exception as exc:  # noqa: BLE001
+        _failed(exc)
+        return None
+    return lambda flat: unflatten(run(flat))
+
+
+def _failed(exc: Exception) -> None:
+    _BROKEN.append(exc)
+    warnings.warn(f"torchdyn_arm: compiling the fused kernels failed ({type(exc).__name__}: {str(exc)[:300]}); "
+                  "using eager code from now on (same results, slower)", RuntimeWarning, stacklevel=4)
+
+
+def call(fn, label, *args, compile: bool = True):
+    """``fn(*args)``, from its AOTInductor package when ``compile`` and :func:`compile_enabled`: built on the
+    first call of a signature in any process (a one-line notice goes to stderr; seconds to minutes), loaded from
+    :func:`cache_dir` in milliseconds afterwards. ``label`` names the kernel in the notice. If compiling fails,
+    warns once and runs ``fn`` eagerly from then on (the same code, so the same numbers)."""
+    if not (compile and compile_enabled()):
+        return fn(*args)
+    tensors: list = []
+    template = _flatten(args, tensors)
+    tensors = _tensor_args(tensors)
+    key = (fn, template, tuple((t.dtype, t.shape) for t in tensors), tensors[0].device)  # cheap, exact shapes
+    hit = _RUNNERS.get(key)
+    if hit is None:
+        try:
+            hit = _RUNNERS[key] = _runner(fn, template, tensors, label)
+        except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
+            _failed(exc)
+            return fn(*args)
+    run, unflatten = hit
+    return unflatten(run([t if t.is_contiguous() else t.contiguous() for t in tensors]))
