@@ -14,6 +14,7 @@ import torch
 
 import torchdyn_arm as tda
 from torchdyn_arm import aot, fused
+from torchdyn_arm._batch import check_number
 
 __all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS"]
 
@@ -136,16 +137,18 @@ class PendulumCore:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-        for name, v in (("dt", dt), ("push_duration", push_duration)):
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
-        for name, v in (("push_magnitude", push_magnitude), ("push_rate", push_rate)):
-            if not (isinstance(v, (int, float)) and v >= 0):
-                raise ValueError(f"{name} must be a non-negative number, got {v!r}")
-        if not (isinstance(substeps, int) and substeps >= 1):
-            raise ValueError(f"substeps must be a positive int, got {substeps!r}")
-        if not (isinstance(num_envs, int) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        num = lambda v, name, **kw: check_number(v, name, **kw)  # a real, finite number, never a bool
+        dt, push_duration = num(dt, "dt", minimum=0, strict=True), num(push_duration, "push_duration", minimum=0,
+                                                                         strict=True)
+        push_magnitude, push_rate = num(push_magnitude, "push_magnitude", minimum=0), num(push_rate, "push_rate",
+                                                                                          minimum=0)
+        ctrl_cost = num(ctrl_cost, "ctrl_cost", minimum=0)
+        substeps = num(substeps, "substeps", integer=True, minimum=1)
+        num_envs = num(num_envs, "num_envs", integer=True, minimum=1)
+        max_episode_steps = num(max_episode_steps, "max_episode_steps", integer=True, minimum=1)
+        if torque_limit is not None:
+            torque_limit = num(torque_limit, "torque_limit", minimum=0, strict=True)
+        num(gravity, "gravity")
         if compile not in (None, True, False):
             raise ValueError(f"compile must be None, True or False, got {compile!r}")
         self.n = num_envs
@@ -166,9 +169,7 @@ class PendulumCore:
         self.push_magnitude, self.push_duration, self.push_rate = push_magnitude, push_duration, push_rate
         self.max_episode_steps = max_episode_steps
         self.ctrl_cost = ctrl_cost
-        if not (isinstance(energy_cost, (int, float)) and energy_cost >= 0):
-            raise ValueError(f"energy_cost must be a non-negative number, got {energy_cost!r}")
-        self.energy_cost = float(energy_cost)
+        self.energy_cost = check_number(energy_cost, "energy_cost", minimum=0)
         # swing-up shaping: the energy of resting upright and the energy gap from hanging at rest to it
         z2 = torch.zeros(2, dtype=self.dtype, device=self.device)
         up = torch.tensor([math.pi, 0.0], dtype=self.dtype, device=self.device)

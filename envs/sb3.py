@@ -37,7 +37,13 @@ class SB3VecEnv(VecEnv):
         return [None if seed is None else seed + i for i in range(self.num_envs)]
 
     def step_async(self, actions):
-        self._actions = np.asarray(actions).reshape(self.num_envs, -1)
+        a = np.asarray(actions)
+        shape = (self.num_envs, *self.action_space.shape)
+        if a.shape == shape[:1] and shape[1:] == (1,):  # one actuated joint: (N,) is unambiguous
+            a = a[:, None]
+        if a.shape != shape:  # never reshape: a transposed batch would silently swap envs and joints
+            raise ValueError(f"actions must have shape {shape}, got {a.shape}")
+        self._actions = a
 
     def step_wait(self):
         obs, rew, term, trunc, info = self.venv.step(self._actions)

@@ -251,7 +251,8 @@ def test_gradients_through_the_group_step_match_finite_differences():
         tr = integ.rollout(q0, torch.cat([torch.tensor([0.0, 0.0, 1.0]), w]), tau=tau, steps=25)
         return (quat.multiply(quat.conjugate(target), tr.q[-1, 3:7])[1:] ** 2).sum() + (tr.qd[-1] ** 2).sum()
 
-    x = [torch.tensor([1.0, 2.0, -0.5]), torch.tensor([1.0, 2.0, 3.0]), torch.tensor([0.3, -0.2, 0.1])]
+    # principal moments strictly inside the triangle inequality (1 + 2 = 3 is a flat body, refused once perturbed)
+    x = [torch.tensor([1.0, 2.0, -0.5]), torch.tensor([1.5, 2.0, 3.0]), torch.tensor([0.3, -0.2, 0.1])]
     xs = [t.clone().requires_grad_(True) for t in x]
     grads = torch.autograd.grad(loss(*xs), xs)
     eps = 1e-6

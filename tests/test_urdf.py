@@ -19,7 +19,7 @@ ARM = """
   </link>
   <link name="fore">
     <inertial><origin xyz="0 0 0.2" rpy="0.3 0 0"/><mass value="1.0"/>
-      <inertia ixx="0.02" ixy="0.001" ixz="0" iyy="0.03" iyz="0" izz="0.005"/></inertial>
+      <inertia ixx="0.02" ixy="0.001" ixz="0" iyy="0.03" iyz="0" izz="0.015"/></inertial>
   </link>
   <link name="hand"/>
   <joint name="shoulder" type="revolute">

@@ -65,7 +65,7 @@ def test_state_with_wrong_last_dim():
         chain.forward_dynamics(torch.zeros(2), torch.zeros(3))
     with pytest.raises(ValueError, match="tau must have shape"):
         chain.forward_dynamics(torch.zeros(2), torch.zeros(2), torch.zeros(1))
-    with pytest.raises(ValueError, match="floating-point"):
+    with pytest.raises(ValueError, match="float32 or float64"):
         chain.mass_matrix(torch.zeros(2, dtype=torch.long))
 
 

@@ -20,9 +20,17 @@ from torch import nn
 from torch.nn.utils import parametrize
 
 from . import quaternion as quat
-from ._batch import as_tensor, check_last_dim, spd_solve
+from ._batch import (
+    as_tensor,
+    check_compatible,
+    check_finite,
+    check_float_dtype,
+    check_last_dim,
+    check_number,
+    spd_solve,
+)
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
-from .wrench import Wrench, check_wrenches, spatial_wrench_row
+from .wrench import Wrench, check_wrenches, spatial_wrench_row, wrench_fields
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
 
@@ -80,7 +88,14 @@ class PositiveDefinite(nn.Module):
 
 
 def _param(x, name: str, shape: tuple, dtype=torch.float64) -> torch.Tensor:
-    t = as_tensor(x, dtype=x.dtype if isinstance(x, torch.Tensor) else dtype)
+    if isinstance(x, bool):
+        raise ValueError(f"{name} must be a number or an array of shape {tuple(shape)}, got {x!r}")
+    if isinstance(x, torch.Tensor) and (x.is_complex() or x.dtype == torch.bool):
+        raise ValueError(f"{name} must be real, got dtype {x.dtype}")
+    try:
+        t = as_tensor(x, dtype=x.dtype if isinstance(x, torch.Tensor) else dtype)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(f"{name} must be a real array of shape {tuple(shape)}, got {x!r}") from None
     if not t.is_floating_point():
         t = t.to(dtype)
     if tuple(t.shape) != tuple(shape):
@@ -105,6 +120,10 @@ def _check_inertia(J: torch.Tensor, name: str = "inertia") -> None:
     eig = torch.linalg.eigvalsh(Jd)
     for i in (eig[..., 0] <= 0).nonzero().flatten().tolist():
         raise ValueError(f"{name}[{i}] must be positive definite, got eigenvalues {eig[i].tolist()}")
+    # a mass distribution's principal moments satisfy I1 + I2 >= I3 (MuJoCo rejects a model that breaks it)
+    for i in (eig[..., 0] + eig[..., 1] < eig[..., 2] * (1 - 1e-9)).nonzero().flatten().tolist():
+        raise ValueError(f"{name}[{i}] must satisfy the triangle inequality of principal moments (I1 + I2 >= I3), "
+                         f"got principal moments {eig[i].tolist()}")
 
 
 class SerialChain(nn.Module):
@@ -181,11 +200,24 @@ class SerialChain(nn.Module):
     def _like(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return t.to(dtype=x.dtype, device=x.device)
 
-    def _check_state(self, x: torch.Tensor, name: str) -> torch.Tensor:
+    def _check_state(self, x: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
+        """A ``(..., n)`` float32/float64 tensor, finite unless ``finite=False`` (the integrators check that
+        lazily: only when a step fails, so the hot path pays no host sync)."""
         check_last_dim(x, self._n, name)
-        if not x.is_floating_point():
-            raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
-        return x
+        check_float_dtype(x, name)
+        return check_finite(x, name) if finite and not torch.compiler.is_compiling() else x
+
+    def _validate(self, states, wrenches=None, finite: bool = True):
+        """The boundary check of a call with several inputs: ``states`` as ``(name, x, kind)`` with kind
+        ``"config"``, ``"state"`` or ``"force"`` (x None passes through), then the wrenches (normalized to the
+        first state's dtype and device), then one dtype and device for all and broadcasting batch dims.
+        Returns ``(list of tensors, wrenches)``."""
+        checks = {"config": self._check_config, "state": self._check_state, "force": self._check_force}
+        out = [None if x is None else checks[kind](x, name, finite=finite) for name, x, kind in states]
+        ws = None if wrenches is None else self._check_wrenches(wrenches, like=out[0], finite=finite)
+        check_compatible(*((name, x, 1) for (name, _, _), x in zip(states, out, strict=True)),
+                         *wrench_fields(ws or (), self.dim))
+        return out, ws
 
     # -- configuration space (a vector space here; floating systems override these hooks) ----------------------
 
@@ -263,8 +295,7 @@ class SerialChain(nn.Module):
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         """Joint-space mass matrix ``M(q) = Kᵀ M̄ K``: ``(..., n, n)``."""
-        q = self._check_state(q, "q")
-        return self._mass_from_jacobian(self.kinematics(q).K)
+        return self._mass_from_jacobian(self.kinematics(self._check_state(q, "q")).K)
 
     def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
         return mass_from_blocks(K, self.apply_mbar(K))
@@ -277,7 +308,7 @@ class SerialChain(nn.Module):
 
     def kinetic_energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
-        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
+        (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
         V = self.kinematics(q, qd).V
         return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
 
@@ -313,8 +344,8 @@ class SerialChain(nn.Module):
         """The row vector (force world; torque in the K row frame) of one wrench on its link."""
         raise NotImplementedError
 
-    def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
-        check_wrenches(wrenches, self._n, self.dim)
+    def _check_wrenches(self, wrenches: Sequence[Wrench], like=None, finite: bool = True) -> list[Wrench]:
+        return check_wrenches(wrenches, self._n, self.dim, like=like, finite=finite)
 
     def _external(self, kin: Kinematics, wrenches: Sequence[Wrench], like: torch.Tensor):
         out = None
@@ -326,8 +357,7 @@ class SerialChain(nn.Module):
 
     def generalized_force(self, q: torch.Tensor, wrenches: Sequence[Wrench]) -> torch.Tensor:
         """Generalized force ``Σ Yᵀ F`` of external wrenches (Lagrange–d'Alembert): ``(..., n)``, N·m."""
-        q = self._check_state(q, "q")
-        self._check_wrenches(wrenches)
+        (q,), wrenches = self._validate([("q", q, "state")], wrenches)
         out = self._external(self.kinematics(q), wrenches, q)
         return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
 
@@ -338,7 +368,7 @@ class SerialChain(nn.Module):
 
     def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``C(q, q̇) + G(q)`` with ``C = Ṁ q̇ - ∂T/∂q``: ``(..., n)``, N·m."""
-        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
+        (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
         return self._bias(self.kinematics(q, qd), qd, q)
 
     def _bias(self, kin: Kinematics, qd, like):
@@ -353,20 +383,15 @@ class SerialChain(nn.Module):
         dL_dq = dT + self._project(kin.K, self._gravity_wrench(q))
         return dL_dq, self._project(kin.K, mv)
 
-    def _check_tau(self, tau, q):
-        if tau is None:
-            return torch.zeros_like(q)
-        return self._check_state(tau, "tau")
-
     def forward_dynamics(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
         """Joint accelerations ``q̈ = M⁻¹ (τ + Σ Yᵀ F - C - G - D q̇)``: ``(..., n)``, rad/s².
 
         Args: q, qd ``(..., n)``; tau ``(..., n)`` joint torques (N·m) or None; wrenches: a sequence of
         :class:`Wrench`. Batch dims of all arguments broadcast.
         """
-        q, qd = self._check_state(q, "q"), self._check_state(qd, "qd")
-        tau = self._check_tau(tau, q)
-        self._check_wrenches(wrenches)
+        (q, qd, tau), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
+                                                wrenches)
+        tau = torch.zeros_like(q) if tau is None else tau
         kin = self.kinematics(q, qd)
         rhs = tau - self._bias(kin, qd, q) - self._like(q, self.damping) * qd
         ext = self._external(kin, wrenches, q)
@@ -376,8 +401,8 @@ class SerialChain(nn.Module):
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
         """Joint torques ``τ = M q̈ + C + G + D q̇ - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
-        q, qd, qdd = self._check_state(q, "q"), self._check_state(qd, "qd"), self._check_state(qdd, "qdd")
-        self._check_wrenches(wrenches)
+        (q, qd, qdd), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")],
+                                                wrenches)
         kin = self.kinematics(q, qd)
         M = self._mass_from_jacobian(kin.K)
         tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) + self._like(q, self.damping) * qd
@@ -515,7 +540,11 @@ class SpatialChain(SerialChain):
             kwargs["damping"] = args.pop("damping")
         else:
             args.pop("damping")
-        return cls(**args, **kwargs)
+        try:
+            return cls(**args, **kwargs)
+        except ValueError as exc:  # an inertial the chain refuses: say which file it came from
+            src = str(urdf) if not str(urdf).lstrip().startswith("<") else "urdf (XML string)"
+            raise ValueError(f"{src}: {exc}") from None
 
 
 def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None, gravity=9.81,
@@ -530,12 +559,12 @@ def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=Non
 
     Gymnasium's Acrobot-v1 is ``double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)``.
     """
-    m = as_tensor(masses, dtype=torch.float64)
-    ln = as_tensor(lengths, dtype=m.dtype)
-    if ln.shape != m.shape:
-        raise ValueError(f"lengths must have the shape of masses {tuple(m.shape)}, got {tuple(ln.shape)}")
-    c = ln / 2 if com is None else as_tensor(com, like=m)
-    J = m * ln**2 / 12 if inertia is None else as_tensor(inertia, like=m)
+    m = _param(masses, "masses", (2,))
+    ln = _param(lengths, "lengths", (2,), dtype=m.dtype).to(m.dtype)
+    _check_positive(ln, "lengths")
+    c = ln / 2 if com is None else _param(com, "com", (2,)).to(m.dtype)
+    J = m * ln**2 / 12 if inertia is None else _param(inertia, "inertia", (2,)).to(m.dtype)
+    check_number(gravity, "gravity")
     zero = torch.zeros_like(ln)
     a = torch.stack([zero, -c], dim=-1)
     b = torch.stack([zero, -(ln - c)], dim=-1)

@@ -35,6 +35,9 @@ def _full_inertia(J) -> list:
     return [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
 
 
+_MJ_INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+
+
 def to_mjcf(chain, timestep: float = 0.01, integrator: str = "RK4") -> str:
     """An MJCF model of the chain: nested bodies ``link1``…, hinge joints ``joint1``…, a unit-gear motor per
     joint (``ctrl`` = joint torque, N·m), no geoms or contacts.
@@ -44,8 +47,16 @@ def to_mjcf(chain, timestep: float = 0.01, integrator: str = "RK4") -> str:
     with a free joint (MuJoCo's ``qpos = [r, Q (wxyz), θ]``, ``qvel = [v (world), ω (body), θ̇]``: the same
     coordinates as this library's) whose frame is the base COM; the arm's bodies are nested in it.
     """
+    from ._batch import check_number
+    from .chain import SerialChain
     from .floating import FloatingBaseChain, RigidBody
 
+    timestep = check_number(timestep, "timestep (s)", minimum=0, strict=True)
+    if integrator not in _MJ_INTEGRATORS:
+        raise ValueError(f"integrator must be one of {_MJ_INTEGRATORS} (MuJoCo's), got {integrator!r}")
+    if not isinstance(chain, (SerialChain, RigidBody, FloatingBaseChain)):
+        raise ValueError(f"chain must be a PlanarChain, SpatialChain, RigidBody or FloatingBaseChain, "
+                         f"got {type(chain).__name__}")
     fmt = lambda v: " ".join(f"{x:.17g}" for x in np.ravel(v))
     g = lambda t: t.detach().cpu().to(torch.float64).numpy()
     if isinstance(chain, (RigidBody, FloatingBaseChain)):

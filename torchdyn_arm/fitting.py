@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ._batch import check_number
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
 
@@ -69,6 +70,10 @@ def load_motion(source) -> Motion:
         if key not in data:
             raise ValueError(f"data is missing key {key!r} (needs 't' (T,), 'q' (T, n), 'tau' (T, n); "
                              f"got {sorted(data)})")
+    for key in ("t", "q", "tau", "qd"):
+        x = data.get(key)
+        if x is not None and (not np.issubdtype(np.asarray(x).dtype, np.number) or np.iscomplexobj(x)):
+            raise ValueError(f"{key} must hold real numbers, got dtype {np.asarray(x).dtype}")
     t = np.asarray(data["t"], dtype=np.float64)
     q = np.asarray(data["q"], dtype=np.float64)
     tau = np.asarray(data["tau"], dtype=np.float64)
@@ -76,8 +81,8 @@ def load_motion(source) -> Motion:
     if t.ndim != 1 or t.shape[0] < 3:
         raise ValueError(f"t must have shape (T,) with T >= 3, got {t.shape}")
     T = t.shape[0]
-    if q.ndim != 2 or q.shape[0] != T:
-        raise ValueError(f"q must have shape (T, n) = ({T}, n) to match t, got {q.shape}")
+    if q.ndim != 2 or q.shape[0] != T or q.shape[1] == 0:
+        raise ValueError(f"q must have shape (T, n) = ({T}, n) with n >= 1 to match t, got {q.shape}")
     for name, x in (("tau", tau), ("qd", qd)):
         if x is not None and x.shape != q.shape:
             raise ValueError(f"{name} must have the shape of q {q.shape}, got {x.shape}")
@@ -152,6 +157,19 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
     return vel, acc
 
 
+def check_fit_settings(*, window, iters, id_iters, lbfgs_iters, holdout, gravity, lr=0.01):
+    """The fit's settings, validated (``ValueError`` naming the setting): ``(window, iters, id_iters,
+    lbfgs_iters, holdout, gravity, lr)``."""
+    window = check_number(window, "window", integer=True, minimum=2)
+    iters, id_iters, lbfgs_iters = (check_number(v, k, integer=True, minimum=0) for k, v in
+                                    (("iters", iters), ("id_iters", id_iters), ("lbfgs_iters", lbfgs_iters)))
+    if iters + id_iters + lbfgs_iters == 0:
+        raise ValueError("iters, id_iters and lbfgs_iters are all 0: nothing would be fitted")
+    holdout = check_number(holdout, "holdout (s)", minimum=0)
+    return (window, iters, id_iters, lbfgs_iters, holdout, check_number(gravity, "gravity"),
+            check_number(lr, "lr", minimum=0, strict=True))
+
+
 def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 100,
                      lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 40, holdout: float = 1.0,
                      log=print) -> FitResult:
@@ -167,6 +185,9 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: 
     Returns: :class:`FitResult` with the chain, the final training loss (mean squared angle error, rad²) and
     the RMS error (rad) of predicting the held-out part from the last fitted window's state.
     """
+    window, iters, id_iters, lbfgs_iters, holdout, gravity, lr = check_fit_settings(
+        window=window, iters=iters, id_iters=id_iters, lbfgs_iters=lbfgs_iters, holdout=holdout, gravity=gravity,
+        lr=lr)
     t0 = time.perf_counter()
     q = torch.as_tensor(motion.q)
     tau = torch.as_tensor(motion.tau)
@@ -262,15 +283,37 @@ def save_chain(chain: SerialChain, path, **extra) -> None:
 
 def load_chain(path) -> SerialChain:
     """The chain saved by :func:`save_chain` (or by ``train.fit_params``)."""
-    d = json.loads(Path(path).read_text())
-    f = lambda k: torch.tensor(d[k], dtype=torch.float64)
-    common = dict(a=f("a"), b=f("b"), mass=f("mass"), inertia=f("inertia"), gravity=f("gravity"), base=f("base"),
-                  damping=f("damping"))
-    if d.get("type") == "PlanarChain":
-        return PlanarChain(**common)
-    if d.get("type") == "SpatialChain":
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{path}: no such file" if not p.exists() else f"{path}: not a file")
+    try:
+        d = json.loads(p.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a chain JSON file ({exc})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: must hold a JSON object, got {type(d).__name__}")
+    kind = d.get("type")
+    if kind not in ("PlanarChain", "SpatialChain"):
+        raise ValueError(f"{path}: 'type' must be 'PlanarChain' or 'SpatialChain', got {kind!r}")
+    keys = ["a", "b", "mass", "inertia", "gravity", "base", "damping"] + (["axes", "rotations"]
+                                                                          if kind == "SpatialChain" else [])
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise ValueError(f"{path}: missing {missing} (a {kind} file has {keys})")
+
+    def f(k):
+        try:
+            return torch.tensor(d[k], dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValueError(f"{path}: {k!r} must be an array of numbers, got {d[k]!r}") from None
+
+    try:
+        common = {k: f(k) for k in keys[:7]}
+        if kind == "PlanarChain":
+            return PlanarChain(**common)
         return SpatialChain(axes=f("axes"), rotations=f("rotations"), **common)
-    raise ValueError(f"{path}: 'type' must be 'PlanarChain' or 'SpatialChain', got {d.get('type')!r}")
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def relative_errors(fit: SerialChain, truth: SerialChain, q: torch.Tensor) -> dict:

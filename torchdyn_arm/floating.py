@@ -29,8 +29,16 @@ import torch
 from torch import nn
 
 from . import quaternion as quat
-from ._batch import as_tensor, check_last_dim, spd_solve
-from .chain import SpatialChain, _check_inertia, _check_positive, _param, euclidean_midpoint, mass_from_blocks
+from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
+from .chain import (
+    SerialChain,
+    SpatialChain,
+    _check_inertia,
+    _check_positive,
+    _param,
+    euclidean_midpoint,
+    mass_from_blocks,
+)
 from .discrete import forcing
 from .kinematics import Kinematics
 from .wrench import Wrench, check_wrenches, spatial_wrench_row
@@ -101,26 +109,28 @@ class FloatingSystem(nn.Module):
         """Degrees of freedom ``6 + n`` (= ``nv``)."""
         return self.nv
 
-    def _check_config(self, q: torch.Tensor, name: str) -> torch.Tensor:
+    def _check_config(self, q: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
         check_last_dim(q, self.nq, name)
-        if not q.is_floating_point():
-            raise ValueError(f"{name} must be a floating-point tensor, got dtype {q.dtype}")
+        check_float_dtype(q, name)
         if torch.compiler.is_compiling():  # inside a compiled step the entry point has validated q (no host sync)
             return q
+        if finite:
+            check_finite(q, name)
         norm = torch.linalg.vector_norm(q[..., 3:7].detach(), dim=-1)
         tol = max(1e-6, 1e4 * torch.finfo(q.dtype).eps)  # 1e-6 in float64; float32 steps drift by ~eps each
-        if bool(((norm - 1).abs() > tol).any()):
+        if not bool(((norm - 1).abs() <= tol).all()):  # written so that a NaN norm fails too
             raise ValueError(f"{name}[..., 3:7] must be a unit quaternion (wxyz), got norms from "
                              f"{float(norm.min()):.6g} to {float(norm.max()):.6g}")
         return q
 
-    def _check_state(self, x: torch.Tensor, name: str) -> torch.Tensor:
+    def _check_state(self, x: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
         check_last_dim(x, self.nv, name)
-        if not x.is_floating_point():
-            raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
-        return x
+        check_float_dtype(x, name)
+        return check_finite(x, name) if finite and not torch.compiler.is_compiling() else x
 
-    def _check_force(self, tau: torch.Tensor, name: str) -> torch.Tensor:
+    _validate = SerialChain._validate
+
+    def _check_force(self, tau: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
         """Generalized force ``(..., 6 + n)``; joint torques alone ``(..., n)`` are padded with a zero base wrench."""
         n = self.num_joints
         if n > 0 and isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] == n:
@@ -128,10 +138,13 @@ class FloatingSystem(nn.Module):
         if isinstance(tau, torch.Tensor) and tau.dim() > 0 and tau.shape[-1] != self.nv:
             sizes = f"{self.nv} or {n}" if n > 0 else f"{self.nv}"
             raise ValueError(f"{name} must have shape (..., {sizes}), got {tuple(tau.shape)}")
-        return self._check_state(tau, name)
+        return self._check_state(tau, name, finite)
 
-    def _check_wrenches(self, wrenches: Sequence[Wrench]) -> None:
-        check_wrenches(wrenches, self.num_joints + 1, 3, base_note=" (0 is the base)")
+    dim = 3  # wrench fields are 3D
+
+    def _check_wrenches(self, wrenches: Sequence[Wrench], like=None, finite: bool = True) -> list[Wrench]:
+        return check_wrenches(wrenches, self.num_joints + 1, 3, base_note=" (0 is the base)", like=like,
+                              finite=finite)
 
     # -- the configuration group (hooks of the DEL residual and of Newton) --------------------------------------
 
@@ -187,7 +200,7 @@ class FloatingSystem(nn.Module):
         With the integrator's discrete momentum this is the discrete Noether quantity that a step conserves
         exactly when no external force acts; with ``p = M(q) ν`` it is the continuous momentum.
         """
-        q, p = self._check_config(q, "q"), self._check_state(p, "p")
+        (q, p), _ = self._validate([("q", q, "config"), ("p", p, "state")])
         P = p[..., :3]
         return P, _cross(q[..., :3], P) + quat.rotate(q[..., 3:7], p[..., 3:6])
 
@@ -234,9 +247,8 @@ class FloatingSystem(nn.Module):
         Args: q ``(..., 7 + n)``; qd ``(..., 6 + n)``; tau ``(..., 6 + n)`` generalized forces (or ``(..., n)``
         joint torques) or None; wrenches: :class:`Wrench` es on link 0 (the base) … n.
         """
-        q, qd = self._check_config(q, "q"), self._check_state(qd, "qd")
-        tau = None if tau is None else self._check_force(tau, "tau")
-        self._check_wrenches(wrenches)
+        (q, qd, tau), wrenches = self._validate([("q", q, "config"), ("qd", qd, "state"), ("tau", tau, "force")],
+                                                wrenches)
         return spd_solve(self.mass_matrix(q), forcing(self, q, qd, tau, wrenches) + self._hamel_bias(q, qd))
 
 
@@ -300,8 +312,7 @@ class RigidBody(FloatingSystem):
 
     def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
         """``Σ [f; Rᵀ τ + point × Rᵀ f]`` of the wrenches (all on link 0): ``(..., 6)``."""
-        q = self._check_config(q, "q")
-        self._check_wrenches(wrenches)
+        (q,), wrenches = self._validate([("q", q, "config")], wrenches)
         R = quat.to_matrix(q[..., 3:7])
         out = torch.zeros(*q.shape[:-1], 6, dtype=q.dtype, device=q.device)
         for w in wrenches:
@@ -403,8 +414,7 @@ class FloatingBaseChain(FloatingSystem):
 
     def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
         """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` (Lagrange–d'Alembert): ``(..., 6 + n)``."""
-        q = self._check_config(q, "q")
-        self._check_wrenches(wrenches)
+        (q,), wrenches = self._validate([("q", q, "config")], wrenches)
         kin = self.kinematics(q)
         out = torch.zeros(*q.shape[:-1], self.nv, dtype=q.dtype, device=q.device)
         for w in wrenches:

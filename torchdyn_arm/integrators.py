@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from . import fused
-from ._batch import spd_solve
+from ._batch import check_number, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
 from .wrench import Wrench
@@ -127,11 +127,7 @@ def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
 
 
 def _check_dt(dt) -> float:
-    if isinstance(dt, torch.Tensor):
-        dt = float(dt)
-    if not isinstance(dt, (int, float)) or not dt > 0 or dt != dt or dt == float("inf"):
-        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-    return float(dt)
+    return check_number(dt, "dt", minimum=0.0, strict=True)
 
 
 class _Stepper:
@@ -153,8 +149,6 @@ class _Stepper:
     def _controls(self, tau, steps, q0):
         """A per-step list of controls from ``tau`` (..., n) held, or ``tau`` (..., T, n) with steps None."""
         if steps is not None:
-            if not isinstance(steps, int) or steps < 0:
-                raise ValueError(f"steps must be a non-negative int, got {steps!r}")
             if tau is not None:
                 tau = self.chain._check_force(tau, "tau")
             return [tau] * steps
@@ -176,10 +170,15 @@ class _Stepper:
             wrenches: external wrenches held constant over the rollout.
         Returns: :class:`Trajectory` with ``q``, ``qd``, ``p`` ``(..., T + 1, n)``.
         """
-        q0, qd0 = self.chain._check_config(q0, "q0"), self._check(qd0, "qd0")
+        steps = None if steps is None else check_number(steps, "steps", integer=True, minimum=0)
+        tau_n = tau  # the first control stands for a sequence in the dtype/device/broadcast check
+        if steps is None and isinstance(tau, torch.Tensor) and tau.dim() >= 2:
+            tau_n = tau.select(-2, 0) if tau.shape[-2] > 0 else None
+        (q0, qd0, _), wrenches = self.chain._validate([("q0", q0, "config"), ("qd0", qd0, "state"),
+                                                       ("tau", tau_n, "force")], wrenches)
         controls = self._controls(tau, steps, q0)
-        self.chain._check_wrenches(wrenches)
-        return self._rollout(q0, qd0, controls, wrenches)
+        with trusted():  # validated above; a sample that blows up is flagged in ``converged``
+            return self._rollout(q0, qd0, controls, wrenches)
 
 
 class VariationalIntegrator(_Stepper):
@@ -347,11 +346,16 @@ class VariationalIntegrator(_Stepper):
             wrenches: sequence of :class:`~torchdyn_arm.Wrench`, held over the step.
             return_info: also return the per-sample convergence report.
         """
-        q, p = self.chain._check_config(q, "q"), self._check(p, "p")
-        if tau is not None:
-            tau = self.chain._check_force(tau, "tau")
-        self.chain._check_wrenches(wrenches)
-        return self._step(q, p, tau, wrenches, return_info)
+        states = [("q", q, "config"), ("p", p, "state"), ("tau", tau, "force")]
+        # finiteness is checked lazily, when a sample fails (a non-finite input always does): no host sync here
+        (q, p, tau), ws = self.chain._validate(states, wrenches, finite=False)
+
+        def recheck():  # the full check, run only when a sample failed: raises ValueError naming a bad input
+            with trusted(False):
+                self.chain._validate(states, wrenches)
+
+        with trusted():
+            return self._step(q, p, tau, ws, return_info, on_failure=recheck)
 
     def _warm_start(self, q0, p0, tau, wrenches):
         """Second-order explicit guess ``q + h q̇ + h²/2 q̈`` (on the group: retracted): close enough to stay in the
@@ -391,12 +395,12 @@ class VariationalIntegrator(_Stepper):
                    for w in wrenches for f in ("force", "torque", "point"))
         )
 
-    def _step(self, q, p, tau, wrenches, return_info=False):
+    def _step(self, q, p, tau, wrenches, return_info=False, on_failure=None, general=False):
         batch = _broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
         q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         needs_grad = self._needs_grad((q, p, tau), wrenches)
-        mode = self._fused_mode(wrenches)
+        mode = None if general else self._fused_mode(wrenches)
         with torch.no_grad():
             q0d, p0d = q0.detach(), p0.detach()
             taud = None if tau is None else tau.detach().expand(*batch, tau.shape[-1])
@@ -410,7 +414,9 @@ class VariationalIntegrator(_Stepper):
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:
                 z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
-        if not bool(converged.all()) and self.on_failure == "raise":
+        if not bool(converged.all()) and on_failure is not None:
+            on_failure()  # the caller's inputs, checked for finiteness only now
+        if self.on_failure == "raise" and not bool(converged.all()):
             bad = (~converged).nonzero().tolist()[:5]
             raise ConvergenceError(
                 f"DEL Newton solve did not converge in {self.max_iters} iterations for {int((~converged).sum())} "
@@ -582,7 +588,8 @@ class VariationalIntegrator(_Stepper):
                 for k in range(first, len(controls)):
                     tau = controls[k]
                     tb = None if tau is None else tau.expand(*batch, n).reshape(-1, n)[bad]
-                    qb, pb, info = self._step(qb, pb, tb, wb, return_info=True)
+                    # one sample alone would need a batch-1 kernel of its own (a compile): the general solver
+                    qb, pb, info = self._step(qb, pb, tb, wb, return_info=True, general=len(bad) == 1)
                     Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
             T1 = Q.shape[1]
             sv = st._replace(wrenches=(), has_tau=False)
@@ -626,15 +633,14 @@ class RK4(_Stepper):
 
     def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
         """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``."""
-        q, qd = self._check(q, "q"), self._check(qd, "qd")
-        if tau is not None:
-            tau = self.chain._check_force(tau, "tau")
-        self.chain._check_wrenches(wrenches)
+        (q, qd, tau), wrenches = self.chain._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
+                                                      wrenches)
         if self._fused((q, qd, tau), wrenches):
             batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
             out = self._fused_steps(q, qd, [tau], wrenches, batch)
             return out[0][..., -1, :], out[1][..., -1, :]
-        return self._step(q, qd, tau, wrenches)
+        with trusted():
+            return self._step(q, qd, tau, wrenches)
 
     def _fused_steps(self, q, qd, controls, wrenches, batch):
         """Steps on the fused RK4 kernel in column layout: ``(Q, V)`` each ``(*batch, T + 1, n)``."""
@@ -678,6 +684,8 @@ class RK4(_Stepper):
                 vs.append(qd)
             Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
             V = torch.stack(torch.broadcast_tensors(*vs), dim=-2)
-        P = (self.chain.mass_matrix(Q) @ V.unsqueeze(-1)).squeeze(-1)
+        ok = torch.isfinite(Q[..., 1:, :]).all(-1) & torch.isfinite(V[..., 1:, :]).all(-1)
+        converged = torch.cumprod(ok.to(torch.uint8), -1).bool()  # a blown-up sample stays flagged from then on
+        P = self.chain.mass_matrix(Q) @ V.unsqueeze(-1)  # (trusted: the states may be non-finite once blown up)
         t = self.dt * torch.arange(Q.shape[-2], dtype=q0.dtype, device=q0.device)
-        return Trajectory(q=Q, qd=V, p=P, converged=torch.ones(*Q.shape[:-2], len(controls), dtype=torch.bool), t=t)
+        return Trajectory(q=Q, qd=V, p=P.squeeze(-1), converged=converged, t=t)

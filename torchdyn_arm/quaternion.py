@@ -204,8 +204,8 @@ def normalize(q: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
     """``Q / |Q|``. ``(..., 4) -> (..., 4)``. Raises ``ValueError`` on a (near-)zero quaternion."""
     check_last_dim(q, 4, "q")
     n = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-    if bool((n.detach() < eps).any()):
-        raise ValueError("q must be non-zero to normalize, got a quaternion of norm < 1e-12")
+    if not bool((n.detach() >= eps).all()):  # written so that a NaN norm fails too
+        raise ValueError("q must be finite and non-zero to normalize, got a quaternion of norm < 1e-12 or NaN")
     return q / n
 
 

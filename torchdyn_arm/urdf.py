@@ -69,21 +69,50 @@ def chain_arguments_from_urdf(urdf: str, end_link: str | None = None, root_link:
     """
     from pytorch_kinematics.urdf_parser_py.urdf import URDF
 
-    text = urdf
-    if isinstance(urdf, (str, os.PathLike)) and not str(urdf).lstrip().startswith("<"):
+    if not isinstance(urdf, (str, os.PathLike)):
+        raise ValueError(f"urdf must be a URDF XML string or a path, got {type(urdf).__name__}")
+    text, src = urdf, "urdf (XML string)"
+    if not str(urdf).lstrip().startswith("<"):
+        src = str(urdf)
         if not os.path.exists(urdf):
-            raise ValueError(f"urdf must be a URDF XML string or an existing path, got {str(urdf)!r}")
-        with open(urdf) as fh:
-            text = fh.read()
-    robot = URDF.from_xml_string(text)
+            raise ValueError(f"urdf must be a URDF XML string or an existing path, got {src!r}")
+        if not os.path.isfile(urdf):
+            raise ValueError(f"{src}: not a file (urdf must be a URDF XML string or a file path)")
+        try:
+            with open(urdf, encoding="utf-8") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{src}: cannot be read as a URDF file ({exc})") from None
+    try:
+        robot = URDF.from_xml_string(text)
+    except Exception as exc:  # noqa: BLE001 — lxml and the parser raise many types; all mean "not valid URDF"
+        raise ValueError(f"{src}: not a valid URDF ({type(exc).__name__}: {exc})") from None
+    try:
+        return _chain_arguments(robot, end_link, root_link)
+    except ValueError as exc:
+        raise ValueError(f"{src}: {exc}") from None
+
+
+def _chain_arguments(robot, end_link, root_link) -> dict:
     links = {lk.name: lk for lk in robot.links}
+    parents: dict[str, str] = {}
+    for j in robot.joints:  # a link with two parent joints closes a kinematic loop (URDF describes trees)
+        if j.child in parents:
+            raise ValueError(f"link {j.child!r} is the child of joints {parents[j.child]!r} and {j.name!r}: "
+                             "a kinematic cycle (URDF must describe a tree)")
+        parents[j.child] = j.name
+    roots = [name for name in links if name not in parents]
+    if not roots and links:
+        raise ValueError("every link has a parent joint: a kinematic cycle (URDF must describe a tree)")
     children: dict[str, list] = {}
     for j in robot.joints:
         if j.parent not in links or j.child not in links:
             missing = j.parent if j.parent not in links else j.child
             raise ValueError(f"urdf joint {j.name!r} refers to link {missing!r}, which the URDF does not define")
         children.setdefault(j.parent, []).append(j)
-    root = root_link or robot.get_root()
+    if root_link is None and len(roots) != 1:
+        raise ValueError(f"root_link must be given: the URDF has {len(roots)} root links {sorted(roots)}")
+    root = root_link or roots[0]
     if root not in links:
         raise ValueError(f"root_link must be a link of the URDF ({sorted(links)}), got {root!r}")
     if end_link is not None and end_link not in links:
@@ -104,7 +133,9 @@ def chain_arguments_from_urdf(urdf: str, end_link: str | None = None, root_link:
         end_link = leaves[0]
     path, name = [], end_link
     while name != root:
-        if name not in parent_joint:
+        if name not in parent_joint or len(path) > len(links):  # the second: a loop of parent joints
+            if name in parent_joint:
+                raise ValueError(f"the joints above {end_link!r} form a kinematic cycle (URDF must describe a tree)")
             raise ValueError(f"end_link {end_link!r} is not below root_link {root!r}")
         path.append(parent_joint[name])
         name = parent_joint[name].parent

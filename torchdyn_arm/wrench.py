@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import torch
 
-from ._batch import as_tensor, check_last_dim
+from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim
 
-__all__ = ["Wrench", "check_wrenches", "spatial_wrench_row"]
+__all__ = ["Wrench", "check_wrenches", "wrench_fields", "spatial_wrench_row"]
 
 
 @dataclass(frozen=True)
@@ -34,21 +34,61 @@ class Wrench:
     point: torch.Tensor | None = None
 
 
-def check_wrenches(wrenches: Sequence[Wrench], links: int, dim: int, base_note: str = "") -> None:
-    """Raise ``ValueError`` unless ``wrenches`` is a sequence of :class:`Wrench` on links ``0 … links - 1`` with
-    ``(..., dim)`` forces and points (and ``(..., 3)`` torques in 3D)."""
+def check_wrenches(wrenches: Sequence[Wrench], links: int, dim: int, base_note: str = "",
+                   like: torch.Tensor | None = None, finite: bool = True) -> list[Wrench]:
+    """Validate ``wrenches``: a sequence of :class:`Wrench` on links ``0 … links - 1`` (an int, not a bool) with
+    ``(..., dim)`` forces and points, ``(..., 3)`` torques in 3D (``(...)`` planar), real and (with ``finite``)
+    finite values. Numbers, lists and arrays become tensors; with ``like`` every field is cast to its dtype and
+    device (the documented promotion: wrenches follow the state). Returns the normalized list; raises
+    ``ValueError`` naming the field otherwise."""
     if isinstance(wrenches, Wrench):
         raise ValueError("wrenches must be a sequence of Wrench, got a single Wrench (wrap it in a list)")
+    if isinstance(wrenches, (str, bytes, dict)) or not isinstance(wrenches, Sequence):
+        raise ValueError(f"wrenches must be a sequence of Wrench, got {type(wrenches).__name__}")
+    out = []
     for k, w in enumerate(wrenches):
         if not isinstance(w, Wrench):
             raise ValueError(f"wrenches[{k}] must be a Wrench, got {type(w).__name__}")
-        if not (isinstance(w.link, int) and 0 <= w.link < links):
+        if isinstance(w.link, bool) or not (isinstance(w.link, int) and 0 <= w.link < links):
             raise ValueError(f"wrenches[{k}].link must be an int in [0, {links - 1}]{base_note}, got {w.link!r}")
-        check_last_dim(w.force, dim, f"wrenches[{k}].force")
+        fields = []
+        for field, size in (("force", dim), ("torque", 3 if dim == 3 else None), ("point", dim)):
+            x, name = getattr(w, field), f"wrenches[{k}].{field}"
+            if x is None:
+                if field == "force":
+                    raise ValueError(f"{name} must be a tensor of shape (..., {dim}), got None")
+                fields.append(None)
+                continue
+            fields.append(_field(x, name, size, like, finite))
+        out.append(Wrench(w.link, *fields))
+    return out
+
+
+def _field(x, name: str, size: int | None, like, finite: bool) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor):
+        try:
+            x = torch.as_tensor(x)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValueError(f"{name} must be a real tensor, got {type(x).__name__}") from None
+    if x.is_complex() or x.dtype == torch.bool:
+        raise ValueError(f"{name} must be a real tensor, got dtype {x.dtype}")
+    if size is not None:
+        check_last_dim(x, size, name)
+    x = as_tensor(x, like=like) if like is not None else (x if x.is_floating_point() else x.to(torch.float64))
+    check_float_dtype(x, name)
+    return check_finite(x, name) if finite else x
+
+
+def wrench_fields(wrenches: Sequence[Wrench], dim: int) -> list:
+    """``(name, tensor, non-batch dims)`` of each field, for :func:`~torchdyn_arm._batch.check_compatible`."""
+    out = []
+    for k, w in enumerate(wrenches):
+        out.append((f"wrenches[{k}].force", w.force, 1))
+        if w.torque is not None:
+            out.append((f"wrenches[{k}].torque", w.torque, 1 if dim == 3 else 0))
         if w.point is not None:
-            check_last_dim(w.point, dim, f"wrenches[{k}].point")
-        if w.torque is not None and dim == 3:
-            check_last_dim(w.torque, 3, f"wrenches[{k}].torque")
+            out.append((f"wrenches[{k}].point", w.point, 1))
+    return out
 
 
 def spatial_wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import torch
 
@@ -30,8 +31,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
+    out_dir = Path(args.out).resolve().parent
+    if not out_dir.is_dir():  # checked before the fit, not after minutes of it
+        sys.exit(f"error: --out {args.out}: directory {out_dir} does not exist")
     try:
         motion = fitting.load_motion(args.data)
+        fitting.check_fit_settings(window=args.window, iters=args.iters, id_iters=args.id_iters,
+                                   lbfgs_iters=args.lbfgs_iters, holdout=args.holdout, gravity=args.gravity)
     except ValueError as e:
         sys.exit(f"error: {e}")
     n = motion.q.shape[1]
