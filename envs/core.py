@@ -301,7 +301,8 @@ class PendulumCore:
                  self.tip_point)
         if self._kernel is None:  # decided at the first step: the compiled package, or False (eager)
             self._kernel = self._compiled() and aot.compiled(_compiled_env_step, ("env_step", self.cfg), self.cfg,
-                                                             self.st, self.P, self.fast_tol, *state) or False
+                                                             self.st, self.P, self.fast_tol, *state,
+                                                             batch=self.n) or False
         if self._kernel:
             out = self._kernel([*self.P, self.fast_tol, *state])  # the flat tensor arguments, in argument order
             packed = out[4].cpu().numpy()

@@ -139,6 +139,32 @@ def test_a_corrupted_argument_is_named(c, data):
     assert names_argument(err.value, names[k]), (how, names[k], str(err.value))
 
 
+def floating_system(kind: str, seed: int):
+    body = tda.RigidBody(2.0, (0.2, 0.3, 0.4))
+    return body if kind == "body" else tda.FloatingBaseChain(body, random_spatial_chain(2, seed))
+
+
+@SETTINGS
+@given(st.sampled_from(["body", "arm"]), st.integers(0, 1000), st.data())
+def test_a_corrupted_argument_of_a_floating_system_is_named(kind, seed, data):
+    fb = floating_system(kind, seed)
+    g = torch.Generator().manual_seed(seed)
+    Q = torch.randn(3, 4, generator=g, dtype=torch.float64)
+    q = torch.cat([torch.randn(3, 3, generator=g, dtype=torch.float64), Q / Q.norm(dim=-1, keepdim=True),
+                   torch.randn(3, fb.num_joints, generator=g, dtype=torch.float64)], -1)
+    v, tau = (torch.randn(3, fb.nv, generator=g, dtype=torch.float64) for _ in range(2))
+    vi = tda.VariationalIntegrator(fb, 0.01)
+    fn, names = data.draw(st.sampled_from([(fb.forward_dynamics, ["q", "qd", "tau"]), (vi.step, ["q", "p", "tau"]),
+                                           (fb.mass_matrix, ["q"]), (fb.momentum_map, ["q", "p"])]))
+    k = data.draw(st.integers(0, len(names) - 1))
+    how = data.draw(st.sampled_from(CORRUPTIONS if len(names) > 1 else CORRUPTIONS[:-1]))
+    args = [q, v, tau][: len(names)]
+    args[k] = corrupt(args[k], how)
+    with pytest.raises(ValueError) as err:
+        fn(*args)
+    assert names_argument(err.value, names[k]), (how, names[k], str(err.value))
+
+
 @SETTINGS
 @given(chains, st.sampled_from(["nan", "inf", "last_dim", "complex", "bool", "list"]),  # float16: promoted
        st.sampled_from(["force", "point", "torque"]), st.booleans())

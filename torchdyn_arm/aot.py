@@ -34,6 +34,14 @@ _ENV_FLAG = "TORCHDYN_ARM_COMPILE"
 # loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
 _OPTIONS = {"max_fusion_size": 100_000}
 
+
+def _options(batch: int) -> dict:
+    """Inductor settings of a package. A batched one gets ``cpp.dynamic_threads``: otherwise inductor decides
+    whether to parallelize from the example's batch size, and a package first exported at batch 7 stayed
+    single-threaded for every later batch (2x slower at 65536 on 2 cores). A batch-1 package gets no OpenMP
+    region: its wake-up cost 5-8 µs of a 40 µs env step."""
+    return {**_OPTIONS, "cpp.dynamic_threads": batch > 1}
+
 _PACKAGES: dict = {}  # package path -> (run, unflatten)
 _RUNNERS: dict = {}  # the exact shapes of a call -> its package's (run, unflatten)
 _BROKEN: list = []  # exceptions of failed compiles: after one, the process stays eager
@@ -140,13 +148,13 @@ def _source_digest(fn) -> str:
     return h.hexdigest()
 
 
-def _package_path(fn, template, tsig) -> str:
-    text = repr((torch.__version__, fn.__module__, fn.__qualname__, template, tsig, _OPTIONS, _source_digest(fn)))
+def _package_path(fn, template, tsig, options) -> str:
+    text = repr((torch.__version__, fn.__module__, fn.__qualname__, template, tsig, options, _source_digest(fn)))
     name = f"{fn.__name__}-{hashlib.sha256(text.encode()).hexdigest()[:24]}.pt2"
     return os.path.join(cache_dir(), name)
 
 
-def _build(fn, template, tensors: list, path: str, label) -> None:
+def _build(fn, template, tensors: list, path: str, label, options) -> None:
     print(f"torchdyn_arm: compiling {fn.__name__} for {label} (once per structure, dtype, device and batch size "
           f"1 or more; the package is kept in {cache_dir()})", file=sys.stderr, flush=True)
     dims = [{i: torch.export.Dim.AUTO for i, s in enumerate(t.shape) if s > 1} or None for t in tensors]
@@ -155,7 +163,7 @@ def _build(fn, template, tensors: list, path: str, label) -> None:
         ep = torch.export.export(_Kernel(fn, template), (list(tensors),), dynamic_shapes=(dims,), strict=False)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path[:-4]}.{os.getpid()}.tmp.pt2"  # written aside, then renamed: a reader never sees half a file
-        torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=dict(_OPTIONS))
+        torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=dict(options))
         os.replace(tmp, path)
 
 
@@ -171,18 +179,19 @@ def _load(path: str, device: torch.device):
     return run, lambda flat: torch.utils._pytree.tree_unflatten(flat, out_spec)
 
 
-def _runner(fn, template, tensors: list, label):
+def _runner(fn, template, tensors: list, label, batch: int):
     """The loaded package of a call's signature: from memory, else from disk, else built."""
     tsig = tuple((t.dtype, t.device, tuple(s == 1 for s in t.shape)) for t in tensors)
-    path = _package_path(fn, template, tsig)
+    options = _options(batch)
+    path = _package_path(fn, template, tsig, options)
     if path not in _PACKAGES:
         if not os.path.exists(path):
-            _build(fn, template, [t.contiguous() for t in tensors], path, label)
+            _build(fn, template, [t.contiguous() for t in tensors], path, label, options)
         _PACKAGES[path] = _load(path, tensors[0].device)
     return _PACKAGES[path]
 
 
-def compiled(fn, label, *args):
+def compiled(fn, label, *args, batch: int = 2):
     """The compiled ``fn`` for calls shaped like ``fn(*args)``: a function of the flat list of the tensor
     arguments (in argument order, tuples flattened) returning what ``fn`` returns; None when compiling is off
     or fails (with :func:`call`'s warning). For a hot loop whose arguments keep their shapes (an env's step):
@@ -193,7 +202,7 @@ def compiled(fn, label, *args):
     template = _flatten(args, tensors)
     tensors = _tensor_args(tensors)
     try:
-        run, unflatten = _runner(fn, template, tensors, label)
+        run, unflatten = _runner(fn, template, tensors, label, batch)
     except Exception as exc:  # noqa: BLE001
         _failed(exc)
         return None
@@ -206,11 +215,12 @@ def _failed(exc: Exception) -> None:
                   "using eager code from now on (same results, slower)", RuntimeWarning, stacklevel=4)
 
 
-def call(fn, label, *args, compile: bool = True):
+def call(fn, label, *args, compile: bool = True, batch: int = 2):
     """``fn(*args)``, from its AOTInductor package when ``compile`` and :func:`compile_enabled`: built on the
     first call of a signature in any process (a one-line notice goes to stderr; seconds to minutes), loaded from
-    :func:`cache_dir` in milliseconds afterwards. ``label`` names the kernel in the notice. If compiling fails,
-    warns once and runs ``fn`` eagerly from then on (the same code, so the same numbers)."""
+    :func:`cache_dir` in milliseconds afterwards. ``label`` names the kernel in the notice; ``batch`` is the
+    call's batch size (1: a latency-first package without OpenMP regions). If compiling fails, warns once and
+    runs ``fn`` eagerly from then on (the same code, so the same numbers)."""
     if not (compile and compile_enabled()):
         return fn(*args)
     tensors: list = []
@@ -220,7 +230,7 @@ def call(fn, label, *args, compile: bool = True):
     hit = _RUNNERS.get(key)
     if hit is None:
         try:
-            hit = _RUNNERS[key] = _runner(fn, template, tensors, label)
+            hit = _RUNNERS[key] = _runner(fn, template, tensors, label, batch)
         except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
             _failed(exc)
             return fn(*args)

@@ -330,6 +330,9 @@ def simulate_motion(chain: SerialChain, seconds: float = 6.0, rate: float = 100.
                     seed: int = 0, amplitude: float = 2.0) -> Motion:
     """Recorded-motion stand-in: the chain driven by random multisine torques (held per sample), simulated with
     the variational integrator, angles with Gaussian noise of ``noise`` rad."""
+    seconds, rate = check_number(seconds, "seconds", minimum=0, strict=True), check_number(rate, "rate", minimum=0,
+                                                                                               strict=True)
+    noise, amplitude = check_number(noise, "noise", minimum=0), check_number(amplitude, "amplitude")
     g = np.random.default_rng(seed)
     T, n = round(seconds * rate) + 1, chain.num_dof
     t = np.arange(T) / rate

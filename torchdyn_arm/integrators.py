@@ -284,12 +284,12 @@ class VariationalIntegrator(_Stepper):
 
     def momentum(self, q, qd):
         """``p = ∂L/∂q̇ = M(q) q̇``: ``(..., n)``."""
-        q, qd = self.chain._check_config(q, "q"), self._check(qd, "qd")
+        (q, qd), _ = self.chain._validate([("q", q, "config"), ("qd", qd, "state")])
         return (self.chain.mass_matrix(q) @ qd.unsqueeze(-1)).squeeze(-1)
 
     def velocity(self, q, p):
         """``q̇ = M(q)⁻¹ p``: ``(..., n)``."""
-        q, p = self.chain._check_config(q, "q"), self._check(p, "p")
+        (q, p), _ = self.chain._validate([("q", q, "config"), ("p", p, "state")])
         return spd_solve(self.chain.mass_matrix(q), p)
 
     # -- one step ---------------------------------------------------------------------------------------------
@@ -449,7 +449,7 @@ class VariationalIntegrator(_Stepper):
         n, iters = self.chain.nq, self.fast_iters or 3
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c, p1c, err = fused.call(fused.step_kernel, ("del_step", st, q0.dtype), st, self.dt, iters, P, q0c, p0c,
-                                   tauc, wv, compile=mode == "compiled")
+                                   tauc, wv, compile=mode == "compiled", batch=q0c.shape[-1])
         z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, n)
         err = err.reshape(batch)
         converged = err <= tol  # NaN compares False
@@ -475,7 +475,7 @@ class VariationalIntegrator(_Stepper):
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c = q1.reshape(-1, n).t()
         J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
-                       wv, compile=mode == "compiled")
+                       wv, compile=mode == "compiled", batch=q1c.shape[-1])
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
         return J.reshape(*batch, n, n).clone()
 
@@ -574,7 +574,7 @@ class VariationalIntegrator(_Stepper):
             qs, ps, errs = [q], [p], []
             for tau in controls:
                 q, p, err = fused.call(fused.step_kernel, key, st, self.dt, iters, P, q, p, cols(tau), wv,
-                                       compile=mode == "compiled")
+                                       compile=mode == "compiled", batch=q.shape[-1])
                 qs.append(q)
                 ps.append(p)
                 errs.append(err)
@@ -594,7 +594,7 @@ class VariationalIntegrator(_Stepper):
             T1 = Q.shape[1]
             sv = st._replace(wrenches=(), has_tau=False)
             V = fused.call(fused.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
-                           Pm.reshape(n, -1), compile=mode == "compiled")
+                           Pm.reshape(n, -1), compile=mode == "compiled", batch=Q[0].numel())
             back = lambda X: X.reshape(n, T1, -1).permute(2, 1, 0).reshape(*batch, T1, n)
             return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
                               t=self._times(T1, q0))
@@ -652,7 +652,8 @@ class RK4(_Stepper):
             x, v = cols(q), cols(qd)
             xs, vs = [x], [v]
             for tau in controls:
-                x, v = fused.call(fused.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv)
+                x, v = fused.call(fused.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv,
+                                  batch=x.shape[-1])
                 xs.append(x)
                 vs.append(v)
             back = lambda X: X.permute(2, 1, 0).reshape(*batch, len(xs), n)
