@@ -152,12 +152,13 @@ def unrolled_step(chain, q, p, h, iters=4):
     return z, del_residual(chain, q, p, z, h)[1]
 
 
-def gradient_memory(quick):
-    B, T = 1024, (200 if quick else 1000)
+def gradient_case(name: str, T: int) -> tuple[float, float]:
+    """(seconds, peak MiB) of one gradient case, measured in this (fresh) process: a process's heap stays
+    grown after a case, so measuring two cases in one process under-counts whichever runs second."""
+    B, h = 1024, 0.01
     chain = tda.double_pendulum()
-    h = 0.01
 
-    def implicit(compile, steps=T):
+    def implicit(compile, steps):
         def run():
             q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
             tr = tda.VariationalIntegrator(chain, h, compile=compile).rollout(q0, torch.zeros(B, 2), steps=steps)
@@ -173,16 +174,27 @@ def gradient_memory(quick):
         q.sum().backward()
         return q0.grad
 
-    implicit(None, steps=2)()  # compile (or load) the fused solve and Jacobian outside the timing
+    fn = {"fused": implicit(None, T), "general": implicit(False, T), "unrolled": unrolled}[name]
+    if name == "fused":
+        implicit(None, 2)()  # compile (or load) the fused solve and Jacobian outside the timing
+    t0 = time.perf_counter()
+    m = peak_memory(fn)
+    return time.perf_counter() - t0, m / 2**20
+
+
+def gradient_memory(quick):
+    import subprocess
+
+    T = 200 if quick else 1000
     res = {}
-    for name, fn in (("fused", implicit(None)), ("general", implicit(False)), ("unrolled", unrolled)):
-        t0 = time.perf_counter()
-        m = peak_memory(fn)
-        res[name] = (m, time.perf_counter() - t0)
-    (mf, tf), (mg, tg), (mu, tu) = res["fused"], res["general"], res["unrolled"]
-    print(f"\n{T}-step rollout at batch {B} with backward (implicit gradients): fused solve + exact dual-number "
-          f"Jacobian {tf:.1f} s, {mf / 2**20:.0f} MiB; general code {tg:.1f} s, {mg / 2**20:.0f} MiB "
-          f"({tg / tf:.1f}x the time); unrolled Newton autograd {tu:.1f} s, {mu / 2**20:.0f} MiB")
+    for name in ("fused", "general", "unrolled"):
+        out = subprocess.run([sys.executable, __file__, "--gradient-case", name, "--steps", str(T)], check=True,
+                             capture_output=True, text=True).stdout.split()
+        res[name] = (float(out[-2]), float(out[-1]))
+    (tf, mf), (tg, mg), (tu, mu) = res["fused"], res["general"], res["unrolled"]
+    print(f"\n{T}-step rollout at batch 1024 with backward (implicit gradients), each in a fresh process: fused "
+          f"solve + exact dual-number Jacobian {tf:.1f} s, {mf:.0f} MiB; general code {tg:.1f} s, {mg:.0f} MiB "
+          f"({tg / tf:.1f}x the time); unrolled Newton autograd {tu:.1f} s, {mu:.0f} MiB")
 
 
 def main(quick=False):
@@ -198,4 +210,12 @@ def main(quick=False):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
-    main(ap.parse_args().quick)
+    ap.add_argument("--gradient-case", choices=["fused", "general", "unrolled"], help=argparse.SUPPRESS)
+    ap.add_argument("--steps", type=int, default=1000, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.gradient_case:
+        setup_threads(2)
+        torch.set_default_dtype(torch.float64)
+        print(*gradient_case(args.gradient_case, args.steps))
+    else:
+        main(args.quick)
