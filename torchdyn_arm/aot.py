@@ -4,12 +4,14 @@ a package on disk, and called through its C++ runner.
 Why not ``torch.compile`` at each call: its per-call machinery (dynamo's guards, the autograd wrappers, a
 Python wrapper that allocates every buffer) cost ~70-125 µs per call of the env step, whose kernel itself runs
 in ~3 µs at batch 1; the AOTInductor runner does the same work in C++ in ~15 µs. Its packages are also a
-persistent cache that loads in milliseconds, where a warm ``torch.compile`` re-traced for 11-26 s.
+persistent cache: a package loads in milliseconds (a fresh process's first call, import included, takes ~5 s,
+mostly importing inductor's runtime), where a warm ``torch.compile`` re-traced for 11-26 s.
 
 A *signature* is what a package is specialized on: the kernel, its static arguments (anything that is not a
-tensor, a tuple/list of them or None: chain :class:`~torchdyn_arm.fused.Structure`, step size, iteration count,
-env settings; all baked into the code), and per tensor argument its dtype, device, rank and which dims have
-size 1. Every other dim is dynamic (``Dim.AUTO``: the trace makes static what the code unrolls over, the batch
+tensor, a Python float, a tuple/list of them or None: chain :class:`~torchdyn_arm.fused.Structure`, iteration
+count, env settings; all baked into the code; floats such as the step size become 0-d tensor inputs), per
+tensor argument its dtype, device, rank and which dims have size 1, and whether it is batched (``batch``).
+Every other dim is dynamic (``Dim.AUTO``: the trace makes static what the code unrolls over, the batch
 stays symbolic), so one package serves every batch size > 1; batch 1 gets its own, as in ``torch.compile``.
 Packages live under :func:`cache_dir`, named by a hash of the signature, the torch version and the source of
 the modules that define the kernels (editing them invalidates the cache).
@@ -41,6 +43,7 @@ def _options(batch: int) -> dict:
     single-threaded for every later batch (2x slower at 65536 on 2 cores). A batch-1 package gets no OpenMP
     region: its wake-up cost 5-8 µs of a 40 µs env step."""
     return {**_OPTIONS, "cpp.dynamic_threads": batch > 1}
+
 
 _PACKAGES: dict = {}  # package path -> (run, unflatten)
 _RUNNERS: dict = {}  # the exact shapes of a call -> its package's (run, unflatten)
