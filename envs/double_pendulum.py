@@ -86,7 +86,10 @@ class ForcedDoublePendulumEnv(gym.Env):
     * v0: Initial version (swing-up reward with the energy term). Later in v0, same dynamics and rewards: the
       whole step is one compiled call by default (``compile=None``: fused DEL kernels, pushes, reward and
       observation; the first step of a configuration compiles it, announced on stderr); ``compile=False`` runs
-      the same step eagerly on the general integrator (equal to ~1e-9 in rewards, tested).
+      the same step eagerly on the general integrator (equal to ~1e-9 in rewards, tested). Later still, same
+      dynamics and rewards: the compiled step is an AOTInductor package kept on disk (a later process loads
+      it), and every numeric argument is validated (a bool, NaN, inf or out-of-range value raises
+      ``ValueError`` naming it).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
