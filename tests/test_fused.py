@@ -2,6 +2,10 @@
 matrix, forward dynamics, the DEL step and its exact Jacobian, the integrators' fast paths (eager and compiled),
 the per-sample fallback, implicit gradients, and the compile-failure fallback."""
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -130,6 +134,21 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
     assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
+
+
+@pytest.mark.slow
+def test_a_second_process_loads_the_package_instead_of_compiling(tmp_path):
+    """The persistent cache: the first process builds the package (announced on stderr), a second one only
+    loads it, and a new batch size and step size reuse it."""
+    code = ("import torch, torchdyn_arm as tda; from torchdyn_arm import aot; c = tda.double_pendulum(); "
+            "B, dt = {}; vi = tda.VariationalIntegrator(c, dt); q = torch.rand(B, 2, dtype=torch.float64); "
+            "vi.step(q, torch.zeros_like(q)); assert not aot._BROKEN, aot._BROKEN")
+    env = {**os.environ, "TORCHDYN_ARM_COMPILE": "1", "TORCHDYN_ARM_CACHE_DIR": str(tmp_path)}
+    run = lambda args: subprocess.run([sys.executable, "-c", code.format(args)], env=env, capture_output=True,
+                                      text=True, check=True).stderr
+    assert "compiling step_kernel" in run("5, 0.01")
+    assert "compiling" not in run("33, 0.02")
+    assert len(list(tmp_path.glob("step_kernel-*.pt2"))) == 1
 
 
 def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
