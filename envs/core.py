@@ -137,18 +137,18 @@ class PendulumCore:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-        num = lambda v, name, **kw: check_number(v, name, **kw)  # a real, finite number, never a bool
-        dt, push_duration = num(dt, "dt", minimum=0, strict=True), num(push_duration, "push_duration", minimum=0,
-                                                                         strict=True)
-        push_magnitude, push_rate = num(push_magnitude, "push_magnitude", minimum=0), num(push_rate, "push_rate",
-                                                                                          minimum=0)
-        ctrl_cost = num(ctrl_cost, "ctrl_cost", minimum=0)
-        substeps = num(substeps, "substeps", integer=True, minimum=1)
-        num_envs = num(num_envs, "num_envs", integer=True, minimum=1)
-        max_episode_steps = num(max_episode_steps, "max_episode_steps", integer=True, minimum=1)
+        # each a real, finite number, never a bool
+        dt = check_number(dt, "dt", minimum=0, strict=True)
+        push_duration = check_number(push_duration, "push_duration", minimum=0, strict=True)
+        push_magnitude = check_number(push_magnitude, "push_magnitude", minimum=0)
+        push_rate = check_number(push_rate, "push_rate", minimum=0)
+        ctrl_cost = check_number(ctrl_cost, "ctrl_cost", minimum=0)
+        substeps = check_number(substeps, "substeps", integer=True, minimum=1)
+        num_envs = check_number(num_envs, "num_envs", integer=True, minimum=1)
+        max_episode_steps = check_number(max_episode_steps, "max_episode_steps", integer=True, minimum=1)
         if torque_limit is not None:
-            torque_limit = num(torque_limit, "torque_limit", minimum=0, strict=True)
-        num(gravity, "gravity")
+            torque_limit = check_number(torque_limit, "torque_limit", minimum=0, strict=True)
+        check_number(gravity, "gravity")
         if compile not in (None, True, False):
             raise ValueError(f"compile must be None, True or False, got {compile!r}")
         self.n = num_envs

@@ -79,7 +79,7 @@ def trusted(on: bool = True):
 
 def check_finite(x: torch.Tensor, name: str) -> torch.Tensor:
     """Raise ``ValueError`` naming the first non-finite entry of ``x`` (one host sync)."""
-    if _TRUSTED.get():
+    if _TRUSTED.get() or torch.compiler.is_compiling():  # compiled code: the entry point checked (no sync)
         return x
     ok = torch.isfinite(x.detach())
     if not bool(ok.all()):

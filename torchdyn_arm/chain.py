@@ -205,7 +205,7 @@ class SerialChain(nn.Module):
         lazily: only when a step fails, so the hot path pays no host sync)."""
         check_last_dim(x, self._n, name)
         check_float_dtype(x, name)
-        return check_finite(x, name) if finite and not torch.compiler.is_compiling() else x
+        return check_finite(x, name) if finite else x
 
     def _validate(self, states, wrenches=None, finite: bool = True):
         """The boundary check of a call with several inputs: ``states`` as ``(name, x, kind)`` with kind
@@ -533,7 +533,7 @@ class SpatialChain(SerialChain):
         Extra keyword arguments (gravity, damping) go to the constructor; URDF ``<dynamics damping>`` is used
         when ``damping`` is not given.
         """
-        from .urdf import chain_arguments_from_urdf
+        from .urdf import chain_arguments_from_urdf, urdf_source
 
         args = chain_arguments_from_urdf(urdf, end_link=end_link, root_link=root_link)
         if "damping" not in kwargs:
@@ -543,8 +543,7 @@ class SpatialChain(SerialChain):
         try:
             return cls(**args, **kwargs)
         except ValueError as exc:  # an inertial the chain refuses: say which file it came from
-            src = str(urdf) if not str(urdf).lstrip().startswith("<") else "urdf (XML string)"
-            raise ValueError(f"{src}: {exc}") from None
+            raise ValueError(f"{urdf_source(urdf)}: {exc}") from None
 
 
 def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None, gravity=9.81,

@@ -126,7 +126,7 @@ class FloatingSystem(nn.Module):
     def _check_state(self, x: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
         check_last_dim(x, self.nv, name)
         check_float_dtype(x, name)
-        return check_finite(x, name) if finite and not torch.compiler.is_compiling() else x
+        return check_finite(x, name) if finite else x
 
     _validate = SerialChain._validate
 

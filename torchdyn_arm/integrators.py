@@ -142,16 +142,8 @@ class _Stepper:
         """Velocity (tangent) size ``nv`` of the system (= number of joints for a fixed-base chain)."""
         return self.chain.nv
 
-    def _check(self, x, name):
-        """Validate a velocity-like ``(..., nv)`` tensor (qd, p); configurations use ``chain._check_config``."""
-        return self.chain._check_state(x, name)
-
-    def _controls(self, tau, steps, q0):
-        """A per-step list of controls from ``tau`` (..., n) held, or ``tau`` (..., T, n) with steps None."""
-        if steps is not None:
-            if tau is not None:
-                tau = self.chain._check_force(tau, "tau")
-            return [tau] * steps
+    def _controls(self, tau):
+        """The per-step list of controls of a sequence ``tau`` (..., T, n) (rollout with steps None)."""
         if tau is None:
             raise ValueError("rollout needs steps, or a control sequence tau of shape (..., T, n)")
         if not isinstance(tau, torch.Tensor) or tau.dim() < 2:
@@ -174,9 +166,9 @@ class _Stepper:
         tau_n = tau  # the first control stands for a sequence in the dtype/device/broadcast check
         if steps is None and isinstance(tau, torch.Tensor) and tau.dim() >= 2:
             tau_n = tau.select(-2, 0) if tau.shape[-2] > 0 else None
-        (q0, qd0, _), wrenches = self.chain._validate([("q0", q0, "config"), ("qd0", qd0, "state"),
-                                                       ("tau", tau_n, "force")], wrenches)
-        controls = self._controls(tau, steps, q0)
+        (q0, qd0, tau_n), wrenches = self.chain._validate([("q0", q0, "config"), ("qd0", qd0, "state"),
+                                                           ("tau", tau_n, "force")], wrenches)
+        controls = [tau_n] * steps if steps is not None else self._controls(tau)  # held tau: validated above
         with trusted():  # validated above; a sample that blows up is flagged in ``converged``
             return self._rollout(q0, qd0, controls, wrenches)
 
@@ -414,9 +406,10 @@ class VariationalIntegrator(_Stepper):
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:
                 z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
-        if not bool(converged.all()) and on_failure is not None:
+        all_ok = bool(converged.all())
+        if not all_ok and on_failure is not None:
             on_failure()  # the caller's inputs, checked for finiteness only now
-        if self.on_failure == "raise" and not bool(converged.all()):
+        if self.on_failure == "raise" and not all_ok:
             bad = (~converged).nonzero().tolist()[:5]
             raise ConvergenceError(
                 f"DEL Newton solve did not converge in {self.max_iters} iterations for {int((~converged).sum())} "

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import torch
 
-__all__ = ["chain_arguments_from_urdf", "to_urdf"]
+__all__ = ["chain_arguments_from_urdf", "to_urdf", "urdf_source"]
 
 
 def _rpy_matrix(rpy) -> np.ndarray:
@@ -61,6 +61,11 @@ def _quat_from_rot(R: np.ndarray) -> np.ndarray:
     return from_matrix(torch.as_tensor(R, dtype=torch.float64)).numpy()
 
 
+def urdf_source(urdf) -> str:
+    """How errors name a URDF: its path, or ``urdf (XML string)``."""
+    return "urdf (XML string)" if str(urdf).lstrip().startswith("<") else str(urdf)
+
+
 def chain_arguments_from_urdf(urdf: str, end_link: str | None = None, root_link: str | None = None) -> dict:
     """Constructor arguments of :class:`SpatialChain` for the serial path ``root_link → end_link`` of a URDF.
 
@@ -71,9 +76,8 @@ def chain_arguments_from_urdf(urdf: str, end_link: str | None = None, root_link:
 
     if not isinstance(urdf, (str, os.PathLike)):
         raise ValueError(f"urdf must be a URDF XML string or a path, got {type(urdf).__name__}")
-    text, src = urdf, "urdf (XML string)"
+    text, src = urdf, urdf_source(urdf)
     if not str(urdf).lstrip().startswith("<"):
-        src = str(urdf)
         if not os.path.exists(urdf):
             raise ValueError(f"urdf must be a URDF XML string or an existing path, got {src!r}")
         if not os.path.isfile(urdf):
