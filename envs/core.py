@@ -15,6 +15,7 @@ import torch
 import torchdyn_arm as tda
 from torchdyn_arm import aot, fused
 from torchdyn_arm._batch import check_number
+from torchdyn_arm.fused_core import general_code
 
 __all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS"]
 
@@ -239,7 +240,8 @@ class PendulumCore:
         ti = torch.as_tensor(idx, device=self.device)
         tt = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
         self.q[ti] = tt(q0)
-        self.p[ti] = self.integ.momentum(tt(q0), tt(qd0))
+        with general_code():  # off the hot path: a reset never waits for a compiler (fused_core.HOT_CALLS)
+            self.p[ti] = self.integ.momentum(tt(q0), tt(qd0))
         self.push_start[ti] = tt(starts)
         self.push_end[ti] = tt(starts + self.push_duration)
         self.push_force[ti] = tt(forces)
@@ -249,16 +251,19 @@ class PendulumCore:
         self._on_target[ti] = 0
 
     def velocity(self) -> torch.Tensor:
-        return self.integ.velocity(self.q, self.p)
+        with general_code():
+            return self.integ.velocity(self.q, self.p)
 
     def tip(self, q=None) -> torch.Tensor:
-        return self.chain.joint_positions(self.q if q is None else q)[..., -1, :]
+        with general_code():
+            return self.chain.joint_positions(self.q if q is None else q)[..., -1, :]
 
     def observation(self, idx=None) -> np.ndarray:
         """Observations ``(N, 6)`` float32 (or of the envs ``idx``), from the current state."""
         q, p = (self.q, self.p) if idx is None else (self.q[torch.as_tensor(idx, device=self.device)],
                                                      self.p[torch.as_tensor(idx, device=self.device)])
-        qd = self.integ.velocity(q, p).clamp(-MAX_SPEED, MAX_SPEED)
+        with general_code():
+            qd = self.integ.velocity(q, p).clamp(-MAX_SPEED, MAX_SPEED)
         c, s = torch.cos(q), torch.sin(q)
         obs = torch.stack([c[:, 0], s[:, 0], c[:, 1], s[:, 1], qd[:, 0], qd[:, 1]], dim=-1)
         return obs.to(torch.float32).cpu().numpy()

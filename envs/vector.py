@@ -11,6 +11,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from torchdyn_arm.fused_core import general_code
+
 from .core import ACTUATION, MAX_SPEED, PendulumCore
 from .rendering import draw_frame
 
@@ -119,7 +121,8 @@ class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
             return None
         frames = []
         for i, trail in enumerate(self._trails):
-            joints = self.core.chain.joint_positions(self.core.q[i]).cpu().numpy()
+            with general_code():  # a render frame never waits for a compiler
+                joints = self.core.chain.joint_positions(self.core.q[i]).cpu().numpy()
             trail.append(joints[-1])
             frames.append(draw_frame(joints, list(trail), self.core.last_force[i].cpu().numpy(), self.core.length))
         return tuple(frames)

@@ -152,6 +152,9 @@ def test_a_second_process_loads_the_package_instead_of_compiling(tmp_path):
 
 
 def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
+    chain, q, v, tau, wrenches = make_case("planar", 2)
+    vi = tda.VariationalIntegrator(chain, 0.01)
+    p = vi.momentum(q, v)  # before compiling is on: the mass matrix would be the first compile
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))  # no package to load: it must be built
     monkeypatch.setattr(aot, "_RUNNERS", {})
@@ -162,11 +165,70 @@ def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
         raise RuntimeError("no C++ compiler")
 
     monkeypatch.setattr(aot, "_build", broken)
-    chain, q, v, tau, wrenches = make_case("planar", 2)
-    vi = tda.VariationalIntegrator(chain, 0.01)
-    p = vi.momentum(q, v)
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
         q1, _ = vi.step(q, p, tau, wrenches)
     assert not fused.compile_enabled()
     torch.testing.assert_close(q1, tda.VariationalIntegrator(chain, 0.01, compile=False).step(q, p, tau, wrenches)[0],
                                atol=1e-12, rtol=0)
+
+
+def rigid_case(B=5, seed=0):
+    """A tumbling rigid body with full inertia, generalized forces and a wrench at a body point."""
+    body = tda.RigidBody(2.0, [[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.randn(*s, generator=g)
+    q = torch.cat([r(B, 3), tda.quaternion.normalize(r(B, 4))], -1)
+    v = torch.cat([r(B, 3), 3 * r(B, 3)], -1)
+    wrenches = [tda.Wrench(0, r(B, 3), torque=r(3), point=r(B, 3))]
+    return body, q, v, r(B, 6), wrenches
+
+
+def test_rigid_body_fused_step_rollout_and_gradient_equal_the_general_code():
+    body, q, v, tau, wrenches = rigid_case()
+    ref = tda.VariationalIntegrator(body, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(body, 0.01, compile=False, fast_iters=3)  # the fused kernel, eagerly
+    p = ref.momentum(q, v)
+    for t, w in ((tau, wrenches), (None, ())):
+        a, b = ref.step(q, p, t, w), fast.step(q, p, t, w, return_info=True)
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+        assert b[2].iterations == 3 and bool(b[2].converged.all())  # no sample needed the general solver
+    ta, tb = ref.rollout(q, v, tau, steps=20, wrenches=wrenches), fast.rollout(q, v, tau, steps=20, wrenches=wrenches)
+    torch.testing.assert_close(tb.q, ta.q, atol=1e-11, rtol=0)
+    torch.testing.assert_close(tb.qd, ta.qd, atol=1e-10, rtol=0)
+    qg = q.clone().requires_grad_()  # implicit gradient through the fused kernel's exact Jacobian
+    ga = torch.autograd.grad(ref.step(qg, p, tau, wrenches)[0].sum(), qg)[0]
+    gb = torch.autograd.grad(fast.step(qg, p, tau, wrenches)[0].sum(), qg)[0]
+    torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-10)
+
+
+def test_rigid_body_jacobian_is_the_derivative_along_the_retraction():
+    from torchdyn_arm import fused_rigid
+
+    body, q, v, tau, wrenches = rigid_case()
+    vi = tda.VariationalIntegrator(body, 0.01, compile=False)
+    p = vi.momentum(q, v)
+    q1, _ = vi.step(q, p, tau, wrenches)
+    st, P = fused.structure_of(body, wrenches, tau), fused.kernel_params(body, q)
+    cols = lambda x: x.t().contiguous()
+    J = fused_rigid.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau),
+                                 fused.wrench_values(wrenches, (5,), q), 0.01)
+    eps, fd = 1e-6, []
+    for j in range(6):
+        d = torch.zeros(5, 6)
+        d[:, j] = eps
+        r = lambda s: del_residual(body, q, p, body.retract(q1, s * d), 0.01, tau, wrenches)[0]
+        fd.append((r(1.0) - r(-1.0)) / (2 * eps))
+    torch.testing.assert_close(J, torch.stack(fd, -1), atol=1e-6, rtol=1e-7)
+
+
+@pytest.mark.slow
+def test_rigid_body_compiled_step_equals_the_general_code(monkeypatch):
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    body, q, v, tau, wrenches = rigid_case(B=7)
+    ref = tda.VariationalIntegrator(body, 0.01, compile=False)
+    p = ref.momentum(q, v)
+    a, b = ref.step(q, p, tau, wrenches), tda.VariationalIntegrator(body, 0.01).step(q, p, tau, wrenches)
+    torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    assert not aot._BROKEN, aot._BROKEN

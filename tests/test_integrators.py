@@ -281,7 +281,8 @@ def test_bad_input_raises_value_error():
     with pytest.raises(ValueError, match="fast_iters"):
         tda.VariationalIntegrator(chain, 0.05, fast_iters=0)
     with pytest.raises(ValueError, match="needs fast_iters"):
-        tda.VariationalIntegrator(tda.RigidBody(1.0, [1.0, 1.0, 1.0]), 0.05, compile=True)
+        tda.VariationalIntegrator(tda.FloatingBaseChain(tda.RigidBody(1.0, [1.0, 1.0, 1.0]),
+                                                        tda.testing.random_spatial_chain(1)), 0.05, compile=True)
     with pytest.raises(ValueError, match="compile"):
         tda.VariationalIntegrator(chain, 0.05, compile="yes")
 

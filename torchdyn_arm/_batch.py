@@ -8,7 +8,7 @@ import contextvars
 import torch
 
 __all__ = ["as_tensor", "check_last_dim", "check_shape", "spd_solve", "check_finite", "check_float_dtype",
-           "check_compatible", "check_number", "trusted", "SUPPORTED_DTYPES"]
+           "check_compatible", "check_number", "trusted", "module_requires_grad", "SUPPORTED_DTYPES"]
 
 # the dtypes the solvers are built for: half precision cannot reach the Newton tolerances or keep M(q) SPD
 SUPPORTED_DTYPES = (torch.float32, torch.float64)
@@ -127,3 +127,11 @@ def check_number(x, name: str, *, integer: bool = False, minimum=None, strict: b
     if minimum is not None and (x <= minimum if strict else x < minimum):
         raise ValueError(f"{name} must be {'>' if strict else '>='} {minimum}, got {x!r}")
     return x
+
+
+def module_requires_grad(m: torch.nn.Module) -> bool:
+    """Whether a parameter or buffer of ``m`` (or its submodules) requires grad: a direct walk of the module's
+    dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step)."""
+    return (any(t is not None and t.requires_grad for t in m._parameters.values())
+            or any(t is not None and t.requires_grad for t in m._buffers.values())
+            or any(module_requires_grad(c) for c in m._modules.values()))

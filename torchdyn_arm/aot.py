@@ -29,12 +29,12 @@ import warnings
 
 import torch
 
-__all__ = ["call", "compiled", "compile_enabled", "cache_dir"]
+__all__ = ["call", "compiled", "compile_enabled", "cache_dir", "is_built"]
 
 _ENV_FLAG = "TORCHDYN_ARM_COMPILE"
 # inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
 # loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
-_OPTIONS = {"max_fusion_size": 100_000}
+_OPTIONS = {"max_fusion_size": 100_000, "cpp.enable_loop_tail_vec": False}
 
 
 def _options(batch: int) -> dict:
@@ -140,8 +140,10 @@ _SOURCE_DIGESTS: dict = {}
 
 
 def _source_digest(fn) -> str:
-    """Digest of the source files the kernel's code comes from (its own module and the fused kernels)."""
-    files = {inspect.getsourcefile(fn), os.path.join(os.path.dirname(__file__), "fused.py")}
+    """Digest of the source files the kernel's code comes from (its own module and the ``fused*.py`` modules)."""
+    here = os.path.dirname(__file__)
+    files = {inspect.getsourcefile(fn), *(os.path.join(here, f) for f in os.listdir(here)
+                                          if f.startswith("fused") and f.endswith(".py"))}
     h = hashlib.sha256()
     for f in sorted(files):
         if f not in _SOURCE_DIGESTS:
@@ -182,11 +184,23 @@ def _load(path: str, device: torch.device):
     return run, lambda flat: torch.utils._pytree.tree_unflatten(flat, out_spec)
 
 
+def _signature_path(fn, template, tensors: list, batch: int) -> str:
+    tsig = tuple((t.dtype, t.device, tuple(s == 1 for s in t.shape)) for t in tensors)
+    return _package_path(fn, template, tsig, _options(batch))
+
+
+def is_built(fn, *args, batch: int = 2) -> bool:
+    """Whether the package of ``fn(*args)``'s signature is loaded or on disk (a call would not compile)."""
+    tensors: list = []
+    template = _flatten(args, tensors)
+    path = _signature_path(fn, template, _tensor_args(tensors), batch)
+    return path in _PACKAGES or os.path.exists(path)
+
+
 def _runner(fn, template, tensors: list, label, batch: int):
     """The loaded package of a call's signature: from memory, else from disk, else built."""
-    tsig = tuple((t.dtype, t.device, tuple(s == 1 for s in t.shape)) for t in tensors)
     options = _options(batch)
-    path = _package_path(fn, template, tsig, options)
+    path = _signature_path(fn, template, tensors, batch)
     if path not in _PACKAGES:
         if not os.path.exists(path):
             _build(fn, template, [t.contiguous() for t in tensors], path, label, options)

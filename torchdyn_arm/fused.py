@@ -30,6 +30,7 @@ part of the documented API, and every input is validated before it reaches this 
 
 from __future__ import annotations
 
+import sys
 import weakref
 from typing import NamedTuple
 
@@ -39,7 +40,8 @@ from . import quaternion as quat
 from .aot import call, compile_enabled
 
 __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values", "dynamics_terms", "mass_matrix",
-           "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity", "rk4_step",
+           "inverse_dynamics", "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity",
+           "rk4_step",
            "step_kernel", "jacobian_kernel", "rk4_kernel", "velocity_kernel", "call", "compile_enabled",
            "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench"]
 
@@ -213,7 +215,9 @@ class Structure(NamedTuple):
 
 
 def structure_of(chain, wrenches=(), tau=None) -> Structure:
-    kind = "planar" if chain.dim == 2 else "spatial"
+    """The static structure of a fixed-base chain (kind "planar" / "spatial", n joints) or of a free rigid body
+    (kind "rigid", n = 6 velocity coordinates; :mod:`torchdyn_arm.fused_rigid`) with its forcing."""
+    kind = "rigid" if not hasattr(chain, "a") else "planar" if chain.dim == 2 else "spatial"
     return Structure(kind, chain.num_dof, tuple((w.link, w.torque is not None, w.point is not None)
                                                   for w in wrenches), tau is not None)
 
@@ -222,6 +226,8 @@ def trace_size(st: Structure) -> int:
     """A rough count of the scalar ops one traced DEL step holds (six passes over the chain, each carrying up
     to n tangents): compile time grows with it. Measured on 2 cores, cold cache: the double pendulum step
     (~1.4k) compiles in 20-50 s; one Newton iteration of a 3-link spatial chain (~9k) in 177 s."""
+    if st.kind == "rigid":  # three attitude unknowns: a few hundred ops per iteration
+        return 1000 + 200 * len(st.wrenches)
     per_link = 40 if st.kind == "planar" else 250
     return 6 * st.n * (st.n + 1) * per_link + 200 * len(st.wrenches)
 
@@ -233,16 +239,22 @@ DEFAULT_TRACE_BUDGET = 3200
 _PARAMS_CACHE: dict = {}
 
 
-def kernel_params(chain, like: torch.Tensor) -> tuple:
-    """:func:`_kernel_params`, cached per chain, dtype and device while the chain's tensors are unchanged (same
-    storage, same in-place version): at batch 1 rebuilding them was a fifth of a step's time."""
-    tensors = (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, chain.damping,
-               *((chain.axes, chain.rotations) if chain.dim == 3 else ()))
+def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
+    """``build(chain, like)`` (default :func:`_kernel_params`), cached per chain, builder, dtype and device while
+    the chain's tensors are unchanged (same storage, same in-place version): at batch 1 rebuilding them was a
+    fifth of a step's time."""
+    if build is None:
+        from .fused_rigid import rigid_params
+
+        build = _kernel_params if hasattr(chain, "a") else rigid_params
+    tensors = ((chain.mass, chain.inertia, chain.gravity) if not hasattr(chain, "a") else
+               (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, chain.damping,
+                *((chain.axes, chain.rotations) if chain.dim == 3 else ())))
     key = (like.dtype, like.device, tuple((t.data_ptr(), t._version) for t in tensors))
-    hit = _PARAMS_CACHE.get(id(chain))
+    hit = _PARAMS_CACHE.get((id(chain), build))
     if hit is None or hit[0]() is not chain or hit[1] != key:  # the weakref: ids are reused after a chain dies
-        hit = (weakref.ref(chain), key, _kernel_params(chain, like))
-        _PARAMS_CACHE[id(chain)] = hit
+        hit = (weakref.ref(chain), key, build(chain, like))
+        _PARAMS_CACHE[(id(chain), build)] = hit
     return hit[2]
 
 
@@ -339,7 +351,7 @@ class _Kin(NamedTuple):
     """Per-link results of the forward recursion (world frame): joint points p_i and their velocities ṗ_i
     (None for the fixed base joint), COMs r_i and ṙ_i, angular velocities (planar θ̇_i, spatial Ω_i),
     rotations (planar (cos θ, sin θ), spatial 3×3 rows), world joint axes z_i and ż_i (spatial; ż_1 None),
-    and the tip point."""
+    and the tip point. Without velocities, pd, rd, w (spatial), zd are None entries."""
 
     p: list
     pd: list
@@ -352,7 +364,8 @@ class _Kin(NamedTuple):
     tip: tuple
 
 
-def _kinematics(st: Structure, K: _Params, q, v) -> _Kin:
+def _kinematics(st: Structure, K: _Params, q, v=None) -> _Kin:
+    """The forward recursion at ``q`` (n Duals); without ``v`` the velocity entries are None."""
     n = st.n
     out = _Kin([], [], [], [], [], [], [], [], None)
     p, pd = K.base, None
@@ -360,17 +373,20 @@ def _kinematics(st: Structure, K: _Params, q, v) -> _Kin:
         th = w = None
         for i in range(n):
             th = q[i] if th is None else th + q[i]
-            w = v[i] if w is None else w + v[i]
             c, s = _cos(th), _sin(th)
             ab = _add(K.a[i], K.b[i])
             ra = (c * K.a[i][0] - s * K.a[i][1], s * K.a[i][0] + c * K.a[i][1])
             rab = (c * ab[0] - s * ab[1], s * ab[0] + c * ab[1])
-            wra, wrab = _scale(w, _perp(ra)), _scale(w, _perp(rab))
-            for lst, x in zip(out[:6], (p, pd, _add(p, ra), wra if pd is None else _add(pd, wra), w, (c, s)),
-                              strict=True):
+            rd = wrab = None
+            if v is not None:
+                w = v[i] if w is None else w + v[i]
+                wra, wrab = _scale(w, _perp(ra)), _scale(w, _perp(rab))
+                rd = wra if pd is None else _add(pd, wra)
+            for lst, x in zip(out[:6], (p, pd, _add(p, ra), rd, w, (c, s)), strict=True):
                 lst.append(x)
             p = _add(p, rab)
-            pd = wrab if pd is None else _add(pd, wrab)
+            if v is not None:
+                pd = wrab if pd is None else _add(pd, wrab)
         return out._replace(tip=p)
     E0, E1, E2 = K.E
     R = Om = None
@@ -379,14 +395,17 @@ def _kinematics(st: Structure, K: _Params, q, v) -> _Kin:
         E = tuple(tuple(E0[i][r][k] + s * E1[i][r][k] + c * E2[i][r][k] for k in range(3)) for r in range(3))
         R = E if R is None else _matmul(R, E)  # R_i = R_{i-1} F_i S_i(q_i)
         z = _matvec(R, K.axes[i])
-        zd = None if Om is None else _cross(Om, z)  # z_i turns with link i-1
-        Om = _scale(v[i], z) if Om is None else _add(Om, _scale(v[i], z))
         ra, rab = _matvec(R, K.a[i]), _matvec(R, _add(K.a[i], K.b[i]))
-        rd = _cross(Om, ra) if pd is None else _add(pd, _cross(Om, ra))
+        zd = rd = None
+        if v is not None:
+            zd = None if Om is None else _cross(Om, z)  # z_i turns with link i-1
+            Om = _scale(v[i], z) if Om is None else _add(Om, _scale(v[i], z))
+            rd = _cross(Om, ra) if pd is None else _add(pd, _cross(Om, ra))
         for lst, x in zip(out[:8], (p, pd, _add(p, ra), rd, Om, R, z, zd), strict=True):
             lst.append(x)
         p = _add(p, rab)
-        pd = _cross(Om, rab) if pd is None else _add(pd, _cross(Om, rab))
+        if v is not None:
+            pd = _cross(Om, rab) if pd is None else _add(pd, _cross(Om, rab))
     return out._replace(tip=p)
 
 
@@ -401,11 +420,11 @@ def _link_point(st: Structure, kin: _Kin, link: int, point):
     return _add(r, _matvec(R, point))
 
 
-def _loads(st: Structure, K: _Params, kin: _Kin, wv) -> list:
+def _loads(st: Structure, K: _Params, kin: _Kin, wv, gravity: bool = True) -> list:
     """Per link, the forces acting on it: ``(world point, world force, world torque or None)``: gravity at the
-    COM, then the wrenches (``wv``: tensors in :class:`Structure` order)."""
+    COM (unless ``gravity=False``), then the wrenches (``wv``: tensors in :class:`Structure` order)."""
     d = 2 if st.kind == "planar" else 3
-    loads = [[(kin.r[i], _scale(K.mass[i], K.gravity), None)] for i in range(st.n)]
+    loads = [[(kin.r[i], _scale(K.mass[i], K.gravity), None)] if gravity else [] for i in range(st.n)]
     k = 0
     for link, has_torque, has_point in st.wrenches:
         f = _entries(wv[k], d)
@@ -421,34 +440,43 @@ def _loads(st: Structure, K: _Params, kin: _Kin, wv) -> list:
     return loads
 
 
-def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False):
+def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False, gravity: bool = True,
+                   damping: bool = True):
     """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext - D q̇``) and ``B = ∂L/∂q̇ = M q̇``, lists of n
     :class:`Dual`. ``P``: :func:`kernel_params`; ``q``, ``v``: sequences of n Duals; ``tau``: ``(..., n)``
-    tensor or None; ``wv``: :func:`wrench_values`. ``momentum_only`` computes B alone (A is None)."""
+    tensor or None; ``wv``: :func:`wrench_values`. ``momentum_only`` computes B alone (A is None);
+    ``gravity=False`` / ``damping=False`` leave those terms out of A; ``v`` None: a body at rest, A is the
+    generalized force alone (no velocity terms; B is None)."""
     n, planar = st.n, st.kind == "planar"
     K = _unpack(st, P)
     kin = _kinematics(st, K, q, v)
-    mom = [_scale(K.mass[i], kin.rd[i]) for i in range(n)]  # linear momenta m_i ṙ_i
-    if planar:
-        ang = [K.inertia[i] * kin.w[i] for i in range(n)]  # J_i θ̇_i
+    still = v is None  # no velocity: A holds the generalized forces alone, B is None
+    if still:
+        mom = ang = None
+    else:
+        mom = [_scale(K.mass[i], kin.rd[i]) for i in range(n)]  # linear momenta m_i ṙ_i
+    if still or planar:
+        ang = None if still else [K.inertia[i] * kin.w[i] for i in range(n)]  # J_i θ̇_i
     else:  # R_i J_i R_iᵀ Ω_i
         ang = []
         for i in range(n):
             R, wb = kin.rot[i], _tmatvec(kin.rot[i], kin.w[i])
             ang.append(_matvec(R, tuple(_dot(K.inertia[i][r], wb) for r in range(3))))
-    loads = None if momentum_only else _loads(st, K, kin, wv)
+    loads = None if momentum_only else _loads(st, K, kin, wv, gravity)
     A, B = [None] * n, [None] * n
     Psum = Lam = Fsum = N = None  # subtree sums: momentum, angular momentum about p_j, force, moment about p_j
     for j in reversed(range(n)):
         pj = kin.p[j]
         if j < n - 1:  # move the moments of the subtree beyond joint j+1 from p_{j+1} to p_j
             arm = _sub(kin.p[j + 1], pj)
-            Lam = _add_any(Lam, _cross(arm, Psum))
-            if not momentum_only:
+            if not still:
+                Lam = _add_any(Lam, _cross(arm, Psum))
+            if not momentum_only and Fsum is not None:
                 N = _add_any(N, _cross(arm, Fsum))
-        Lam = _add_any(Lam, _add_any(_cross(_sub(kin.r[j], pj), mom[j]), ang[j]))
-        Psum = mom[j] if Psum is None else _add(Psum, mom[j])
-        B[j] = Lam if planar else _dot(kin.z[j], Lam)
+        if not still:
+            Lam = _add_any(Lam, _add_any(_cross(_sub(kin.r[j], pj), mom[j]), ang[j]))
+            Psum = mom[j] if Psum is None else _add(Psum, mom[j])
+            B[j] = Lam if planar else _dot(kin.z[j], Lam)
         if momentum_only:
             continue
         for x, f, t in loads[j]:
@@ -456,19 +484,20 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
             Fsum = f if Fsum is None else _add(Fsum, f)
         pd = kin.pd[j]
         if planar:  # ∂T/∂q_j = -ṗ_j × P_j
-            a = N if pd is None else N - _cross(pd, Psum)
+            a = N if pd is None else _add_any(N, -_cross(pd, Psum))
         else:  # ∂T/∂q_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j
             z = kin.z[j]
-            a = _dot(z, N)
+            a = None if N is None else _dot(z, N)
             if pd is not None:
-                a = a + _dot(_cross(pd, z), Psum)
+                a = _add_any(a, _dot(_cross(pd, z), Psum))
             if kin.zd[j] is not None:
-                a = a + _dot(kin.zd[j], Lam)
-        a = a - K.damping[j] * v[j]
+                a = _add_any(a, _dot(kin.zd[j], Lam))
+        if damping and not still:
+            a = _add_any(a, -(K.damping[j] * v[j]))
         if tau is not None:
-            a = a + Dual(tau[j])
-        A[j] = a
-    return (None if momentum_only else A), B
+            a = _add_any(a, Dual(tau[j]))
+        A[j] = Dual(torch.zeros_like(kin.r[j][0].v)) if a is None else a
+    return (None if momentum_only else A), (None if still else B)
 
 
 def _add_any(x, y):
@@ -486,11 +515,132 @@ def _seed(x, k: int):
 
 
 def mass_matrix(st: Structure, P, q):
-    """``M(q)`` as a list of rows of tensors: the tangents of ``B = M q̇`` along unit velocities. ``q``:
-    n Duals."""
-    n = st.n
-    _, B = dynamics_terms(st, P, q, _seed([torch.zeros_like(q[0].v)] * n, n), momentum_only=True)
-    return [[B[i].tangent(j) for j in range(n)] for i in range(n)]
+    """``M(q)`` as a list of rows of tensors by the composite-rigid-body algorithm in the world frame, about
+    the base point ``o`` (``q``: n tangent-free Duals).
+
+    With the subtree of link i lumped into one body (mass ``m``, first moment ``h = Σ m_k (r_k - o)``,
+    rotational inertia ``I = Σ R_k J_k R_kᵀ + m_k [r_k - o]×ᵀ[r_k - o]×`` about ``o``), the momentum it gets
+    from joint i's unit twist (angular ``z_i``, velocity of the point ``o`` ``u_i = (p_i - o) × z_i``) is
+    ``P = m u_i + z_i × h`` and ``L = I z_i + h × u_i``; ``M_ij = z_j · L + u_j · P`` for ``j ≤ i``.
+    O(n²) dot products: measured 1.9x faster than the n forward-mode tangents of ``B = M q̇`` it replaced (7-link
+    spatial chain, batch 65536), with a third of the trace."""
+    n, planar = st.n, st.kind == "planar"
+    K = _unpack(st, P)
+    kin = _kinematics(st, K, q)
+    rel = lambda x: _sub(x, K.base)
+    z, u = [], []
+    for j in range(n):
+        pj = rel(kin.p[j])
+        if planar:  # z = e_z (scalar 1), u = e_z × (o - p) = (p_y, -p_x)
+            z.append(None)
+            u.append((pj[1], -pj[0]))
+        else:
+            z.append(kin.z[j])
+            u.append(_cross(pj, kin.z[j]))
+    M = [[None] * n for _ in range(n)]
+    m = h = inertia = None
+    for i in reversed(range(n)):
+        r, mi = rel(kin.r[i]), K.mass[i]
+        if planar:
+            Ii = K.inertia[i] + mi * _dot(r, r)
+        else:
+            R = kin.rot[i]
+            RJ = _matmul(R, K.inertia[i])
+            Iw = [[_dot(RJ[a], R[b]) for b in range(3)] for a in range(3)]  # R J Rᵀ
+            rr = _dot(r, r)
+            Ii = [[Iw[a][b] + mi * ((rr if a == b else 0.0) - r[a] * r[b]) for b in range(3)]
+                  for a in range(3)]
+        hi = _scale(mi, r)
+        m = mi if m is None else m + mi
+        h = hi if h is None else _add(h, hi)
+        if planar:
+            inertia = Ii if inertia is None else inertia + Ii
+            Pm = _add(_scale(m, u[i]), _perp(h))
+            L = inertia + _cross(h, u[i])
+        else:
+            inertia = Ii if inertia is None else [[inertia[a][b] + Ii[a][b] for b in range(3)] for a in range(3)]
+            Pm = _add(_scale(m, u[i]), _cross(z[i], h))
+            L = _add(tuple(_dot(inertia[a], z[i]) for a in range(3)), _cross(h, u[i]))
+        for j in range(i + 1):
+            Mij = (L if planar else _dot(z[j], L)) + _dot(u[j], Pm)
+            M[i][j] = M[j][i] = Mij.v
+    return M
+
+
+def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True):
+    """``τ = M q̈ + C q̇ + G + D q̇ - Σ Yᵀ F`` (n tensors) by the recursive Newton–Euler algorithm in the world
+    frame: ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors; ``damping=False`` leaves ``D q̇`` out.
+
+    Forward: angular velocities ``ω_i`` (from :func:`_kinematics`), accelerations ``α_i = α_{i-1} + z_i q̈_i +
+    ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)`` from the base's
+    ``a(p_1) = -g`` (gravity as a fictitious base acceleration); per link ``f_i = m_i a(r_i)`` and the moment
+    about its COM ``n_i = I_i α_i + ω_i × I_i ω_i`` (``I_i = R_i J_i R_iᵀ``). Backward: the subtree's force and
+    moment about ``p_j`` (the external wrenches subtracted), ``τ_j = z_j · N_j``. About half the trace of the
+    dual pass ``d/dt (M q̇) - ∂L/∂q`` of :func:`dynamics_terms` it replaced: g++ compiled the 7-link kernel in
+    a fraction of the 206 s it took."""
+    n, planar = st.n, st.kind == "planar"
+    K = _unpack(st, P)
+    q = [x if isinstance(x, Dual) else Dual(x) for x in q]
+    v = [x if isinstance(x, Dual) else Dual(x) for x in v]
+    a = None if a is None else [x if isinstance(x, Dual) else Dual(x) for x in a]
+    kin = _kinematics(st, K, q, v)
+    acc_p = _scale(-1.0, K.gravity)
+    f, nm = [], []
+    alpha = None
+    for i in range(n):
+        if planar:
+            w = kin.w[i]
+            if a is not None:
+                alpha = a[i] if alpha is None else alpha + a[i]
+            arm = _sub(kin.r[i], kin.p[i])
+            acc_r = _add(acc_p, _scale(-(w * w), arm))
+            if alpha is not None:
+                acc_r = _add(acc_r, _scale(alpha, _perp(arm)))
+            nm.append(None if alpha is None else K.inertia[i] * alpha)
+        else:
+            w, z, R = kin.w[i], kin.z[i], kin.rot[i]
+            da = None if a is None else _scale(a[i], z)
+            if kin.zd[i] is not None:
+                da = _add_any(da, _scale(v[i], kin.zd[i]))
+            alpha = _add_any(alpha, da)
+            rel_v = kin.rd[i] if kin.pd[i] is None else _sub(kin.rd[i], kin.pd[i])
+            acc_r = _add(acc_p, _cross(w, rel_v))
+            if alpha is not None:
+                acc_r = _add(acc_r, _cross(alpha, _sub(kin.r[i], kin.p[i])))
+            inertia = lambda x, R=R, J=K.inertia[i]: _matvec(R, tuple(_dot(J[r], _tmatvec(R, x)) for r in range(3)))
+            mom = _cross(w, inertia(w))
+            nm.append(mom if alpha is None else _add(inertia(alpha), mom))
+        f.append(_scale(K.mass[i], acc_r))
+        if i < n - 1:  # a(p_{i+1})
+            nxt = kin.p[i + 1]
+            arm = _sub(nxt, kin.p[i])
+            if planar:
+                acc_p = _add(acc_p, _scale(-(w * w), arm))
+                if alpha is not None:
+                    acc_p = _add(acc_p, _scale(alpha, _perp(arm)))
+            else:
+                rel_v = kin.pd[i + 1] if kin.pd[i] is None else _sub(kin.pd[i + 1], kin.pd[i])
+                acc_p = _add(acc_p, _cross(w, rel_v))
+                if alpha is not None:
+                    acc_p = _add(acc_p, _cross(alpha, arm))
+    loads = _loads(st, K, kin, wv, gravity=False)
+    tau = [None] * n
+    F = N = None
+    for j in reversed(range(n)):
+        pj = kin.p[j]
+        if j < n - 1:
+            N = _add_any(N, _cross(_sub(kin.p[j + 1], pj), F))
+        N = _add_any(N, _add_any(_cross(_sub(kin.r[j], pj), f[j]), nm[j]))
+        F = f[j] if F is None else _add(F, f[j])
+        for x, fe, te in loads[j]:  # external wrenches act against the inertial forces
+            ext = _add_any(_cross(_sub(x, pj), fe), te)
+            N = _add_any(N, -ext if planar else _scale(-1.0, ext))
+            F = _sub(F, fe)
+        t = N if planar else _dot(kin.z[j], N)
+        if damping:
+            t = t + K.damping[j] * v[j]
+        tau[j] = t.v
+    return tau
 
 
 def forward_dynamics(st: Structure, P, q, v, tau=None, wv=(), M=None):
@@ -593,14 +743,24 @@ def rk4_step(st: Structure, P, q, v, tau, wv, h: float):
 # entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
 
 
+def _physics(st: Structure):
+    """The module whose ``del_step``, ``del_jacobian`` and ``velocity`` serve ``st``: this one for chains,
+    :mod:`torchdyn_arm.fused_rigid` for a free rigid body."""
+    if st.kind == "rigid":
+        from . import fused_rigid
+
+        return fused_rigid
+    return sys.modules[__name__]
+
+
 def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
     """:func:`del_step`: ``(q1, p1, err)``."""
-    return del_step(st, P, q0, p0, tau, wv, h, iters)
+    return _physics(st).del_step(st, P, q0, p0, tau, wv, h, iters)
 
 
 def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
     """:func:`del_jacobian`: ``(B, n, n)``."""
-    return del_jacobian(st, P, q0, p0, q1, tau, wv, h)
+    return _physics(st).del_jacobian(st, P, q0, p0, q1, tau, wv, h)
 
 
 def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):
@@ -610,7 +770,7 @@ def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):
 
 def velocity_kernel(st: Structure, P, q, p):
     """:func:`velocity`: ``(n, B)``."""
-    return velocity(st, P, q, p)
+    return _physics(st).velocity(st, P, q, p)
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 
 import torch
 
-from . import fused
-from ._batch import check_number, spd_solve, trusted
+from . import fused, fused_core
+from ._batch import check_number, module_requires_grad, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
+from .floating import RigidBody
 from .wrench import Wrench
 
 __all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
@@ -250,18 +251,19 @@ class VariationalIntegrator(_Stepper):
         if compile not in (None, True, False):
             raise ValueError(f"compile must be None, True or False, got {compile!r}")
         fixed_base = isinstance(chain, SerialChain)
-        if not fixed_base and compile and fast_iters is None:
+        # fused kernels: fixed-base chains (fused.py) and free rigid bodies (fused_rigid.py), unconstrained
+        fusable = (fixed_base or isinstance(chain, RigidBody)) and constraints is None
+        if not fusable and not fixed_base and compile and fast_iters is None:
             raise ValueError("compile=True needs fast_iters for a floating system (the fixed-iteration step is "
                              "what gets compiled)")
         if fast_iters is not None and constraints is not None:
             raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
         self.compile = compile
-        # the fused kernel serves fixed-base chains without constraints; floating systems keep the general
-        # fixed-iteration step (compiled on request) until their analytic kernels exist
-        self._fusable = fixed_base and constraints is None
+        # a floating base carrying an arm keeps the general fixed-iteration step (compiled on request)
+        self._fusable = fusable
         self.fast_iters = fast_iters
         self._fast = None
-        if not fixed_base and fast_iters is not None:
+        if not fusable and not fixed_base and fast_iters is not None:
             self._fast = torch.compile(self._fixed_step, dynamic=False) if compile else self._fixed_step
 
     def _fused_mode(self, wrenches=()) -> str | None:
@@ -382,7 +384,7 @@ class VariationalIntegrator(_Stepper):
     def _needs_grad(self, tensors, wrenches) -> bool:
         return torch.is_grad_enabled() and (
             any(t is not None and t.requires_grad for t in tensors)
-            or _module_requires_grad(self.chain)
+            or module_requires_grad(self.chain)
             or any(getattr(w, f) is not None and getattr(w, f).requires_grad
                    for w in wrenches for f in ("force", "torque", "point"))
         )
@@ -404,8 +406,9 @@ class VariationalIntegrator(_Stepper):
                 if needs_grad:  # own copies: the graph keeps z, and compiled outputs can view larger buffers
                     z = z.clone()
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
-            else:
-                z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
+            else:  # the oracle of the fused step: its building blocks stay on the general code too
+                with fused_core.general_code():
+                    z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
         all_ok = bool(converged.all())
         if not all_ok and on_failure is not None:
             on_failure()  # the caller's inputs, checked for finiteness only now
@@ -431,19 +434,18 @@ class VariationalIntegrator(_Stepper):
 
     def _kernel_args(self, q0, p0, tau, wrenches, batch):
         """Static structure, parameters and the column-layout ``(n, B)`` state of a flat batch."""
-        n = self.chain.nq
         st = fused.structure_of(self.chain, wrenches, tau)
-        cols = lambda x: x.reshape(-1, n).t()  # (n, B); made contiguous by the kernel call where needed
+        cols = lambda x: x.reshape(-1, x.shape[-1]).t()  # (n, B); made contiguous by the kernel call if needed
         return (st, fused.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
                 fused.wrench_values(wrenches, batch, q0))
 
     def _fused_solve(self, q0, p0, tau, wrenches, batch, tol, mode):
         """The fused fixed-iteration step; samples that miss ``tol`` are re-solved alone by the general solver."""
-        n, iters = self.chain.nq, self.fast_iters or 3
+        n, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or 3
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c, p1c, err = fused.call(fused.step_kernel, ("del_step", st, q0.dtype), st, self.dt, iters, P, q0c, p0c,
                                    tauc, wv, compile=mode == "compiled", batch=q0c.shape[-1])
-        z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, n)
+        z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, nv)
         err = err.reshape(batch)
         converged = err <= tol  # NaN compares False
         it = iters
@@ -453,9 +455,9 @@ class VariationalIntegrator(_Stepper):
             wsub = [_subset_wrench(w, batch, bad) for w in wrenches]
             zb, pb, cb, eb, it_b, _ = self._general_solve(flat(q0), flat(p0), None if tau is None else flat(tau),
                                                           wsub, bad.shape, tol, False)
-            z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, n).clone()
+            z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, nv).clone()
             z[bad], p1[bad] = zb, pb
-            z, p1 = z.reshape(*batch, n), p1.reshape(*batch, n)
+            z, p1 = z.reshape(*batch, n), p1.reshape(*batch, nv)
             err, converged = err.reshape(-1).clone(), converged.reshape(-1).clone()
             err[bad], converged[bad] = eb, cb
             err, converged = err.reshape(batch), converged.reshape(batch)
@@ -464,13 +466,13 @@ class VariationalIntegrator(_Stepper):
 
     def _fused_jacobian(self, q0, p0, q1, tau, wrenches, batch, mode):
         """Exact DEL Jacobian at the root from the fused kernel, for the implicit gradient: ``(..., n, n)``."""
-        n = self.chain.nq
+        n, nv = self.chain.nq, self.chain.nv
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c = q1.reshape(-1, n).t()
         J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
                        wv, compile=mode == "compiled", batch=q1c.shape[-1])
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
-        return J.reshape(*batch, n, n).clone()
+        return J.reshape(*batch, nv, nv).clone()
 
     # -- the general solver (the oracle; constraints, floating systems, fallback of the fused path) ---------
 
@@ -553,16 +555,16 @@ class VariationalIntegrator(_Stepper):
         """All steps on the fused kernel in column layout (no per-step validation, conversion or host sync);
         afterwards, samples with a step that missed the tolerance are re-simulated from that step by
         :meth:`_step` (fused, with the per-sample adaptive fallback)."""
-        n = self.chain.nq
+        n, nv = self.chain.nq, self.chain.nv
         batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
                                                                        for t in controls))
         with torch.no_grad():
-            q0, p0 = q0.expand(*batch, n), p0.expand(*batch, n)
+            q0, p0 = q0.expand(*batch, n), p0.expand(*batch, nv)
             tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q0.dtype).eps
             wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
             st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
             st = st._replace(has_tau=controls[0] is not None)
-            cols = lambda t: None if t is None else t.expand(*batch, n).reshape(-1, n).t().contiguous()
+            cols = lambda t: None if t is None else t.expand(*batch, nv).reshape(-1, nv).t().contiguous()
             key, iters = ("del_step", st, q0.dtype), self.fast_iters or 3
             qs, ps, errs = [q], [p], []
             for tau in controls:
@@ -580,25 +582,17 @@ class VariationalIntegrator(_Stepper):
                 wb = [_subset_wrench(w, batch, bad) for w in wd]
                 for k in range(first, len(controls)):
                     tau = controls[k]
-                    tb = None if tau is None else tau.expand(*batch, n).reshape(-1, n)[bad]
+                    tb = None if tau is None else tau.expand(*batch, nv).reshape(-1, nv)[bad]
                     # one sample alone would need a batch-1 kernel of its own (a compile): the general solver
                     qb, pb, info = self._step(qb, pb, tb, wb, return_info=True, general=len(bad) == 1)
                     Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
             T1 = Q.shape[1]
             sv = st._replace(wrenches=(), has_tau=False)
             V = fused.call(fused.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
-                           Pm.reshape(n, -1), compile=mode == "compiled", batch=Q[0].numel())
-            back = lambda X: X.reshape(n, T1, -1).permute(2, 1, 0).reshape(*batch, T1, n)
+                           Pm.reshape(nv, -1), compile=mode == "compiled", batch=Q[0].numel())
+            back = lambda X: X.reshape(X.shape[0], T1, -1).permute(2, 1, 0).reshape(*batch, T1, X.shape[0])
             return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
                               t=self._times(T1, q0))
-
-
-def _module_requires_grad(m: torch.nn.Module) -> bool:
-    """Whether a parameter or buffer of ``m`` (or its submodules) requires grad: a direct walk of the module's
-    dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step)."""
-    return (any(t is not None and t.requires_grad for t in m._parameters.values())
-            or any(t is not None and t.requires_grad for t in m._buffers.values())
-            or any(_module_requires_grad(c) for c in m._modules.values()))
 
 
 class RK4(_Stepper):
@@ -653,6 +647,10 @@ class RK4(_Stepper):
             return back(torch.stack(xs, 1)), back(torch.stack(vs, 1))
 
     def _step(self, q, qd, tau, wrenches):
+        with fused_core.general_code():  # the oracle of the fused RK4 step
+            return self._general_step(q, qd, tau, wrenches)
+
+    def _general_step(self, q, qd, tau, wrenches):
         h, f = self.dt, lambda q, v: self.chain.forward_dynamics(q, v, tau, wrenches)
         a1 = f(q, qd)
         a2 = f(q + 0.5 * h * qd, qd + 0.5 * h * a1)

@@ -1,0 +1,122 @@
+"""The public core calls on the fused path (torchdyn_arm.fused_core) against the general eager code, their
+oracle: kinematics, the kinematic Jacobian, mass matrix, bias, gravity and generalized forces, forward and
+inverse dynamics, on random planar and spatial chains of 1-7 links with damping, torques and wrenches; the
+dispatch rules (gradients, empty batches, broadcasting); one compiled package end to end."""
+
+import pytest
+import torch
+from test_fused import CASES, make_case
+
+import torchdyn_arm as tda
+from torchdyn_arm import fused_core
+
+TOL = dict(atol=1e-12, rtol=1e-12)
+
+
+@pytest.fixture
+def fused_eager(monkeypatch):
+    """Route the public calls through the fused kernels, run eagerly (no compile): the dispatch and the
+    kernels' code are what is tested; compiling them is tested once below."""
+    calls = []
+
+    def eager(fn, label, *args, compile=True, batch=2):
+        calls.append(fn.__name__)
+        return fn(*args)
+
+    monkeypatch.setattr(fused_core, "compile_enabled", lambda: True)
+    monkeypatch.setattr(fused_core, "call", eager)
+    monkeypatch.setattr(fused_core, "HOT_CALLS", 0)
+    return calls
+
+
+def general(chain, name, *args, **kw):
+    old, chain.fused = chain.fused, False
+    try:
+        return getattr(chain, name)(*args, **kw)
+    finally:
+        chain.fused = old
+
+
+@pytest.mark.parametrize("kind,n", CASES)
+def test_core_calls_equal_the_general_code(kind, n, fused_eager):
+    chain, q, v, tau, wrenches = make_case(kind, n)
+    a = torch.randn(q.shape, generator=torch.Generator().manual_seed(n))
+    calls = [("forward_kinematics", (q,), {}), ("joint_positions", (q,), {}), ("kinematic_jacobian", (q,), {}),
+             ("mass_matrix", (q,), {}), ("gravity_forces", (q,), {}), ("bias_forces", (q, v), {}),
+             ("generalized_force", (q, wrenches), {}),
+             ("forward_dynamics", (q, v, tau), {"wrenches": wrenches}), ("forward_dynamics", (q, v), {}),
+             ("inverse_dynamics", (q, v, a), {"wrenches": wrenches}), ("inverse_dynamics", (q, v, a), {})]
+    for name, args, kw in calls:
+        fused_calls = len(fused_eager)
+        got, want = getattr(chain, name)(*args, **kw), general(chain, name, *args, **kw)
+        assert len(fused_eager) > fused_calls, f"{name} did not take the fused path"
+        torch.testing.assert_close(got, want, **TOL, msg=lambda m, name=name: f"{name}: {m}")
+
+
+@pytest.mark.parametrize("kind", ["planar", "spatial"])
+def test_fused_calls_broadcast_like_the_general_code(kind, fused_eager):
+    chain, q, v, tau, wrenches = make_case(kind, 3, B=4)
+    q3 = q.reshape(2, 2, 3)  # batch (2, 2) broadcast against velocities of batch (2, 1)
+    v3 = v[:2].reshape(2, 1, 3)
+    torch.testing.assert_close(chain.forward_dynamics(q3, v3), general(chain, "forward_dynamics", q3, v3), **TOL)
+    torch.testing.assert_close(chain.mass_matrix(q[0]), general(chain, "mass_matrix", q[0]), **TOL)  # no batch
+    w = [tda.Wrench(1, torch.randn(5, 1, chain.dim))]  # wrench batch (5, 1) with q batch (4,)
+    torch.testing.assert_close(chain.generalized_force(q, w), general(chain, "generalized_force", q, w), **TOL)
+    assert chain.generalized_force(q, w).shape == (5, 4, 3)
+
+
+def test_gradients_and_empty_batches_take_the_general_path(fused_eager):
+    chain, q, v, tau, _ = make_case("spatial", 2)
+    qg = q.clone().requires_grad_()
+    chain.mass_matrix(qg).sum().backward()
+    assert fused_eager == [] and qg.grad is not None
+    learn = tda.testing.random_planar_chain(2).make_learnable("mass")
+    learn.forward_dynamics(torch.zeros(3, 2), torch.zeros(3, 2))
+    assert fused_eager == []
+    assert chain.mass_matrix(torch.zeros(0, 2)).shape == (0, 2, 2) and fused_eager == []
+    with torch.no_grad():
+        chain.mass_matrix(qg)
+    assert fused_eager == ["mass_kernel"]
+    assert chain.mass_matrix(q) is not None and len(fused_eager) == 2  # HOT_CALLS = 0 here: fused at once
+
+
+def test_float32_follows_the_input(fused_eager):
+    chain, q, v, tau, _ = make_case("spatial", 3)
+    got = chain.forward_dynamics(q.float(), v.float(), tau.float())
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, general(chain, "forward_dynamics", q, v, tau).float(), atol=1e-3, rtol=1e-3)
+
+
+@pytest.mark.slow
+def test_compiled_core_calls_match_the_general_code(monkeypatch, tmp_path):
+    """The real AOT package of a 2-link planar chain's calls (compiled here: ~1 min on 2 cores)."""
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))
+    chain, q, v, tau, wrenches = make_case("planar", 2, B=7)
+    torch.testing.assert_close(chain.forward_dynamics(q, v, tau, wrenches),
+                               general(chain, "forward_dynamics", q, v, tau, wrenches), **TOL)
+    torch.testing.assert_close(chain.mass_matrix(q[:3]), general(chain, "mass_matrix", q[:3]), **TOL)  # new B
+    assert len(list(tmp_path.glob("*.pt2"))) == 2
+
+
+def test_a_signature_runs_fused_from_its_third_call_or_at_once_when_built(monkeypatch):
+    calls = []
+    monkeypatch.setattr(fused_core, "compile_enabled", lambda: True)
+    monkeypatch.setattr(fused_core, "call", lambda fn, label, *a, batch=2: calls.append(fn.__name__) or fn(*a))
+    monkeypatch.setattr(fused_core, "is_built", lambda *a, **k: False)
+    monkeypatch.setattr(fused_core, "_CALLS", {})
+    chain, q, v, tau, _ = make_case("spatial", 2)
+    for _ in range(fused_core.HOT_CALLS - 1):
+        chain.mass_matrix(q)
+    assert calls == []  # one-off calls never wait for a compiler
+    torch.testing.assert_close(chain.mass_matrix(q), general(chain, "mass_matrix", q), **TOL)
+    assert calls == ["mass_kernel"]
+    chain.mass_matrix(q[0])  # batch 1 is a signature of its own
+    assert calls == ["mass_kernel"]
+    with fused_core.general_code():  # the library's own one-off uses stay general
+        for _ in range(fused_core.HOT_CALLS + 1):
+            chain.gravity_forces(q)
+    assert calls == ["mass_kernel"]
+    monkeypatch.setattr(fused_core, "is_built", lambda *a, **k: True)  # a package on disk is used at once
+    chain.forward_dynamics(q, v, tau)
+    assert calls == ["mass_kernel", "mass_kernel", "inverse_dynamics_kernel", "solve_kernel"]
