@@ -38,12 +38,13 @@ def calls(chain, q, qd, tau):
 
 
 def warm(chain, dtype=torch.float64):
-    """Make every call hot at batch 1 and at batch > 1 (compiling or loading their packages)."""
+    """Compile (or load) every call's packages at batch 1 and at batch > 1: the benchmark times the compiled
+    path, which a user's loop reaches after ``fused_core.COMPILE_AFTER_S`` of general-code time."""
+    fused_core.COMPILE_AFTER_S = 0.0
     for B in (1, 2):
         x = torch.zeros(B, N, dtype=dtype)
         for fn in calls(chain, x, x, x).values():
-            for _ in range(fused_core.HOT_CALLS):
-                fn()
+            fn()
 
 
 def main(quick: bool = False) -> None:

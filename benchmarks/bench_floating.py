@@ -1,8 +1,11 @@
-"""Floating-base benchmark: steps per second of a batch of tumbling rigid bodies, the quaternion DEL step
-(torchdyn_arm.VariationalIntegrator on RigidBody) against MuJoCo's threaded rollout of the same free bodies.
+"""Floating-base benchmark: steps per second of batches of tumbling rigid bodies and of a free base carrying a
+2-link arm, the quaternion DEL step (torchdyn_arm.VariationalIntegrator) against MuJoCo's threaded rollout of
+the same systems.
 
-float64, 2 threads, both measured in the same run; MuJoCo uses RK4 at the same dt (its explicit integrator,
-no contacts). Run: ``python benchmarks/bench_floating.py [--quick]``.
+float64, 2 threads, both measured in the same run; MuJoCo uses RK4 at the same dt (its explicit integrator, no
+contacts). "default" is what a user gets: the rigid body on its fused compiled kernel (compiled once per
+machine, excluded from the timing), the floating base + arm on the general solver; "general" is the eager
+code (``compile=False``). Run: ``python benchmarks/bench_floating.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -22,49 +25,67 @@ from torchdyn_arm import quaternion as quat  # noqa: E402
 from torchdyn_arm.export import to_mjcf  # noqa: E402
 
 
-def main(quick: bool) -> None:
+def systems():
+    body = tda.RigidBody(2.0, [[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])
+    arm = tda.SpatialChain(axes=[[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]], a=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.05]],
+                           b=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.0]], mass=[0.5, 0.4],
+                           inertia=[[[0.01, 0.001, 0.0], [0.001, 0.02, 0.0], [0.0, 0.0, 0.02]],
+                                    [[0.01, 0.0, 0.0], [0.0, 0.03, 0.002], [0.0, 0.002, 0.03]]],
+                           base=[0.3, 0.0, 0.1])
+    base = tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]])
+    return {"rigid body": body, "floating base + 2-link arm": tda.FloatingBaseChain(base, arm)}
+
+
+def measure(system, B: int, dt: float, steps: int, general_too: bool):
     import mujoco
     from mujoco import rollout
 
-    body = tda.RigidBody(2.0, [[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])
-    dt, steps = 0.01, 10 if quick else 20
-    vi = tda.VariationalIntegrator(body, dt)
-    # the fixed-iteration step compiled with torch.compile (adaptive fallback; compile time excluded, ~30 s/shape)
-    fast = tda.VariationalIntegrator(body, dt, fast_iters=3, compile=True)
-    m = mujoco.MjModel.from_xml_string(to_mjcf(body, timestep=dt, integrator="RK4"))
+    default = tda.VariationalIntegrator(system, dt)
+    general = tda.VariationalIntegrator(system, dt, compile=False)
+    g = torch.Generator().manual_seed(B)
+    r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)
+    n = system.num_joints
+    q0 = torch.cat([r(B, 3), quat.normalize(r(B, 4)), r(B, n)], -1)
+    v0 = torch.cat([r(B, 3), 3 * r(B, 3), r(B, n)], -1)
+    p0 = general.momentum(q0, v0)
+
+    def run(integ):
+        q, p = q0, p0
+        with torch.no_grad():
+            for _ in range(steps):
+                q, p = integ.step(q, p)
+
+    run(default)  # compiles or loads the package
+    t_def = median_time(lambda: run(default), repeats=3, min_time=0.0) / steps
+    t_gen = median_time(lambda: run(general), repeats=3, min_time=0.0) / steps if general_too else float("nan")
+    m = mujoco.MjModel.from_xml_string(to_mjcf(system, timestep=dt, integrator="RK4"))
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    ns = mujoco.mj_stateSize(m, spec)
-    datas = [mujoco.MjData(m) for _ in range(2)]
+    x0 = np.zeros((B, mujoco.mj_stateSize(m, spec)))
+    d = mujoco.MjData(m)
+    for i in range(B):
+        d.qpos[:], d.qvel[:] = q0[i].numpy(), v0[i].numpy()
+        mujoco.mj_getState(m, d, x0[i], spec)
+    ctrl = np.zeros((B, steps, m.nu))
+    with rollout.Rollout(nthread=2) as ro:
+        datas = [mujoco.MjData(m) for _ in range(2)]
+        t_mj = median_time(lambda: ro.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / steps
+    return t_def, t_gen, t_mj
+
+
+def main(quick: bool) -> None:
+    dt, steps = 0.01, 10 if quick else 20
     rows = []
-    for B in [1, 64, 4096] if not quick else [64, 4096]:
-        g = torch.Generator().manual_seed(B)
-        r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)
-        q0 = torch.cat([r(B, 3), quat.normalize(r(B, 4))], -1)
-        v0 = torch.cat([r(B, 3), 3 * r(B, 3)], -1)
-        p0 = vi.momentum(q0, v0)
-
-        def run(integ):
-            q, p = q0, p0
-            with torch.no_grad():
-                for _ in range(steps):
-                    q, p = integ.step(q, p)
-
-        t_vi = median_time(lambda: run(vi), repeats=3, min_time=0.0) / steps
-        t_fast = median_time(lambda: run(fast), repeats=3, min_time=0.0) / steps
-        x0 = np.zeros((B, ns))
-        d = mujoco.MjData(m)
-        for i in range(B):
-            d.qpos[:], d.qvel[:] = q0[i].numpy(), v0[i].numpy()
-            mujoco.mj_getState(m, d, x0[i], spec)
-        ctrl = np.zeros((B, steps, m.nu))
-        with rollout.Rollout(nthread=2) as r:
-            t_mj = median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / steps
-        rows.append([B, f"{B / t_vi:,.0f}", f"{B / t_fast:,.0f}", f"{B / t_mj:,.0f}", f"{t_mj / t_vi:.2f}x",
-                     f"{t_mj / t_fast:.2f}x"])
-    print(f"tumbling rigid bodies (free joint, gravity), dt = {dt} s: steps per second (batch x steps / wall time);"
-          " ratio = ours / MuJoCo")
-    print(table(rows, ["batch", "DEL eager", "DEL compiled", "mujoco.rollout RK4 (2 thr)", "ratio eager",
-                       "ratio compiled"]))
+    for name, system in systems().items():
+        for B in ([64, 4096] if quick else [1, 64, 4096, 65536]):
+            if name != "rigid body" and B > 4096:
+                continue  # the general solver at 65536 takes minutes and says nothing new
+            t_def, t_gen, t_mj = measure(system, B, dt, steps, general_too=B <= 4096)
+            sps = lambda t: "-" if t != t else f"{B / t:,.0f}"
+            rows.append([name, B, sps(t_def), sps(t_gen), sps(t_mj), f"{t_mj / t_def:.2f}x"])
+            print(f"  {name} batch {B} done", file=sys.stderr, flush=True)
+    print(f"free-floating systems (free joint, gravity), dt = {dt} s: steps per second (batch x steps / wall time);"
+          " ratio = default / MuJoCo")
+    print(table(rows, ["system", "batch", "DEL default", "DEL general", "mujoco.rollout RK4 (2 thr)", "ratio"]))
 
 
 if __name__ == "__main__":

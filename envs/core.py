@@ -240,7 +240,7 @@ class PendulumCore:
         ti = torch.as_tensor(idx, device=self.device)
         tt = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
         self.q[ti] = tt(q0)
-        with general_code():  # off the hot path: a reset never waits for a compiler (fused_core.HOT_CALLS)
+        with general_code():  # off the hot path: a reset never waits for a compiler (fused_core.COMPILE_AFTER_S)
             self.p[ti] = self.integ.momentum(tt(q0), tt(qd0))
         self.push_start[ti] = tt(starts)
         self.push_end[ti] = tt(starts + self.push_duration)

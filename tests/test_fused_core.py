@@ -25,7 +25,7 @@ def fused_eager(monkeypatch):
 
     monkeypatch.setattr(fused_core, "compile_enabled", lambda: True)
     monkeypatch.setattr(fused_core, "call", eager)
-    monkeypatch.setattr(fused_core, "HOT_CALLS", 0)
+    monkeypatch.setattr(fused_core, "COMPILE_AFTER_S", 0.0)
     return calls
 
 
@@ -77,7 +77,7 @@ def test_gradients_and_empty_batches_take_the_general_path(fused_eager):
     with torch.no_grad():
         chain.mass_matrix(qg)
     assert fused_eager == ["mass_kernel"]
-    assert chain.mass_matrix(q) is not None and len(fused_eager) == 2  # HOT_CALLS = 0 here: fused at once
+    assert chain.mass_matrix(q) is not None and len(fused_eager) == 2  # COMPILE_AFTER_S = 0 here: fused at once
 
 
 def test_float32_follows_the_input(fused_eager):
@@ -99,24 +99,29 @@ def test_compiled_core_calls_match_the_general_code(monkeypatch, tmp_path):
     assert len(list(tmp_path.glob("*.pt2"))) == 2
 
 
-def test_a_signature_runs_fused_from_its_third_call_or_at_once_when_built(monkeypatch):
+def test_a_signature_runs_fused_once_hot_or_at_once_when_built(monkeypatch):
     calls = []
     monkeypatch.setattr(fused_core, "compile_enabled", lambda: True)
     monkeypatch.setattr(fused_core, "call", lambda fn, label, *a, batch=2: calls.append(fn.__name__) or fn(*a))
     monkeypatch.setattr(fused_core, "is_built", lambda *a, **k: False)
-    monkeypatch.setattr(fused_core, "_CALLS", {})
+    monkeypatch.setattr(fused_core, "_SPENT", {})
+    monkeypatch.setattr(fused_core, "COMPILE_AFTER_S", 1e9)
     chain, q, v, tau, _ = make_case("spatial", 2)
-    for _ in range(fused_core.HOT_CALLS - 1):
+    for _ in range(5):
         chain.mass_matrix(q)
-    assert calls == []  # one-off calls never wait for a compiler
+    assert calls == []  # calls that have cost less than a compile never wait for a compiler
+    spent = [t for k, t in fused_core._SPENT.items() if k[0] is fused_core.mass_kernel]
+    assert len(spent) == 1 and 0 < spent[0] < 60  # the general code's time is on the signature's account
+    monkeypatch.setattr(fused_core, "COMPILE_AFTER_S", 1e-9)  # ... and once it exceeds the threshold: compiled
     torch.testing.assert_close(chain.mass_matrix(q), general(chain, "mass_matrix", q), **TOL)
     assert calls == ["mass_kernel"]
-    chain.mass_matrix(q[0])  # batch 1 is a signature of its own
+    chain.mass_matrix(q[0])  # batch 1 is a signature of its own: its first call runs the general code
     assert calls == ["mass_kernel"]
     with fused_core.general_code():  # the library's own one-off uses stay general
-        for _ in range(fused_core.HOT_CALLS + 1):
+        for _ in range(3):
             chain.gravity_forces(q)
     assert calls == ["mass_kernel"]
+    monkeypatch.setattr(fused_core, "COMPILE_AFTER_S", 1e9)
     monkeypatch.setattr(fused_core, "is_built", lambda *a, **k: True)  # a package on disk is used at once
     chain.forward_dynamics(q, v, tau)
     assert calls == ["mass_kernel", "mass_kernel", "inverse_dynamics_kernel", "solve_kernel"]

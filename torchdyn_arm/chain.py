@@ -286,29 +286,29 @@ class SerialChain(nn.Module):
     def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
         """World positions of joints 1..n and of the tip ``r_n + R_n b_n``: ``(..., n + 1, d)``, m."""
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.joints_kernel, (q,))
-        if out is not None:
-            return out
-        return self.kinematics(q, jacobian=False).joints
+        with self._fast(fused_core.joints_kernel, (q,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            return self.kinematics(q, jacobian=False).joints
 
     def kinematic_jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """Analytic kinematic Jacobian ``K(q)``: ``(..., w n, n)``, rows per link ``[ṙ_i (world); ω_i]``."""
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.jacobian_kernel, (q,))
-        if out is not None:
-            return out
-        K = self.kinematics(q).K
-        return K.reshape(*K.shape[:-3], self._n * self.width, self._n)
+        with self._fast(fused_core.jacobian_kernel, (q,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            K = self.kinematics(q).K
+            return K.reshape(*K.shape[:-3], self._n * self.width, self._n)
 
     # -- energies ---------------------------------------------------------------------------------------------
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         """Joint-space mass matrix ``M(q) = Kᵀ M̄ K``: ``(..., n, n)``."""
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.mass_kernel, (q,))
-        if out is not None:
-            return out
-        return self._mass_from_jacobian(self.kinematics(q).K)
+        with self._fast(fused_core.mass_kernel, (q,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            return self._mass_from_jacobian(self.kinematics(q).K)
 
     def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
         return mass_from_blocks(K, self.apply_mbar(K))
@@ -371,27 +371,27 @@ class SerialChain(nn.Module):
     def generalized_force(self, q: torch.Tensor, wrenches: Sequence[Wrench]) -> torch.Tensor:
         """Generalized force ``Σ Yᵀ F`` of external wrenches (Lagrange–d'Alembert): ``(..., n)``, N·m."""
         (q,), wrenches = self._validate([("q", q, "state")], wrenches)
-        out = self._fast(fused_core.force_kernel, (q,), wrenches, static=(False,)) if wrenches else None
-        if out is not None:
-            return out
-        out = self._external(self.kinematics(q), wrenches, q)
-        return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
+        with self._fast(fused_core.force_kernel, (q,), wrenches, static=(False,), skip=not wrenches) as fast:
+            if fast.out is not None:
+                return fast.out
+            out = self._external(self.kinematics(q), wrenches, q)
+            return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
 
     def gravity_forces(self, q: torch.Tensor) -> torch.Tensor:
         """``G(q) = ∂U/∂q``: ``(..., n)``."""
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.force_kernel, (q,), static=(True,))
-        if out is not None:
-            return -out
-        return -self._project(self.kinematics(q).K, self._gravity_wrench(q))
+        with self._fast(fused_core.force_kernel, (q,), static=(True,)) as fast:
+            if fast.out is not None:
+                return -fast.out
+            return -self._project(self.kinematics(q).K, self._gravity_wrench(q))
 
     def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``C(q, q̇) + G(q)`` with ``C = Ṁ q̇ - ∂T/∂q``: ``(..., n)``, N·m."""
         (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
-        out = self._fast(fused_core.inverse_dynamics_kernel, (q, qd, None), static=(False,))
-        if out is not None:
-            return out
-        return self._bias(self.kinematics(q, qd), qd, q)
+        with self._fast(fused_core.inverse_dynamics_kernel, (q, qd, None), static=(False,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            return self._bias(self.kinematics(q, qd), qd, q)
 
     def _bias(self, kin: Kinematics, qd, like):
         acc = self.apply_mbar(kin.Kdot @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
@@ -413,40 +413,42 @@ class SerialChain(nn.Module):
         """
         (q, qd, tau), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
                                                 wrenches)
-        out = self._fast(fused_core.forward_dynamics, (q, qd, tau), wrenches, tau=tau)
-        if out is not None:
-            return out
-        tau = torch.zeros_like(q) if tau is None else tau
-        kin = self.kinematics(q, qd)
-        rhs = tau - self._bias(kin, qd, q) - self._like(q, self.damping) * qd
-        ext = self._external(kin, wrenches, q)
-        if ext is not None:
-            rhs = rhs + ext
-        return spd_solve(self._mass_from_jacobian(kin.K), rhs)
+        with self._fast(fused_core.forward_dynamics, (q, qd, tau), wrenches, tau=tau) as fast:
+            if fast.out is not None:
+                return fast.out
+            tau = torch.zeros_like(q) if tau is None else tau
+            kin = self.kinematics(q, qd)
+            rhs = tau - self._bias(kin, qd, q) - self._like(q, self.damping) * qd
+            ext = self._external(kin, wrenches, q)
+            if ext is not None:
+                rhs = rhs + ext
+            return spd_solve(self._mass_from_jacobian(kin.K), rhs)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
         """Joint torques ``τ = M q̈ + C + G + D q̇ - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
         (q, qd, qdd), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")],
                                                 wrenches)
-        out = self._fast(fused_core.inverse_dynamics_kernel, (q, qd, qdd), wrenches, static=(True,))
-        if out is not None:
-            return out
-        kin = self.kinematics(q, qd)
-        M = self._mass_from_jacobian(kin.K)
-        tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) + self._like(q, self.damping) * qd
-        ext = self._external(kin, wrenches, q)
-        return tau if ext is None else tau - ext
+        with self._fast(fused_core.inverse_dynamics_kernel, (q, qd, qdd), wrenches, static=(True,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            kin = self.kinematics(q, qd)
+            M = self._mass_from_jacobian(kin.K)
+            tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) + self._like(q, self.damping) * qd
+            ext = self._external(kin, wrenches, q)
+            return tau if ext is None else tau - ext
 
     #: run the public core calls on the compiled fused kernels when no gradient is needed (README: Performance);
     #: a subclass that changes the physics sets it False
     fused = True
 
-    def _fast(self, kernel, states, wrenches=(), extra=(), tau=None, static=()):
-        """This validated call on the compiled fused kernels (:mod:`~torchdyn_arm.fused_core`), or None where
-        the general code serves it (gradients, compiling off or not hot yet, ``fused = False``). ``extra``:
-        builders of further kernel parameters (cached per chain like the others)."""
-        if not (self.fused and fused_core.use_fused(self, states, wrenches)):
-            return None
+    def _fast(self, kernel, states, wrenches=(), extra=(), tau=None, static=(), skip=False):
+        """A context for one validated call: ``.out`` is the result of the compiled fused kernels
+        (:mod:`~torchdyn_arm.fused_core`) or None where the general code serves it (gradients, compiling off,
+        ``fused = False``, or not hot yet: the block's general code is timed towards
+        :data:`~torchdyn_arm.fused_core.COMPILE_AFTER_S`). ``extra``: builders of further kernel parameters
+        (cached per chain like the others); ``skip``: the general code, untimed."""
+        if skip or not (self.fused and fused_core.use_fused(self, states, wrenches)):
+            return fused_core.Dispatch(None, None)
         extra = tuple(fused.kernel_params(self, states[0], b) for b in extra)
         return fused_core.run(self, kernel, states, wrenches, extra, tau, static)
 
@@ -489,10 +491,10 @@ class PlanarChain(SerialChain):
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.fk_kernel, (q,))
-        if out is not None:
-            return out
-        return self.kinematics(q, jacobian=False).com, torch.cumsum(q, dim=-1)
+        with self._fast(fused_core.fk_kernel, (q,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            return self.kinematics(q, jacobian=False).com, torch.cumsum(q, dim=-1)
 
     def _wrench_rows(self, kin, w, like):
         f = as_tensor(w.force, like=like)
@@ -556,11 +558,11 @@ class SpatialChain(SerialChain):
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
-        out = self._fast(fused_core.fk_kernel, (q,), extra=(fused_core.quaternion_factors,))
-        if out is not None:
-            return out
-        quats = self.link_quaternions(q)
-        return self.kinematics(q, jacobian=False, quats=quats).com, quats
+        with self._fast(fused_core.fk_kernel, (q,), extra=(fused_core.quaternion_factors,)) as fast:
+            if fast.out is not None:
+                return fast.out
+            quats = self.link_quaternions(q)
+            return self.kinematics(q, jacobian=False, quats=quats).com, quats
 
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import math
+import time
 
 import torch
 
@@ -24,9 +25,9 @@ from ._batch import module_requires_grad
 from .aot import call, compile_enabled, is_built
 from .fused import Dual, _entries, _kinematics, _unpack, dynamics_terms
 
-__all__ = ["use_fused", "run", "general_code", "HOT_CALLS", "joints_kernel", "fk_kernel", "jacobian_kernel",
-           "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel", "force_kernel",
-           "quaternion_factors"]
+__all__ = ["use_fused", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel", "fk_kernel",
+           "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
+           "force_kernel", "quaternion_factors"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -167,12 +168,33 @@ def quaternion_factors(chain, like: torch.Tensor) -> torch.Tensor:
 # --------------------------------------------------------------------------------------------------------------
 # dispatch
 
-#: a signature (kernel, chain structure, dtype, device, batch 1 or more) runs on its compiled package from this
-#: call on, or at once when the package is already built (by this or an earlier process): one-off calls never
-#: wait for a compiler, and a call in a loop pays the compile once per machine
-HOT_CALLS = 3
-_CALLS: dict = {}
+#: a signature (kernel, chain structure, dtype, device, batch 1 or more) moves to its compiled package once its
+#: calls have spent this many seconds in the general code, or at once when the package is already built (by this
+#: or an earlier process): compiling one takes 10 s to 2 min (README), so one-off calls never wait for a compiler
+#: and a loop pays it once per machine. 0: compile at the first call.
+COMPILE_AFTER_S = 10.0
+_SPENT: dict = {}  # signature -> seconds spent in the general code so far (inf: hot)
 _GENERAL = contextvars.ContextVar("torchdyn_arm_general_code", default=False)
+
+
+class Dispatch:
+    """What :func:`run` decided for one call: ``out`` (the fused result) or None; as a context manager around
+    the caller's general code it adds that code's wall time to the signature's account."""
+
+    __slots__ = ("out", "key", "t0")
+
+    def __init__(self, out, key):
+        self.out, self.key, self.t0 = out, key, None
+
+    def __enter__(self):
+        if self.out is None and self.key is not None:
+            self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        if self.t0 is not None:
+            _SPENT[self.key] = _SPENT.get(self.key, 0.0) + time.perf_counter() - self.t0
+        return False
 
 
 @contextlib.contextmanager
@@ -232,25 +254,24 @@ forward_dynamics.plan = True
 def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
     """``kernel`` on validated ``(..., n)`` ``states`` (None passes through; batch dims broadcast with each
     other and the wrenches'), from its compiled package (:func:`torchdyn_arm.aot.call`), outputs ``(B, ...)``
-    reshaped to the batch; None while the signature is not hot yet (:data:`HOT_CALLS`): the caller runs the
-    general code. ``kernel`` may be a plan of several kernels (:func:`forward_dynamics`). ``extra``: further
-    (unbatched) tensors appended to ``X``; ``tau``: the joint torques when the kernel's structure has them;
-    ``static``: the kernel's trailing settings (bools), baked into the package."""
+    reshaped to the batch, as a :class:`Dispatch` whose ``out`` is None while the signature is not hot yet
+    (:data:`COMPILE_AFTER_S`): the caller then runs the general code inside it. ``kernel`` may be a plan of
+    several kernels (:func:`forward_dynamics`). ``extra``: further (unbatched) tensors appended to ``X``;
+    ``tau``: the joint torques when the kernel's structure has them; ``static``: the kernel's trailing
+    settings (bools), baked into the package."""
     like = next(x for x in states if x is not None)
     n = chain.num_dof
     batch = _batch_shape(states, wrenches, chain.dim)
     B = math.prod(batch)
     st = fused.structure_of(chain, wrenches, tau)
     key = (kernel, st, static, like.dtype, like.device, B == 1)
-    count = _CALLS.get(key, 0)
-    if count < HOT_CALLS:
-        _CALLS[key] = count + 1
+    spent = _SPENT.get(key)
     X = tuple(None if x is None else x.expand(*batch, n).reshape(B, n).t() for x in states) + tuple(extra)
     args = (st, fused.kernel_params(chain, like), X, fused.wrench_values(wrenches, batch, like), *static)
     plan = getattr(kernel, "plan", False)
-    if count + 1 < HOT_CALLS:  # not hot yet: fused only if its packages are built already (checked once)
-        if count > 0:
-            return None
+    if spent is None or spent < COMPILE_AFTER_S:  # not hot yet: fused only if its packages exist (checked once)
+        if spent is not None:
+            return Dispatch(None, key)
         built = []
 
         def check(fn, shape, *a):  # records whether the package exists; a placeholder stands for the output
@@ -258,9 +279,10 @@ def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
             return like.new_zeros(()).expand(B, *shape)
 
         _ = kernel(check, *args) if plan else check(kernel, (), *args)
-        if not all(built):
-            return None
-    _CALLS[key] = HOT_CALLS
+        if not all(built) and COMPILE_AFTER_S > 0:
+            _SPENT[key] = 0.0
+            return Dispatch(None, key)
+    _SPENT[key] = math.inf
 
     def invoke(fn, shape, *a):
         label = f"{fn.__name__.removesuffix('_kernel')} of a {n}-link {st.kind} chain ({like.dtype})"
@@ -268,4 +290,4 @@ def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
 
     out = kernel(invoke, *args) if plan else invoke(kernel, None, *args)
     shape = lambda t: t.reshape(*batch, *t.shape[1:])
-    return tuple(shape(t) for t in out) if isinstance(out, tuple) else shape(out)
+    return Dispatch(tuple(shape(t) for t in out) if isinstance(out, tuple) else shape(out), key)
