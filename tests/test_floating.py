@@ -111,6 +111,22 @@ def test_floating_arm_matches_mujoco_free_joint():
                                    * np.sign(fb.forward_kinematics(q)[1][:, :1].numpy()), atol=1e-12)
 
 
+def test_floating_base_analytic_lagrangian_gradient_equals_autograd():
+    """The analytic ∂̃L/∂q and ∂L/∂ν of FloatingBaseChain against the generic autograd version (the oracle), with
+    gravity off the axes, broadcasting batch dims, and their own derivatives (the implicit gradient needs them)."""
+    g = torch.Generator().manual_seed(5)
+    fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
+    q, v = random_state(fb, g, (4,))
+    for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
+        for a, b in zip(fb.lagrangian_gradient(qq, vv), FloatingSystem.lagrangian_gradient(fb, qq, vv), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
+    vg = v.clone().requires_grad_()
+    w = torch.randn(4, fb.nv, generator=g)
+    da = torch.autograd.grad((fb.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
+    db = torch.autograd.grad((FloatingSystem.lagrangian_gradient(fb, q, vg)[0] * w).sum(), vg)[0]
+    torch.testing.assert_close(da, db, atol=1e-11, rtol=1e-11)
+
+
 def test_rigid_body_newton_euler_matches_generic_hamel_and_mujoco():
     g = torch.Generator().manual_seed(3)
     body = tda.RigidBody(2.0, J_BODY, gravity=(0.1, 0.2, -9.81))

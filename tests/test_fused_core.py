@@ -8,7 +8,7 @@ import torch
 from test_fused import CASES, make_case
 
 import torchdyn_arm as tda
-from torchdyn_arm import fused_core
+from torchdyn_arm import aot, fused_core
 
 TOL = dict(atol=1e-12, rtol=1e-12)
 
@@ -89,14 +89,19 @@ def test_float32_follows_the_input(fused_eager):
 
 @pytest.mark.slow
 def test_compiled_core_calls_match_the_general_code(monkeypatch, tmp_path):
-    """The real AOT package of a 2-link planar chain's calls (compiled here: ~1 min on 2 cores)."""
+    """The real AOT packages of a 2-link planar chain's forward dynamics (compiled here: ~1-2 min on 2 cores):
+    three packages (mass matrix, bias with the wrenches, solve), the first shared with ``mass_matrix``."""
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(fused_core, "COMPILE_AFTER_S", 0.0)
+    monkeypatch.setattr(fused_core, "_SPENT", {})
     chain, q, v, tau, wrenches = make_case("planar", 2, B=7)
     torch.testing.assert_close(chain.forward_dynamics(q, v, tau, wrenches),
                                general(chain, "forward_dynamics", q, v, tau, wrenches), **TOL)
     torch.testing.assert_close(chain.mass_matrix(q[:3]), general(chain, "mass_matrix", q[:3]), **TOL)  # new B
-    assert len(list(tmp_path.glob("*.pt2"))) == 2
+    assert sorted(p.name.split("-")[0] for p in tmp_path.glob("*.pt2")) == [
+        "inverse_dynamics_kernel", "mass_kernel", "solve_kernel"]
+    assert not aot._BROKEN, aot._BROKEN
 
 
 def test_a_signature_runs_fused_once_hot_or_at_once_when_built(monkeypatch):

@@ -341,7 +341,8 @@ class FloatingBaseChain(FloatingSystem):
     Links are numbered 0 (the base) … n (the arm's links), for :class:`Wrench` and the kinematics.
     Kinematics: per link ``[ṙ_i (world); ω_i (link frame)] = K(q) ν`` with ``ṙ_i = v - R [c_i]× ω + R K_v,i θ̇``
     and ``ω_i = R_iᵀ ω + K_ω,i θ̇`` (``c_i``, ``R_i``, ``K_i`` the arm's, in the base frame), i.e. the lecture
-    notes' ``Ḡᵀ(q) K(q) q̇``; ``M(q) = Kᵀ M̄ K``. ``∂̃L/∂q`` and ``Ṁ ν`` come from autograd.
+    notes' ``Ḡᵀ(q) K(q) q̇``; ``M(q) = Kᵀ M̄ K``. ``∂̃L/∂q`` (which the DEL step needs) is analytic
+    (:meth:`lagrangian_gradient`); ``Ṁ ν`` of the continuous forward dynamics comes from autograd.
     """
 
     def __init__(self, base: RigidBody, arm: SpatialChain):
@@ -384,6 +385,58 @@ class FloatingBaseChain(FloatingSystem):
             return Kinematics(rot, com, joints, K, None, None, None)
         V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
         return Kinematics(rot, com, joints, K, None, V, V[..., 3:])
+
+    def lagrangian_gradient(self, q, qd):
+        """Analytic ``(∂̃L/∂q, ∂L/∂ν)``, each ``(..., 6 + n)`` (the generic autograd version is the oracle in the
+        tests). With ``P`` the total linear momentum (world), ``R`` the base attitude, ``c_i`` and ``p_j`` the
+        arm's COMs and joints in the base frame, ``h = Σ m_i c_i`` and ``g_b = Rᵀ g``:
+
+        - ``∂̃L/∂δr = Σ m_i g`` (the kinetic energy does not depend on where the system is);
+        - ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b`` (turning the base under a fixed world-frame ``v``);
+        - ``∂L/∂θ_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j + z_j · Σ_{i≥j} (c_i - p_j) × m_i g_b``: the screw identity of
+          the fused chain kernels (``fused.dynamics_terms``) with the inertial rates of the joint axes and points
+          (the base's ``v`` and ``ω`` included) and the subtree's momenta ``P_j``, ``Λ_j`` (about ``p_j``), all in
+          base coordinates.
+        """
+        batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
+        q, qd = q.expand(*batch, self.nq), qd.expand(*batch, self.nv)
+        th, thd = q[..., 7:], qd[..., 6:]
+        R = quat.to_matrix(q[..., 3:7])
+        Rt = R.transpose(-1, -2)
+        v, w = qd[..., :3], qd[..., 3:6]
+        vb = (Rt @ v.unsqueeze(-1)).squeeze(-1)
+        kb = self.arm.kinematics(th, thd)  # base frame, as if the base were still
+        c, p = kb.com, kb.joints[..., :-1, :]
+        z = (kb.rot @ self.arm.axes.to(q).unsqueeze(-1)).squeeze(-1)  # joint axes, base frame
+        wl = w.unsqueeze(-2)
+        Om = wl + torch.cumsum(z * thd.unsqueeze(-1), dim=-2)  # link angular velocities (inertial, base frame)
+        rd = vb.unsqueeze(-2) + _cross(wl, c) + kb.V[..., :3]  # COM velocities
+        m_b, J_b = self.base.mass.to(q), self.base.inertia.to(q)
+        m, J = self.arm.mass.to(q), self.arm.inertia.to(q)
+        mom = m.unsqueeze(-1) * rd
+        I = kb.rot @ J @ kb.rot.transpose(-1, -2)
+        ang = _cross(c, mom) + (I @ Om.unsqueeze(-1)).squeeze(-1)  # about the base COM
+        rsum = lambda x: torch.flip(torch.cumsum(torch.flip(x, [-2]), -2), [-2])  # subtree sums i >= j
+        Pj, Lo = rsum(mom), rsum(ang)
+        Lam = Lo - _cross(p, Pj)  # about p_j
+        prev = torch.cat([wl, Om[..., :-1, :]], dim=-2)  # Ω_{j-1}: the base's ω for joint 1
+        zd = _cross(prev, z)
+        S = torch.cumsum(thd.unsqueeze(-1) * _cross(z, p), dim=-2)
+        S = torch.cat([torch.zeros_like(S[..., :1, :]), S[..., :-1, :]], dim=-2)
+        pd = vb.unsqueeze(-2) + _cross(prev, p) - S
+        g = self.gravity.to(q)
+        gb = (Rt @ g.unsqueeze(-1)).squeeze(-1).unsqueeze(-2)
+        mc = m.unsqueeze(-1) * c
+        Gj = rsum(_cross(mc, gb.expand_as(mc))) - _cross(p, rsum(m.unsqueeze(-1) * gb.expand_as(mc)))
+        d_th = (zd * Lam).sum(-1) + (_cross(pd, z) * Pj).sum(-1) + (z * Gj).sum(-1)
+        # momenta: P (world) and the angular momentum about the base COM in the base frame, joint momenta
+        P_world = m_b * v + (R @ Pj[..., 0, :].unsqueeze(-1)).squeeze(-1)
+        L_base = (J_b @ w.unsqueeze(-1)).squeeze(-1) + Lo[..., 0, :]
+        p_th = (z * Lam).sum(-1)
+        h = mc.sum(-2)
+        d_r = ((m_b + m.sum()) * g).expand(*batch, 3)
+        d_phi = (Rt @ _cross(P_world, v).unsqueeze(-1)).squeeze(-1) + _cross(h, gb.squeeze(-2))
+        return torch.cat([d_r, d_phi, d_th], -1), torch.cat([P_world, L_base, p_th], -1)
 
     def _mass_blocks(self, like):
         m = torch.cat([self.base.mass.to(like).reshape(1), self.arm.mass.to(like)])

@@ -217,8 +217,10 @@ class VariationalIntegrator(_Stepper):
             signature compiles (announced on stderr; times in the README) and stores the package in
             :func:`torchdyn_arm.aot.cache_dir`, from which any later process loads it in milliseconds; if
             compilation fails, a warning and the eager code.
-            Floating systems keep the previous fast path: ``fast_iters`` with ``compile=True`` compiles the
-            general fixed-iteration step.
+            A free :class:`~torchdyn_arm.RigidBody` has a fused kernel of its own
+            (:mod:`torchdyn_arm.fused_rigid`: Newton on the attitude with the exact Jacobian along the
+            retraction) on the same terms; a :class:`~torchdyn_arm.FloatingBaseChain` keeps the previous fast
+            path: ``fast_iters`` with ``compile=True`` compiles the general fixed-iteration step.
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
