@@ -122,10 +122,11 @@ def energy(quick):
         for name, integ in (("DEL (midpoint VI)", tda.VariationalIntegrator(chain, dt, on_failure="flag")),
                             ("RK4", tda.RK4(chain, dt))):
             tr = integ.rollout(q0, qd0, steps=steps)
-            E = chain.energy(tr.q, tr.qd)
-            rel = ((E - E[0]) / (E[0] - chain.potential_energy(torch.zeros(2)))).numpy()
-            bad = np.flatnonzero(~tr.converged.numpy() | ~np.isfinite(rel[1:]))
-            valid = rel[: bad[0] + 1] if len(bad) else rel
+            finite = (torch.isfinite(tr.q).all(-1) & torch.isfinite(tr.qd).all(-1)).numpy()
+            bad = np.flatnonzero(~tr.converged.numpy() | ~finite[1:])  # steps that failed
+            keep = bad[0] + 1 if len(bad) else len(finite)  # states up to the last good one
+            E = chain.energy(tr.q[:keep], tr.qd[:keep])
+            valid = ((E - E[0]) / (E[0] - chain.potential_energy(torch.zeros(2)))).numpy()
             ax.plot(tr.t.numpy()[: len(valid)], valid, label=name, lw=0.8)
             note = f"solver failed at t = {bad[0] * dt:.1f} s" if len(bad) else ""
             rows.append([dt, str(start), name, f"{np.abs(valid).max():.2e}", f"{valid[-1]:+.2e}",
