@@ -177,6 +177,14 @@ def _matmul(A, B):
     return tuple(tuple(A[r][0] * B[0][c] + A[r][1] * B[1][c] + A[r][2] * B[2][c] for c in range(3)) for r in range(3))
 
 
+def _qmul(a, b):
+    """Hamilton product of wxyz quaternions given as 4-tuples of scalars."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def solve(A, b):
     """``A⁻¹ b`` for a small ``A`` (list of rows of ``(B,)`` tensors) by Gaussian elimination unrolled for the
     static size, without pivoting: the systems here are mass matrices (SPD) and DEL Jacobians ``≈ -M/h``

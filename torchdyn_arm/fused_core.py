@@ -23,7 +23,7 @@ import torch
 from . import fused
 from ._batch import module_requires_grad
 from .aot import call, compile_enabled, is_built
-from .fused import Dual, _entries, _kinematics, _unpack, dynamics_terms
+from .fused import Dual, _entries, _kinematics, _qmul, _unpack, dynamics_terms
 
 __all__ = ["use_fused", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel", "fk_kernel",
            "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
@@ -53,14 +53,6 @@ def _stack(rows):
     walk(rows, 0)
     out = torch.stack(leaves, -1)
     return out.reshape(*out.shape[:-1], *shape)
-
-
-def _qmul(a, b):
-    """Hamilton product of wxyz quaternions given as 4-tuples."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def joints_kernel(st, P, X, wv):

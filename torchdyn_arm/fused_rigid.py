@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from .fused import Dual, _add, _cross, _dot, _entries, _scale, _sub, _tree, solve
+from .fused import Dual, _add, _cross, _dot, _entries, _qmul, _scale, _sub, _tree, solve
 
 __all__ = ["rigid_params", "del_step", "del_jacobian", "velocity"]
 
@@ -29,13 +29,6 @@ def rigid_params(body, like: torch.Tensor) -> tuple:
     c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
     J = c(body.inertia)
     return c(body.mass), J, torch.linalg.inv(J), c(body.gravity)
-
-
-def _qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def _conj(a):
