@@ -43,29 +43,31 @@ class EnvConfig(NamedTuple):
 
 
 def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
-    """Joint torques ``(2, N)`` (N·m, column layout) of actions ``a (N, k)`` in [-1, 1] on the actuated joints."""
-    zero = torch.zeros_like(a[:, 0])
-    return torch.stack([a[:, joints.index(j)] * limit if j in joints else zero for j in range(2)])
+    """Joint torques ``(2, N)`` (N·m, column layout) of actions ``a (k, N)`` (column layout) in [-1, 1] on the
+    actuated joints."""
+    zero = torch.zeros_like(a[0])
+    return torch.stack([a[joints.index(j)] * limit if j in joints else zero for j in range(2)])
 
 
 def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
     """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
 
-    ``q, p (2, N)`` in column layout; ``a (N, k)`` actions (clipped to [-1, 1] here); ``t, on_target (N,)``
-    int64 counters; pushes ``(N, K)`` start and end times and ``(N, K, 2)`` forces;
+    Everything is in column layout (the env index last), so that the compiled step is one vectorized loop
+    over the envs: ``q, p (2, N)``; ``a (k, N)`` actions (clipped to [-1, 1] here); ``t, on_target (N,)``
+    int64 counters; pushes ``(K, N)`` start and end times and ``(K, 2, N)`` forces;
     ``physics(q, p, tau, (force, point)) -> (q, p, ok)`` advances one substep, with q and p as lists of
-    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (N, 16))`` with packed = [obs (6), reward, terminated,
+    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (16, N))`` with packed = [obs (6), reward, terminated,
     failed, is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
 
-    (The actions, pushes and packed output stay row-major: with them in column layout too, inductor vectorizes
-    the whole step and g++ 12 crashes on the resulting function (internal compiler error in its loop-splitting
-    pass), so the step would run eagerly.)
+    (An earlier version kept actions, pushes and the output row-major: in column layout g++ 12 crashed on the
+    vectorized function, in its loop-splitting pass, with inductor's vectorized loop tails; those are off now,
+    ``aot._OPTIONS``.)
     """
     a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
     tau = joint_torques(a, cfg.joints, cfg.torque_limit)
-    time = (t * cfg.dt).to(q.dtype)[:, None]
-    active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)
-    force = (push_force * active.unsqueeze(-1)).sum(-2).t()  # (2, N) world force on the tip
+    time = (t * cfg.dt).to(q.dtype)[None, :]
+    active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)  # (K, N)
+    force = (push_force * active.unsqueeze(1)).sum(0)  # (2, N) world force on the tip
     q1, p1 = list(q), list(p)  # rows: nothing is materialized between the substeps
     ok = torch.ones_like(q[0], dtype=torch.bool)
     for _ in range(cfg.substeps):
@@ -85,7 +87,7 @@ def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, 
     dist = torch.sqrt(tip[0] * tip[0] + (tip[1] - cfg.length) ** 2)
     near = dist < 0.1 * cfg.length
     on_target = torch.where(near, on_target + 1, torch.zeros_like(on_target))
-    ctrl = cfg.ctrl_cost * (a * a).sum(-1)
+    ctrl = cfg.ctrl_cost * (a * a).sum(0)
     if cfg.task == "swingup":
         reward = 0.5 * (1.0 + height) + near.to(q.dtype) - ctrl
         if cfg.energy_cost > 0 and cfg.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
@@ -103,7 +105,7 @@ def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, 
     c, s = torch.cos(q1), torch.sin(q1)
     f = lambda x: x.to(q.dtype)
     packed = torch.stack([c[0], s[0], c[1], s[1], v[0], v[1], reward, f(terminated), f(failed), f(success),
-                          force[0], force[1], tip[0], tip[1], f(t), f(on_target)], -1)
+                          force[0], force[1], tip[0], tip[1], f(t), f(on_target)], 0)
     return q1, p1, t, on_target, packed
 
 
@@ -184,11 +186,11 @@ class PendulumCore:
         self._t = z(num_envs, dtype=torch.int64)  # control steps since reset (device)
         self._on_target = z(num_envs, dtype=torch.int64)  # consecutive steps with the tip near the top
         self.t = np.zeros(num_envs, dtype=np.int64)  # host copy, refreshed from each step's one transfer
-        self.push_start, self.push_end = z(num_envs, self.K), z(num_envs, self.K)
-        self.push_force = z(num_envs, self.K, 2)
+        self.push_start, self.push_end = z(self.K, num_envs), z(self.K, num_envs)  # column layout
+        self.push_force = z(self.K, 2, num_envs)
         self.tip_point = self.chain.b[1].to(self.device)  # COM of link 2 -> tip, in link 2's frame
         self.success_steps = round(2.0 / self.dt)
-        self._packed = z(num_envs, 16)  # the last step's packed output (device)
+        self._packed = z(16, num_envs)  # the last step's packed output (device, column layout)
         self.st = fused.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
         self.P = fused.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
@@ -207,7 +209,7 @@ class PendulumCore:
     @property
     def last_force(self) -> torch.Tensor:
         """The push force ``(N, 2)`` (N, world frame) on each tip during the last step (zero after a reset)."""
-        return self._packed[:, 10:12]
+        return self._packed[10:12].t()
 
     @property
     def p(self) -> torch.Tensor:
@@ -242,10 +244,10 @@ class PendulumCore:
         self.q[ti] = tt(q0)
         with general_code():  # off the hot path: a reset never waits for a compiler (fused_core.COMPILE_AFTER_S)
             self.p[ti] = self.integ.momentum(tt(q0), tt(qd0))
-        self.push_start[ti] = tt(starts)
-        self.push_end[ti] = tt(starts + self.push_duration)
-        self.push_force[ti] = tt(forces)
-        self._packed[ti, 10:12] = 0.0
+        self.push_start[:, ti] = tt(starts).t()
+        self.push_end[:, ti] = tt(starts + self.push_duration).t()
+        self.push_force[..., ti] = tt(forces).permute(1, 2, 0)
+        self._packed[10:12, ti] = 0.0
         self.t[idx] = 0
         self._t[ti] = 0
         self._on_target[ti] = 0
@@ -281,7 +283,7 @@ class PendulumCore:
     def torques(self, a: np.ndarray) -> torch.Tensor:
         """Joint torques ``(N, 2)`` of clipped actions ``a (N, k)``."""
         a = torch.as_tensor(a, dtype=self.dtype, device=self.device)
-        return joint_torques(a, self.joints, self.torque_limit).t()
+        return joint_torques(a.t(), self.joints, self.torque_limit).t()
 
     def _general_physics(self, q, p, tau, wv):
         """A substep on the library's general integrator (adaptive Newton): rows in and out."""
@@ -300,7 +302,7 @@ class PendulumCore:
         arrays. One call of :func:`env_step` (compiled by default) and one device→host copy; envs whose fixed
         Newton iterations missed the tolerance in some substep are redone on the general adaptive solver.
         """
-        a = np.ascontiguousarray(a, dtype=np.float64)
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64).T)  # (k, N): column layout
         a = torch.from_numpy(a) if self.device.type == "cpu" else torch.as_tensor(a, device=self.device)
         state = (self.qc, self.pc, a, self._t, self._on_target, self.push_start, self.push_end, self.push_force,
                  self.tip_point)
@@ -310,19 +312,18 @@ class PendulumCore:
                                                              batch=self.n) or False
         if self._kernel:
             out = self._kernel([*self.P, self.fast_tol, *state])  # the flat tensor arguments, in argument order
-            packed = out[4].cpu().numpy()
+            packed = out[4].cpu().numpy().T  # (N, 16) view
             if packed[:, 8].any():  # failed in the fast path: redo those envs on the general solver
                 ti = torch.as_tensor(np.flatnonzero(packed[:, 8] > 0), device=self.device)
                 sub = env_step(self.cfg, self.st, self.P, self._general_physics, self.qc[:, ti], self.pc[:, ti],
-                               *(x[ti] for x in state[2:8]), self.tip_point)
+                               *(x[..., ti] for x in state[2:8]), self.tip_point)
                 out = [x.clone() for x in out]
-                for k in range(4):
+                for k in range(5):
                     out[k][..., ti] = sub[k]
-                out[4][ti] = sub[4]
-                packed = out[4].cpu().numpy()
+                packed = out[4].cpu().numpy().T
         else:
             out = env_step(self.cfg, self.st, self.P, self._general_physics, *state)
-            packed = out[4].cpu().numpy()
+            packed = out[4].cpu().numpy().T
         self.qc, self.pc, self._t, self._on_target = out[:4]
         self.t = packed[:, 14].astype(np.int64)
         self._packed = out[4]
