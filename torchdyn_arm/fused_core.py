@@ -4,8 +4,9 @@ unrolled solves as the DEL step), compiled ahead of time by :mod:`torchdyn_arm.a
 
 :class:`~torchdyn_arm.SerialChain` validates every input at its boundary and then calls :func:`run` when
 :func:`use_fused` says so: no gradient is needed (the packages take none; a call that needs one runs the
-general code, which autograd differentiates), compiling is enabled, and the batch is not empty. The general
-eager code stays the oracle (``tests/test_fused_core.py`` holds these kernels to it to ~1e-12).
+general code, which autograd differentiates), compiling is enabled, and the batch is not empty; :func:`run`
+then serves the call from the compiled package once the call's signature is hot (:data:`COMPILE_AFTER_S`).
+The general eager code stays the oracle (``tests/test_fused_core.py`` holds these kernels to it to ~1e-12).
 
 Layout: the kernels take the state in column layout, ``(n, B)`` per argument (one ``(B,)`` row per joint,
 which is what the unrolled code indexes), and return the public shapes with the batch flattened to ``B``.
@@ -31,8 +32,8 @@ __all__ = ["use_fused", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "j
 
 
 # --------------------------------------------------------------------------------------------------------------
-# kernels: ``kernel(st, P, X, wv)`` with ``X`` the column-layout tensor arguments (``(n, B)``, or None) and ``wv``
-# the wrench values; every static setting is in ``st`` or a Python argument bound by :func:`_call`
+# kernels: ``kernel(st, P, X, wv, *flags)`` with ``X`` the column-layout tensor arguments (``(n, B)``, or None),
+# ``wv`` the wrench values and ``flags`` static bools; every static setting is baked into the package
 
 
 def _stack(rows):
