@@ -26,8 +26,8 @@ from ._batch import module_requires_grad
 from .aot import call, compile_enabled, is_built
 from .fused import Dual, _entries, _kinematics, _qmul, _unpack, dynamics_terms
 
-__all__ = ["use_fused", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel", "fk_kernel",
-           "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
+__all__ = ["use_fused", "needs_grad", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel",
+           "fk_kernel", "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
            "force_kernel", "quaternion_factors"]
 
 
@@ -201,7 +201,8 @@ def general_code():
         _GENERAL.reset(token)
 
 
-def _requires_grad(chain, tensors, wrenches) -> bool:
+def needs_grad(chain, tensors, wrenches) -> bool:
+    """Whether autograd needs the graph of a call on ``chain`` with these tensors and wrenches."""
     return torch.is_grad_enabled() and (
         any(t is not None and t.requires_grad for t in tensors) or module_requires_grad(chain)
         or any(getattr(w, f) is not None and getattr(w, f).requires_grad
@@ -212,7 +213,7 @@ def use_fused(chain, tensors, wrenches=()) -> bool:
     """Whether a validated call may run on the compiled fused kernels: compiling enabled, no gradient needed,
     not inside :func:`general_code` or someone else's ``torch.compile`` trace, a non-empty batch."""
     return (compile_enabled() and not _GENERAL.get() and not torch.compiler.is_compiling()
-            and not _requires_grad(chain, tensors, wrenches)
+            and not needs_grad(chain, tensors, wrenches)
             and all(t is None or t.numel() > 0 for t in tensors))
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from .fused import Dual, _add, _cross, _dot, _entries, _qmul, _scale, _sub, _tree, solve
+from .fused import Dual, _add, _add_any, _amax, _cross, _entries, _matvec, _qmul, _scale, _sub, _tree, solve
 
 __all__ = ["rigid_params", "del_step", "del_jacobian", "velocity"]
 
@@ -40,10 +40,6 @@ def _rotate(Q, x):
     w, v = Q[0], Q[1:]
     t = _scale(2.0, _cross(v, x))
     return _add(_add(x, _scale(w, t)), _cross(v, t))
-
-
-def _matvec(A, x):
-    return tuple(_dot(row, x) for row in A)
 
 
 def _sqrt(x: Dual) -> Dual:
@@ -86,14 +82,6 @@ def _body_torque(st, wv, Q):
     return tb
 
 
-def _plus(x, y):
-    if x is None:
-        return y
-    if y is None:
-        return x
-    return _add(x, y)
-
-
 def _attitude(st, P, Q0, pw0, D, tau, wv, h):
     """``(r_ω, p1_ω)`` (3-tuples of Duals) of the relative rotation ``D`` (a 4-tuple of Duals)."""
     _, J, _, _ = P
@@ -103,7 +91,7 @@ def _attitude(st, P, Q0, pw0, D, tau, wv, h):
     m = ((1.0 + s) * inv, u[0] * inv, u[1] * inv, u[2] * inv)
     torque = None if tau is None else tuple(Dual(tau[3 + i]) for i in range(3))
     if st.wrenches:
-        torque = _plus(torque, _body_torque(st, wv, _qmul(Q0, m)))
+        torque = _add_any(torque, _body_torque(st, wv, _qmul(Q0, m)))
     b = _scale(2.0, _matvec(J, u))  # h J ω with ω = (2/h) u
     ub = _cross(u, b)
     c0 = _scale(-1.0 / h, _add(_scale(s, b), ub))
@@ -154,7 +142,7 @@ def _warm(st, P, Q0, pw0, tau, wv, h):
     if tau is not None:
         torque = _add(torque, tuple(Dual(tau[3 + i]) for i in range(3)))
     if st.wrenches:
-        torque = _plus(torque, _body_torque(st, wv, Q0))
+        torque = _add_any(torque, _body_torque(st, wv, Q0))
     wd = _matvec(Jinv, torque)
     return _exp([(h * w[i] + (0.5 * h * h) * wd[i]).v for i in range(3)])
 
@@ -184,13 +172,6 @@ def del_step(st, P, q0, p0, tau, wv, h: float, iters: int, stack: bool = True):
     q1 = [x.v for x in r1] + list(Q1)
     p1 = [x.v for x in (*pr1, *pw1)]
     return (torch.stack(q1), torch.stack(p1), err) if stack else (q1, p1, err)
-
-
-def _amax(xs):
-    out = xs[0]
-    for x in xs[1:]:
-        out = torch.maximum(out, x)
-    return out
 
 
 def del_jacobian(st, P, q0, p0, q1, tau, wv, h: float) -> torch.Tensor:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from . import fused, fused_core
-from ._batch import check_number, module_requires_grad, spd_solve, trusted
+from ._batch import check_number, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
 from .floating import RigidBody
@@ -384,12 +384,7 @@ class VariationalIntegrator(_Stepper):
             return self._fast(q0, p0, tau, wrenches)
 
     def _needs_grad(self, tensors, wrenches) -> bool:
-        return torch.is_grad_enabled() and (
-            any(t is not None and t.requires_grad for t in tensors)
-            or module_requires_grad(self.chain)
-            or any(getattr(w, f) is not None and getattr(w, f).requires_grad
-                   for w in wrenches for f in ("force", "torque", "point"))
-        )
+        return fused_core.needs_grad(self.chain, tensors, wrenches)
 
     def _step(self, q, p, tau, wrenches, return_info=False, on_failure=None, general=False):
         batch = _broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
