@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	# torch first, pinned: the CPU build on this machine's disk
 	$(BIN)/pip install -q -c constraints.txt torch
-	$(BIN)/pip install -q -c constraints.txt -e ".[rl,dev]"
+	$(BIN)/pip install -q -c constraints.txt -e ".[rl,zoo,dev]"
 	touch $(STAMP)
 
 demo: $(STAMP)          ## the main job

@@ -17,9 +17,20 @@ from torchdyn_arm import aot, fused
 from torchdyn_arm._batch import check_number
 from torchdyn_arm.fused_core import general_code
 
-__all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS"]
+__all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
 
 ACTUATION = {"full": (0, 1), "acrobot": (1,), "pendubot": (0,)}
+# Each actuation mode's defaults for the arguments left None. The under-actuated modes have their own so that
+# their task is feasible. With the full mode's 3 N pushes a saturated LQR at the top (train.baselines, 40-50
+# episodes) holds the acrobot of uniform rods in 10-13 % and the pendubot in 32-74 % of episodes at 6-20 N·m; the
+# uniform-rod acrobot is held in only ~40 % even without pushes (its LQR basin is < 0.03 rad in q1, unsaturated).
+# With Acrobot-v1's link inertias (1 kg·m²) for the acrobot, 10 N·m and the pushes scaled down, the LQR holds
+# 98-100 % of 100 episodes (two seeds) in both modes.
+MODE_DEFAULTS = {
+    "full": {"torque_limit": 4.0, "push_magnitude": 3.0, "inertia": None},
+    "acrobot": {"torque_limit": 10.0, "push_magnitude": 0.75, "inertia": (1.0, 1.0)},
+    "pendubot": {"torque_limit": 10.0, "push_magnitude": 1.5, "inertia": None},
+}
 TASKS = ("swingup", "balance")
 MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is treated as blown up
 
@@ -134,12 +145,15 @@ class PendulumCore:
 
     def __init__(self, num_envs: int, *, masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None,
                  gravity=9.81, damping=(0.0, 0.0), dt=0.05, substeps=4, actuation="full", task="swingup",
-                 torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2,
+                 torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2,
                  max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, compile=None, device="cpu"):
         if actuation not in ACTUATION:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        defaults = MODE_DEFAULTS[actuation]
+        push_magnitude = defaults["push_magnitude"] if push_magnitude is None else push_magnitude
+        inertia = defaults["inertia"] if inertia is None else inertia
         # each a real, finite number, never a bool
         dt = check_number(dt, "dt", minimum=0, strict=True)
         push_duration = check_number(push_duration, "push_duration", minimum=0, strict=True)
@@ -166,9 +180,7 @@ class PendulumCore:
         self.compile = compile
         self.actuation, self.task = actuation, task
         self.joints = ACTUATION[actuation]
-        if torque_limit is None:
-            torque_limit = {"full": 4.0, "acrobot": 6.0, "pendubot": 6.0}[actuation]
-        self.torque_limit = float(torque_limit)
+        self.torque_limit = float(defaults["torque_limit"] if torque_limit is None else torque_limit)
         self.push_magnitude, self.push_duration, self.push_rate = push_magnitude, push_duration, push_rate
         self.max_episode_steps = max_episode_steps
         self.ctrl_cost = ctrl_cost

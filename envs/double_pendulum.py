@@ -72,12 +72,22 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0", actuation="full", task="swingup", masses=(1, 1),
     lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
-    torque_limit=None, push_magnitude=3.0, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
+    torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
     compile=None, render_mode=None)``
 
-    - physics: the ``tda.double_pendulum`` preset (COM mid-link, uniform-rod inertia unless given), ``dt`` the
+    - physics: the ``tda.double_pendulum`` preset (COM mid-link, inertia: see the mode table below), ``dt`` the
       control period (s), ``substeps`` integrator steps per control step;
-    - ``torque_limit`` (N·m): default 4 for ``"full"``, 6 for the underactuated modes;
+    - each actuation mode has its own defaults for ``torque_limit`` (N·m), ``push_magnitude`` (N) and, for the
+      acrobot, the link inertias, chosen so that its task is feasible (a saturated LQR at the top, ``python -m
+      train.baselines --actuation MODE``, holds 96-100 % of 50-100 pushed episodes with them):
+
+      | actuation | torque_limit | push_magnitude | inertia (kg·m²) |
+      |-----------|--------------|----------------|-----------------|
+      | ``"full"`` | 4 | 3 | uniform rods, ``m l² / 12`` |
+      | ``"acrobot"`` | 10 | 0.75 | Acrobot-v1's, (1, 1) |
+      | ``"pendubot"`` | 10 | 1.5 | uniform rods |
+
+      (with uniform rods the acrobot's LQR basin at the top is < 0.03 rad: it is not held even without pushes);
     - pushes: pulses of ``push_magnitude · U(0.5, 1)`` N in a random direction, ``push_duration`` s long, arriving
       as a Poisson process of ``push_rate`` per second (0 disables); the current push is ``info["push_force"]``.
     - ``compile``: ``None`` (default) runs each step as one compiled call (fused DEL kernels); ``False`` runs
@@ -92,7 +102,9 @@ class ForcedDoublePendulumEnv(gym.Env):
       dynamics and rewards: the compiled step is an AOTInductor package kept on disk (a later process loads
       it), and every numeric argument is validated (a bool, NaN, inf or out-of-range value raises
       ``ValueError`` naming it). Later, same dynamics and rewards: the compiled step runs in column layout
-      (vectorized over the envs; ~3.5x faster for the vector env).
+      (vectorized over the envs; ~3.5x faster for the vector env). Later, full mode unchanged: the
+      under-actuated modes got their own defaults (table above; before: 6 N·m, 3 N pushes, uniform rods, under
+      which the acrobot and the pendubot could not hold the top).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

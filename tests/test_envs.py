@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from torchdyn_arm.envs import ENV_ID, ForcedDoublePendulumEnv, ForcedDoublePendulumVectorEnv
 
 import torchdyn_arm  # noqa: F401  (registers the env)
@@ -135,6 +136,22 @@ def test_actuation_modes_apply_torque_only_where_they_should(mode, joints):
     env2.step(np.ones(k, dtype=np.float32))
     dp = env2.core.p[0].numpy()  # no gravity, started at rest: Δp ≈ τ dt to first order
     np.testing.assert_allclose(dp, env2.core.torques(np.ones((1, k)))[0].numpy() * env2.core.dt, atol=0.05)
+
+
+def test_each_actuation_mode_has_its_documented_defaults_and_arguments_override_them():
+    from torchdyn_arm.envs.core import MODE_DEFAULTS
+
+    import torchdyn_arm as tda
+
+    q = torch.tensor([0.3, -0.7])
+    for mode, d in MODE_DEFAULTS.items():
+        core = ForcedDoublePendulumEnv(actuation=mode).core
+        assert (core.torque_limit, core.push_magnitude) == (d["torque_limit"], d["push_magnitude"])
+        ref = tda.double_pendulum(inertia=d["inertia"])  # None: uniform rods
+        torch.testing.assert_close(core.chain.mass_matrix(q), ref.mass_matrix(q))
+    core = ForcedDoublePendulumEnv(actuation="acrobot", torque_limit=3.0, push_magnitude=2.0, inertia=(0.5, 0.5)).core
+    assert (core.torque_limit, core.push_magnitude) == (3.0, 2.0)
+    torch.testing.assert_close(core.chain.mass_matrix(q), tda.double_pendulum(inertia=(0.5, 0.5)).mass_matrix(q))
 
 
 def test_actions_are_clipped():

@@ -227,7 +227,7 @@ def test_env_arguments_are_validated(name, bad, vector):
             return  # a valid value
         if name in ("ctrl_cost", "energy_cost", "push_magnitude", "push_rate") and bad >= 0:
             return
-    if name == "torque_limit" and bad is None:
+    if name in ("torque_limit", "push_magnitude") and bad is None:
         return  # None: the actuation mode's default
     if name == "max_episode_steps" and not vector:
         return  # gym.make hands it to Gymnasium's TimeLimit wrapper, which validates it itself

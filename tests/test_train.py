@@ -13,7 +13,7 @@ def float32_default():
     torch.set_default_dtype(torch.float64)
 
 
-SMALL = ["--num-envs", "4", "--max-episode-steps", "10", "--evals", "1", "--eval-episodes", "3", "--no-progress",
+SMALL = ["--num-envs", "4", "--max-episode-steps", "10", "--eval-every", "40", "--eval-episodes", "3", "--no-progress",
          "--no-compile"]
 
 
@@ -25,9 +25,12 @@ def test_training_cli_writes_outputs_and_evaluate_reloads(tmp_path, algo, float3
 
     mod = importlib.import_module(f"train.{algo}")
     out = tmp_path / algo
-    summary = mod.main(["--timesteps", "200", "--out", str(out), *SMALL])
+    tb = ["--tensorboard", str(tmp_path / "tb")] if algo == "sac" else []
+    summary = mod.main(["--timesteps", "200", "--out", str(out), *SMALL, *tb])
     for name in ("model.zip", "config.json", "progress.csv", "learning_curve.png", "rollout.gif", "summary.json"):
         assert (out / name).exists(), name
+    if tb:
+        assert list((tmp_path / "tb").rglob("events.out.tfevents*")), "no TensorBoard events written"
     saved = json.loads((out / "summary.json").read_text())
     assert saved["timesteps"] >= 200 and saved["episodes"] == 3 and 0.0 <= saved["success_rate"] <= 1.0
     assert saved == summary
@@ -35,8 +38,41 @@ def test_training_cli_writes_outputs_and_evaluate_reloads(tmp_path, algo, float3
     assert result["episodes"] == 2 and (out / "rollout_eval.gif").exists()
 
 
+def test_training_stops_after_enough_solved_evaluations_in_a_row():
+    from train.common import stop_when_solved
+
+    class Parent:
+        evaluations_successes = [[1.0, 1.0], [0.0, 1.0], [1.0, 1.0], [1.0, 1.0]]
+
+    cb = stop_when_solved(3)
+    cb.parent = Parent()
+    assert cb._on_step()  # two in a row: go on
+    Parent.evaluations_successes.append([1.0, 1.0])
+    assert not cb._on_step()  # three: stop
+
+
 def test_evaluate_on_missing_run_is_a_clear_error(tmp_path):
     from train import evaluate
 
     with pytest.raises(SystemExit, match="config.json not found"):
         evaluate.main([str(tmp_path)])
+
+
+def test_rl_zoo_trains_with_the_shipped_hyperparameters(tmp_path):
+    """``python -m rl_zoo3.train ... -conf train/zoo/sac.yml`` runs (a few hundred steps) and saves a model."""
+    pytest.importorskip("rl_zoo3")
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "torchdyn_arm/ForcedDoublePendulum-v0",
+           "--gym-packages", "torchdyn_arm", "-conf", str(root / "train/zoo/sac.yml"), "-n", "300",
+           "-f", str(tmp_path), "--eval-freq", "-1", "--seed", "0", "--device", "cpu",
+           "-params", "learning_starts:100", "n_envs:2", "--env-kwargs", "compile:False"]
+    env = {**os.environ, "TORCHDYN_ARM_COMPILE": "0", "CUDA_VISIBLE_DEVICES": ""}
+    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    models = list(tmp_path.rglob("*ForcedDoublePendulum-v0.zip"))
+    assert models, f"no model saved under {tmp_path}: {sorted(p.name for p in tmp_path.rglob('*'))}"

@@ -18,28 +18,43 @@ ENV_ARGS = ("actuation", "task", "push_magnitude", "push_rate", "push_duration",
             "max_episode_steps")
 
 
-def parser(algo: str) -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=f"Train {algo.upper()} on torchdyn_arm/ForcedDoublePendulum-v0")
-    ap.add_argument("--timesteps", type=int, default=None, help="total environment steps")
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs in the native batched env")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=str, default=None, help="output directory (default runs/<algo>_<actuation>)")
+def env_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The env's flags (``None`` leaves the env's default, which may depend on the actuation mode)."""
     ap.add_argument("--actuation", choices=["full", "acrobot", "pendubot"], default="full")
     ap.add_argument("--task", choices=["swingup", "balance"], default="swingup")
-    ap.add_argument("--push-magnitude", type=float, default=3.0, help="N; 0 disables the pushes")
-    ap.add_argument("--push-rate", type=float, default=0.2, help="pushes per second")
-    ap.add_argument("--push-duration", type=float, default=0.2, help="s")
-    ap.add_argument("--torque-limit", type=float, default=None, help="N·m (default: the env's)")
-    ap.add_argument("--dt", type=float, default=0.05)
-    ap.add_argument("--substeps", type=int, default=4)
+    ap.add_argument("--push-magnitude", type=float, default=None, help="N; 0 disables the pushes (default: the "
+                    "mode's, 3 for full)")
+    ap.add_argument("--push-rate", type=float, default=None, help="pushes per second (default 0.2)")
+    ap.add_argument("--push-duration", type=float, default=None, help="s (default 0.2)")
+    ap.add_argument("--torque-limit", type=float, default=None, help="N·m (default: the mode's, 4 for full)")
+    ap.add_argument("--dt", type=float, default=None, help="control period, s (default 0.05)")
+    ap.add_argument("--substeps", type=int, default=None, help="integrator steps per control step (default 4)")
     ap.add_argument("--max-episode-steps", type=int, default=200, help="episode length in control steps")
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-episodes", type=int, default=50, help="final evaluation episodes")
-    ap.add_argument("--evals", type=int, default=10, help="EvalCallback evaluations during training")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    return ap
+
+
+def parser(algo: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=f"Train {algo.upper()} on torchdyn_arm/ForcedDoublePendulum-v0")
+    ap.add_argument("--timesteps", type=int, default=None, help="total environment steps (at most)")
+    ap.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                    help="stop training after MIN minutes of wall time (the final evaluation still runs)")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs in the native batched env")
+    ap.add_argument("--out", type=str, default=None, help="output directory (default runs/<algo>_<actuation>)")
+    env_arguments(ap)
+    ap.add_argument("--eval-every", type=int, default=None,
+                    help="environment steps between evaluations during training (default: timesteps / 20)")
+    ap.add_argument("--eval-episodes-during", type=int, default=20, help="episodes per evaluation during training")
+    ap.add_argument("--solved-after", type=int, default=3,
+                    help="stop once this many evaluations in a row succeed in every episode (0: never stop early)")
+    ap.add_argument("--tensorboard", type=str, default=None, metavar="DIR",
+                    help="also log to TensorBoard in DIR (needs the tensorboard package)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--no-compile", action="store_true",
                     help="run the training env's step on the general integrator instead of the compiled fused "
-                         "step (which compiles once, ~110 s cold)")
+                         "step (which compiles once, ~2.5 min on a fresh cache)")
     return ap
 
 
@@ -48,11 +63,11 @@ def env_kwargs(args) -> dict:
     return {k: v for k, v in kw.items() if v is not None}
 
 
-def evaluate(model, kwargs: dict, episodes: int, seed: int) -> dict:
+def evaluate(model, kwargs: dict, episodes: int, seed: int, compile=None) -> dict:
     """Deterministic evaluation on ``episodes`` batched envs at once: mean return and success rate."""
     from torchdyn_arm.envs import ForcedDoublePendulumVectorEnv
 
-    venv = ForcedDoublePendulumVectorEnv(episodes, autoreset_mode="SameStep", compile=False, **kwargs)
+    venv = ForcedDoublePendulumVectorEnv(episodes, autoreset_mode="SameStep", compile=compile, **kwargs)
     obs, _ = venv.reset(seed=seed)
     ret = np.zeros(episodes)
     done = np.zeros(episodes, dtype=bool)
@@ -121,9 +136,36 @@ def plot_curve(out: Path, title: str) -> None:
     plt.close(fig)
 
 
+def stop_when_solved(times: int):
+    """An EvalCallback ``callback_after_eval`` that ends training once ``times`` evaluations in a row succeeded
+    in every episode (the run then waits only as long as the policy needs)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopWhenSolved(BaseCallback):
+        def _on_step(self) -> bool:
+            recent = self.parent.evaluations_successes[-times:]
+            return not (len(recent) == times and all(np.mean(s) == 1.0 for s in recent))
+
+    return StopWhenSolved()
+
+
+def stop_after(seconds: float):
+    """A callback that ends training once ``seconds`` of wall time have passed since training started."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAfter(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.t0 = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            return time.perf_counter() - self.t0 < seconds
+
+    return StopAfter()
+
+
 def train(algo: str, args, make_model) -> dict:
     from stable_baselines3.common.callbacks import EvalCallback
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger, make_output_format
     from stable_baselines3.common.vec_env import VecMonitor
     from torchdyn_arm.envs import SB3VecEnv
 
@@ -132,25 +174,34 @@ def train(algo: str, args, make_model) -> dict:
     out = Path(args.out or f"runs/{algo}_{args.actuation}")
     out.mkdir(parents=True, exist_ok=True)
     config = {"algo": algo, "env_kwargs": kwargs, "seed": args.seed, "timesteps": args.timesteps,
-              "num_envs": args.num_envs}
+              "num_envs": args.num_envs, "args": vars(args)}
     (out / "config.json").write_text(json.dumps(config, indent=2))
-    # only the training env is compiled (one batch shape, ~110 s cold); evaluation and the GIF run on the general
-    # integrator (same numbers; each further batch size would cost another compile)
-    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, compile=False if args.no_compile else None,
-                               **kwargs))
-    eval_env = VecMonitor(SB3VecEnv(10, seed=10_000 + args.seed, compile=False, **kwargs))
+    # the training and evaluation envs share one compiled package (every batch size > 1; ~2.5 min cold, seconds
+    # from the disk cache); the GIF's single env runs on the general integrator (batch 1 would be another compile)
+    compile = False if args.no_compile else None
+    env = VecMonitor(SB3VecEnv(args.num_envs, seed=args.seed, compile=compile, **kwargs))
+    eval_env = VecMonitor(SB3VecEnv(args.eval_episodes_during, seed=10_000 + args.seed, compile=compile, **kwargs))
     model = make_model(env, args)
-    model.set_logger(configure(str(out), ["stdout", "csv"]))
-    eval_cb = EvalCallback(eval_env, n_eval_episodes=10,
-                           eval_freq=max(args.timesteps // max(args.evals, 1) // args.num_envs, 1),
-                           log_path=str(out), best_model_save_path=None, deterministic=True, verbose=0)
+    formats = [make_output_format("stdout", str(out)), make_output_format("csv", str(out))]
+    if args.tensorboard:  # the events go to DIR, the CSV stays in the run directory
+        formats.append(make_output_format("tensorboard", args.tensorboard))
+    model.set_logger(Logger(str(out), formats))
+    every = args.eval_every or max(args.timesteps // 20, 1)
+    eval_cb = EvalCallback(eval_env, n_eval_episodes=args.eval_episodes_during,
+                           eval_freq=max(every // args.num_envs, 1), log_path=str(out), best_model_save_path=None,
+                           deterministic=True, verbose=0,
+                           callback_after_eval=stop_when_solved(args.solved_after) if args.solved_after else None)
     t0 = time.perf_counter()
-    model.learn(args.timesteps, callback=eval_cb, progress_bar=not args.no_progress)
+    callbacks = [eval_cb] + ([stop_after(60 * args.time_limit)] if args.time_limit else [])
+    model.learn(args.timesteps, callback=callbacks, progress_bar=not args.no_progress)
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
-    result = evaluate(model, kwargs, args.eval_episodes, seed=20_000 + args.seed)
-    summary = {"algo": algo, "timesteps": int(model.num_timesteps), "wall_time_s": round(wall, 1), **result,
-               "env_kwargs": kwargs}
+    result = evaluate(model, kwargs, args.eval_episodes, seed=20_000 + args.seed, compile=compile)
+    history = [round(float(np.mean(s)), 3) for s in eval_cb.evaluations_successes]
+    summary = {"algo": algo, "seed": args.seed, "timesteps": int(model.num_timesteps), "wall_time_s": round(wall, 1),
+               "stopped_early": int(model.num_timesteps) < args.timesteps, "time_limit_min": args.time_limit,
+               **result,
+               "eval_success_during_training": history, "eval_every": every, "env_kwargs": kwargs}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_curve(out, f"{algo.upper()} on ForcedDoublePendulum-v0 ({args.actuation}, {args.task})")
     write_gif(model, kwargs, out / "rollout.gif", seed=30_000 + args.seed)
@@ -158,9 +209,21 @@ def train(algo: str, args, make_model) -> dict:
     return summary
 
 
-def cli(algo: str, make_model, default_timesteps: int, default_envs: int, argv=None) -> dict:
-    """Parse the shared flags, fill the algorithm's defaults, and train."""
-    args = parser(algo).parse_args(argv)
-    args.timesteps = args.timesteps or default_timesteps
+def cli(algo: str, make_model, defaults: dict, default_envs: int, argv=None, extra=None) -> dict:
+    """Parse the shared flags (and the algorithm's, ``extra(parser)``), fill the flags left out from
+    ``defaults[actuation]`` (a dict of flag values per actuation mode), train."""
+    ap = parser(algo)
+    if extra is not None:
+        extra(ap)
+    args = ap.parse_args(argv)
+    if args.tensorboard:
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboard") is None:
+            ap.error("--tensorboard needs the tensorboard package: pip install tensorboard "
+                     "(or pip install -e '.[zoo]')")
+    for name, value in defaults[args.actuation].items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     args.num_envs = args.num_envs or default_envs
     return train(algo, args, make_model)

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from .common import cli
 
-DEFAULT_TIMESTEPS, DEFAULT_ENVS = 3_000_000, 64
+DEFAULT_ENVS = 64
+DEFAULTS = {mode: {"timesteps": 3_000_000} for mode in ("full", "acrobot", "pendubot")}
 
 
 def make_model(env, args):
@@ -19,7 +20,7 @@ def make_model(env, args):
 
 
 def main(argv=None):
-    return cli("ppo", make_model, DEFAULT_TIMESTEPS, DEFAULT_ENVS, argv)
+    return cli("ppo", make_model, DEFAULTS, DEFAULT_ENVS, argv)
 
 
 if __name__ == "__main__":
