@@ -82,7 +82,7 @@ class LQRController:
         P = solve_discrete_are(Ad, Bd, Qm, Rm)
         self.K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)  # (k, 4)
         self.P = P  # cost-to-go x' P x: the basin test of EnergySwingUp uses it
-        self.limit = core.torque_limit
+        self.core, self.limit = core, core.torque_limit  # the model it was designed on (EnergySwingUp uses it)
         self.closed_loop_poles = np.linalg.eigvals(Ad - Bd @ self.K)
 
     def error(self, obs):
@@ -106,7 +106,7 @@ class EnergySwingUp:
     def __init__(self, env_kwargs: dict, k_energy: float = 1.0, k_p: float = 10.0, k_d: float = 2.0,
                  basin: float = 200.0, **lqr):
         self.lqr = LQRController(env_kwargs, **lqr)
-        core = _core(env_kwargs)
+        core = self.lqr.core
         self.chain, self.joints, self.limit = core.chain, core.joints, core.torque_limit
         self.energy_top = core.energy_top
         self.k_energy, self.k_p, self.k_d, self.basin = k_energy, k_p, k_d, basin
