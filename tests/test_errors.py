@@ -331,9 +331,9 @@ def write_motion(tmp_path, **kw):
 
 
 @pytest.mark.parametrize("flags, match", [
-    (["--window", "0"], "window"), (["--holdout", "-1"], "holdout"),
-    (["--iters", "0", "--lbfgs-iters", "0", "--id-iters", "0"], "nothing would be fitted"),
-    (["--iters", "-3"], "iters"), (["--gravity", "nan"], "gravity")])
+    (["--windows", "0"], "windows"), (["--windows", "20", "10"], "increasing"), (["--holdout", "-1"], "holdout"),
+    (["--iters", "0"], "iters"), (["--substeps", "0"], "substeps"), (["--gravity", "nan"], "gravity"),
+    (["--end-link", "x"], "--end-link needs --urdf"), (["--urdf", "nope.urdf"], "nope.urdf")])
 def test_fit_cli_flags(tmp_path, flags, match):
     from train import fit_params
 

@@ -7,6 +7,7 @@ Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion cal
 from . import (
     discrete,
     fitting,  # noqa: E402  (after the classes it uses)
+    identification,
     quaternion,
     testing,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "ConvergenceError",
     "to_urdf",
     "fitting",
+    "identification",
     "load_chain",
     "__version__",
 ]

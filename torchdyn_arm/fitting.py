@@ -1,38 +1,45 @@
-"""Model fitting: learn a planar chain's physical parameters from recorded motion through the physics.
+"""Model fitting: learn a chain's physical parameters from recorded motion through the physics.
 
-The fit backpropagates through variational-integrator rollouts (multiple shooting: short windows that start at
-the recorded angles, each with a fitted initial velocity; implicit gradients through every DEL step).
+Works for any fixed-base chain (:class:`PlanarChain`, :class:`SpatialChain`, a URDF arm): the chain given as
+the *template* supplies the kinematics (joint offsets, axes, frames, gravity), which stay fixed, and the
+initial guess of the inertial parameters, which are fitted together with the joint damping.
 
-Identifiability: joint-space data determine the dynamics, and a serial chain's dynamics depend on its
-parameters only through the *base parameters*. For the double pendulum with known link lengths (links along
--y at q = 0, COM offsets ``a_i = (x_i, y_i)`` in the link frames) they are
+The fit runs in the space of physically consistent parameters at every iterate (log-Cholesky pseudo-inertia,
+:class:`~torchdyn_arm.identification.PhysicalParameters`) in two stages:
 
-- ``Z1 = I1 + m1 |a1|² + m2 l1²`` and ``Z2 = I2 + m2 |a2|²`` (rotational inertias about the joints),
-- ``h2 = m2 a2`` (2 numbers: link 2's first moment, in M's coupling term and in gravity),
-- ``h1 = m1 a1 + m2 (0, -l1)`` (2 numbers: link 1's first moment including link 2's mass at the elbow),
-- the damping ``d1, d2``.
+*multiple shooting* through variational-integrator rollouts: windows that start at the recorded angles, each
+with a fitted initial velocity, simulated through the DEL equations (implicit gradients through every step)
+and compared with the recorded angles. No velocity or acceleration is ever estimated from the angles, so
+neither angle noise nor held-torque steps bias the fit (they bias the classical inverse-dynamics least
+squares badly at 100 Hz: README, Model fitting). Stage 1 uses short windows (``short_window``, L-BFGS),
+whose loss is nearly quadratic in the parameters and forgives a poor initial guess; stage 2 long windows
+(``window``, Adam then L-BFGS), which see the parameters better.
 
-``m1``, ``a1``, ``I1`` separately (and ``m2`` apart from ``a2``, ``I2``) are not identifiable: the fit is judged
-on ``M(q)``, ``G(q)`` and the base parameters. :func:`base_parameters` computes them for n = 2.
+Identifiability: joint-space data determine the dynamics only through the *base parameters*
+(:func:`~torchdyn_arm.identification.base_parameters`): for the double pendulum with known link lengths
+``Z1 = I1 + m1 |a1|² + m2 l1²``, ``Z2 = I2 + m2 |a2|²``, ``h2 = m2 a2``, ``h1 = m1 a1 + m2 (0, -l1)`` and the
+damping. The fit is judged on ``M(q)``, ``G(q)`` and the bias forces over the whole configuration space
+(:func:`~torchdyn_arm.identification.dynamics_errors`).
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from . import identification as ident
 from ._batch import check_number
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
 
-__all__ = ["Motion", "load_motion", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
-           "base_parameters", "hanging_chain", "relative_errors", "simulate_motion"]
+__all__ = ["Motion", "load_motion", "fit_chain", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
+           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings"]
 
 
 @dataclass
@@ -106,164 +113,189 @@ def hanging_chain(lengths, mass, com, inertia, damping=None, gravity=9.81) -> Pl
     return PlanarChain(com, tip - com, mass, inertia, gravity=g, damping=damping)
 
 
-def base_parameters(chain: PlanarChain) -> dict:
-    """The identifiable combinations of a 2-link hanging chain (module docstring): Z1, Z2, h1, h2, d."""
-    if chain.num_dof != 2:
-        raise ValueError(f"base_parameters is written for 2-link chains, got {chain.num_dof} links")
-    m, J, a = chain.mass.detach(), chain.inertia.detach(), chain.a.detach()
-    l1 = -(chain.a[0] + chain.b[0]).detach()[1]  # joint 2 sits at (0, -l1) in link 1's frame
-    h1 = m[0] * a[0] + m[1] * torch.stack([torch.zeros_like(l1), -l1])
-    return {"Z1": float(J[0] + m[0] * a[0].dot(a[0]) + m[1] * l1**2), "Z2": float(J[1] + m[1] * a[1].dot(a[1])),
-            "h1x": float(h1[0]), "h1y": float(h1[1]), "h2x": float(m[1] * a[1, 0]), "h2y": float(m[1] * a[1, 1]),
-            "d1": float(chain.damping[0]), "d2": float(chain.damping[1])}
-
-
-@dataclass
-class FitResult:
-    chain: PlanarChain
-    loss: float
-    holdout_rms: float
-    history: list
-    wall_time: float
-
-
-class _Model(nn.Module):
-    """Unconstrained parameters of a hanging planar chain: log-masses, COM offsets, log-inertias, damping."""
-
-    def __init__(self, lengths, n):
-        super().__init__()
-        ln = torch.as_tensor(lengths, dtype=torch.float64)
-        self.lengths = ln
-        self.log_m = nn.Parameter(torch.zeros(n, dtype=torch.float64))
-        self.com = nn.Parameter(torch.stack([torch.zeros_like(ln), -ln / 2], -1))
-        self.log_J = nn.Parameter(torch.log(ln**2 / 12))
-        self.d_raw = nn.Parameter(torch.full((n,), -4.0, dtype=torch.float64))  # softplus -> ~0.018
-
-    def chain(self, gravity):
-        return hanging_chain(self.lengths, torch.exp(self.log_m), self.com, torch.exp(self.log_J),
-                             damping=nn.functional.softplus(self.d_raw), gravity=gravity)
-
-
 def _derivatives(q: np.ndarray, dt: float, half: int = 3):
-    """Velocity and acceleration by local quadratic fits over 2·half + 1 samples (robust to angle noise)."""
+    """Value, velocity and acceleration ``(3, T, n)`` by local quadratic fits over ``2·half + 1`` samples
+    (Savitzky–Golay; robust to angle noise)."""
     T = q.shape[0]
-    vel, acc = np.zeros_like(q), np.zeros_like(q)
+    out = np.zeros((3, *q.shape))
     for k in range(T):
         lo, hi = max(0, k - half), min(T, k + half + 1)
         s = (np.arange(lo, hi) - k) * dt
         A = np.stack([np.ones_like(s), s, s**2], -1)
         coef = np.linalg.lstsq(A, q[lo:hi], rcond=None)[0]
-        vel[k], acc[k] = coef[1], 2 * coef[2]
-    return vel, acc
+        out[:, k] = coef[0], coef[1], 2 * coef[2]
+    return out
 
 
-def check_fit_settings(*, window, iters, id_iters, lbfgs_iters, holdout, gravity, lr=0.01):
-    """The fit's settings, validated (``ValueError`` naming the setting): ``(window, iters, id_iters,
-    lbfgs_iters, holdout, gravity, lr)``."""
-    window = check_number(window, "window", integer=True, minimum=2)
-    iters, id_iters, lbfgs_iters = (check_number(v, k, integer=True, minimum=0) for k, v in
-                                    (("iters", iters), ("id_iters", id_iters), ("lbfgs_iters", lbfgs_iters)))
-    if iters + id_iters + lbfgs_iters == 0:
-        raise ValueError("iters, id_iters and lbfgs_iters are all 0: nothing would be fitted")
+def _smooth_samples(tau: np.ndarray, half: int) -> np.ndarray:
+    """``(T,)`` True where no held-torque step falls inside the sample's smoothing window: there the
+    acceleration is smooth and the local quadratic is unbiased (at 100 Hz, fitting across a step costs up to
+    ~0.5 rad/s of velocity and far more of acceleration). A continuous torque signal keeps every sample."""
+    T = tau.shape[0]
+    steps = np.zeros(T, dtype=bool)
+    steps[1:] = (np.abs(np.diff(tau, axis=0)) > 0).any(-1)
+    if steps.mean() > 1 / 3:  # changes at most samples: a continuous signal, not held steps
+        return np.ones(T, dtype=bool)
+    near = np.convolve(steps.astype(float), np.ones(2 * half), mode="full")[half : half + T] > 0
+    ok = ~near
+    ok[:half], ok[T - half :] = False, False  # one-sided fits at the ends
+    return ok
+
+
+def check_fit_settings(*, windows, iters, holdout, substeps=2, gravity=0.0):
+    """The fit's settings, validated (``ValueError`` naming the setting): ``(windows, iters, holdout,
+    substeps, gravity)`` with ``windows`` a tuple of increasing window lengths (samples)."""
+    if isinstance(windows, (int, np.integer)):
+        windows = (windows,)
+    windows = tuple(check_number(w, "windows", integer=True, minimum=2) for w in windows)
+    if not windows or list(windows) != sorted(windows):
+        raise ValueError(f"windows must be one or more increasing window lengths (samples), got {windows}")
+    iters = check_number(iters, "iters", integer=True, minimum=1)
     holdout = check_number(holdout, "holdout (s)", minimum=0)
-    return (window, iters, id_iters, lbfgs_iters, holdout, check_number(gravity, "gravity"),
-            check_number(lr, "lr", minimum=0, strict=True))
+    substeps = check_number(substeps, "substeps", integer=True, minimum=1)
+    return windows, iters, holdout, substeps, check_number(gravity, "gravity")
 
 
-def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, window: int = 50, iters: int = 100,
-                     lr: float = 0.01, id_iters: int = 1500, lbfgs_iters: int = 40, holdout: float = 1.0,
-                     log=print) -> FitResult:
-    """Fit a hanging planar chain's masses, COM offsets, inertias and damping to ``motion``.
+@dataclass
+class FitResult:
+    """A fit's outcome.
+
+    chain: the fitted chain (the template's kinematics, fitted inertial parameters and damping);
+    loss: the final shooting loss (mean squared angle error, rad²); holdout_rms: RMS angle error (rad) of
+    predicting the held-out part from the last fitted window's state; history: the loss per iteration;
+    wall_time: s; base: the chain's base parameters; beta: their fitted values; beta_std: their standard
+    deviations from the least-squares regression on the same data (an estimate of their uncertainty);
+    unexcited: names of the base parameters the data leave poorly determined (also warned about).
+    """
+
+    chain: SerialChain
+    loss: float
+    holdout_rms: float
+    history: list
+    wall_time: float
+    base: ident.BaseParameters | None = None
+    beta: torch.Tensor | None = None
+    beta_std: torch.Tensor | None = None
+    unexcited: list = field(default_factory=list)
+
+
+def fit_chain(motion: Motion, template: SerialChain, *, windows=(10, 25, 50), iters: int = 60,
+              holdout: float = 1.0, substeps: int = 2, log=print) -> FitResult:
+    """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to ``motion``.
 
     Args:
         motion: recorded motion (:func:`load_motion`); the last ``holdout`` seconds are kept out of the fit.
-        lengths: ``(n,)`` known link lengths, m.
-        window: shooting-window length in samples; iters: shooting Adam iterations; lr: their step size;
-        id_iters: iterations of the equation-error stage that initializes the shooting;
-        lbfgs_iters: L-BFGS iterations polishing the shooting loss after Adam (0: none).
+        template: a chain with the robot's kinematics and an initial guess of its inertial parameters
+            (for example ``SpatialChain.from_urdf``); its joint count must match the data's.
+        windows: the shooting stages' window lengths (samples), increasing (module docstring);
+        iters: L-BFGS iterations per stage;
+        substeps: integrator steps per data sample: the midpoint rule's O(h²) error at the data's rate is a
+            model error that would bias the parameters;
         log: progress printer (``None`` for quiet).
-    Returns: :class:`FitResult` with the chain, the final training loss (mean squared angle error, rad²) and
-    the RMS error (rad) of predicting the held-out part from the last fitted window's state.
+    Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
+    triangle inequalities, damping ≥ 0). The base parameters' standard deviations and the excitation warning
+    (:class:`~torchdyn_arm.identification.ExcitationWarning`) come from the classical least squares on the same
+    data (:func:`~torchdyn_arm.identification.least_squares`).
     """
-    window, iters, id_iters, lbfgs_iters, holdout, gravity, lr = check_fit_settings(
-        window=window, iters=iters, id_iters=id_iters, lbfgs_iters=lbfgs_iters, holdout=holdout, gravity=gravity,
-        lr=lr)
+    windows, iters, holdout, substeps, _ = check_fit_settings(windows=windows, iters=iters, holdout=holdout,
+                                                              substeps=substeps)
+    if not isinstance(template, SerialChain):
+        raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
     t0 = time.perf_counter()
+    template = template.double()
     q = torch.as_tensor(motion.q)
     tau = torch.as_tensor(motion.tau)
     T, n = q.shape
-    if len(lengths) != n:
-        raise ValueError(f"lengths must have {n} entries (one per joint in the data), got {len(lengths)}")
+    if template.num_dof != n:
+        raise ValueError(f"the chain has {template.num_dof} joints but the data's q has {n} columns")
     dt = motion.dt
     t_train = T - round(holdout / dt)
-    starts = list(range(0, t_train - window, window))
-    if len(starts) < 2:
-        raise ValueError(f"data too short: {T} samples leave {len(starts)} windows of {window} for fitting")
-    qd_est = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt)[0])
-    idx = torch.tensor(starts)
-    seg = idx[:, None] + torch.arange(window + 1)
-    q_seg, tau_seg = q[seg], tau[seg[:, :-1]]
-    model = _Model(lengths, n)
+    if (t_train - 1) // windows[-1] < 2:
+        raise ValueError(f"data too short: {T} samples ({holdout} s held out) leave fewer than 2 windows of "
+                         f"{windows[-1]} samples for fitting")
     history = []
-    # stage 1, equation error: inverse dynamics on smoothed velocities/accelerations (cheap, no rollouts)
-    # brings the parameters near the optimum; stage 2, multiple shooting through the integrator, removes
-    # the bias that differentiating noisy angles leaves
-    qd_s, qdd_s = (torch.as_tensor(x) for x in _derivatives(motion.q, dt, half=8))
-    scale = tau.abs().mean() + 1e-9
-    opt = torch.optim.Adam(model.parameters(), lr=0.05)
-    for _ in range(id_iters):
-        opt.zero_grad()
-        ch = model.chain(gravity)
-        loss = (((ch.inverse_dynamics(q, qd_s, qdd_s) - tau) / scale) ** 2).mean()
-        loss.backward()
-        opt.step()
-    if log is not None:
-        log(f"  equation-error fit: loss {loss.item():.3e} ({time.perf_counter() - t0:.1f} s)")
-    qd0 = nn.Parameter(qd_est[idx].clone())
+    say = (lambda msg: log(f"  {msg} ({time.perf_counter() - t0:.1f} s)")) if log is not None else (lambda m: None)
+    _, qd_s, qdd_s = (torch.as_tensor(x) for x in _derivatives(motion.q, dt, half=8))
+    # the classical estimate on the same data: its covariance is the uncertainty reported, and it warns about
+    # the base parameters the data do not excite
+    rows = slice(0, t_train)
+    ls = ident.least_squares(template, q[rows], qd_s[rows], qdd_s[rows],
+                             torch.as_tensor(_derivatives(motion.tau, dt, half=8)[0])[rows])
+    qd_known = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt, half=3)[1])
+    model = ident.PhysicalParameters(template)
 
-    def shooting_loss():
+    def rollout(chain, q0, qd0, tau_held):
+        """The states at the data's samples of a rollout at ``substeps`` steps per sample (torques held)."""
+        vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag")
+        traj = vi.rollout(q0, qd0, tau_held.repeat_interleave(substeps, dim=-2))
+        return traj.q[..., ::substeps, :], traj.qd[..., ::substeps, :]
+
+    def shooting_loss(q_seg, tau_seg, qd0):
         """Mean squared angle error of all windows simulated from their starts (rad²)."""
-        vi = VariationalIntegrator(model.chain(gravity), dt, on_failure="flag")
-        return ((vi.rollout(q_seg[:, 0], qd0, tau_seg).q - q_seg) ** 2).mean()
+        chain = ident.chain_from_parameters(template, model())
+        return ((rollout(chain, q_seg[:, 0], qd0, tau_seg)[0] - q_seg) ** 2).mean()
 
-    opt = torch.optim.Adam([*model.parameters(), qd0], lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, iters, eta_min=lr / 30)
-    for it in range(iters):
-        opt.zero_grad()
-        loss = shooting_loss()
-        loss.backward()
-        opt.step()
-        sched.step()
-        history.append(loss.item())
-        if log is not None and (it % 10 == 0 or it == iters - 1):
-            log(f"  shooting iter {it:4d}  loss {loss.item():.3e} rad²  ({time.perf_counter() - t0:.0f} s)")
-    if lbfgs_iters > 0:
-        # stage 3: quasi-Newton polish of the same shooting loss (Adam's last steps crawl on its narrow valleys)
-        params = [*model.parameters(), qd0]
-        # the loss is ~1e-6 rad² (the noise floor): the default tolerances (1e-9 change) would stop it at once
-        lb = torch.optim.LBFGS(params, lr=1.0, max_iter=lbfgs_iters, history_size=20, line_search_fn="strong_wolfe",
-                               tolerance_grad=1e-14, tolerance_change=1e-16)
-
-        def closure():
-            lb.zero_grad()
-            loss = shooting_loss()
-            loss.backward()
-            return loss
-
-        history.append(lb.step(closure).item())
-        history.append(closure().item())
-        if log is not None:
-            log(f"  L-BFGS polish: loss {history[-1]:.3e} rad²  ({time.perf_counter() - t0:.0f} s)")
-    chain = model.chain(gravity)
+    # window continuation: each stage starts from the previous one's parameters and fitted velocities, so
+    # the longer (better informed, less convex) windows start close to their optimum
+    qd_est = qd_known
+    for length in windows:
+        idx = torch.arange(0, t_train - length, length)
+        seg = idx[:, None] + torch.arange(length + 1)
+        q_seg, tau_seg, qd0 = q[seg], tau[seg[:, :-1]], nn.Parameter(qd_est[idx].clone())
+        loss = _lbfgs([*model.parameters(), qd0], lambda s=(q_seg, tau_seg, qd0): shooting_loss(*s), iters)
+        history.append(loss)
+        say(f"windows of {length:3d} samples: loss {loss:.3e} rad²")
+        with torch.no_grad():
+            fitted = rollout(ident.chain_from_parameters(template, model()), q_seg[:, 0], qd0, tau_seg)[1]
+            qd_est = qd_known.clone()
+            qd_est[: seg.numel() - len(idx)] = fitted[:, :-1].reshape(-1, n)
+    k = int(idx[-1])
     with torch.no_grad():
-        k = starts[-1]
-        pred = VariationalIntegrator(chain, dt, on_failure="flag").rollout(q[k], qd0[-1], tau[k : T - 1]).q
+        chain = ident.chain_from_parameters(template, model())
+        pred = rollout(chain, q[k], qd0[-1], tau[k : T - 1])[0]
         err = pred[t_train - k :] - q[t_train:]
-        rms = float(torch.sqrt((err**2).mean()))
-    detached = hanging_chain(model.lengths, torch.exp(model.log_m).detach(), model.com.detach(),
-                             torch.exp(model.log_J).detach(), nn.functional.softplus(model.d_raw).detach(),
-                             gravity=gravity)
-    return FitResult(detached, history[-1], rms, history, time.perf_counter() - t0)
+        rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
+        beta = ls.base.of(ident.inertial_parameters(chain))
+    return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, ls.std,
+                     ls.unexcited)
+
+
+def _lbfgs(params, loss_fn, iters: int) -> float:
+    """``iters`` strong-Wolfe L-BFGS iterations of ``loss_fn``; returns the final loss. The shooting loss sits
+    at the noise floor (~1e-6 rad²): the default tolerances (1e-9 change) would stop it at once."""
+    lb = torch.optim.LBFGS(params, lr=1.0, max_iter=iters, history_size=20, line_search_fn="strong_wolfe",
+                           tolerance_grad=1e-14, tolerance_change=1e-16)
+
+    def closure():
+        lb.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        return loss
+
+    lb.step(closure)
+    with torch.no_grad():
+        return loss_fn().item()
+
+
+def planar_guess(lengths, gravity: float = 9.81) -> PlanarChain:
+    """The initial guess for a hanging planar chain of known link ``lengths`` (m): 1 kg uniform rods with light
+    damping (0.02 N·m·s/rad)."""
+    ln = torch.as_tensor(lengths, dtype=torch.float64)
+    n = ln.shape[0]
+    return hanging_chain(ln, torch.ones(n, dtype=torch.float64), torch.stack([torch.zeros_like(ln), -ln / 2], -1),
+                         ln**2 / 12, damping=torch.full((n,), 0.02, dtype=torch.float64), gravity=gravity)
+
+
+def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, **kwargs) -> FitResult:
+    """:func:`fit_chain` for a hanging planar chain with known link ``lengths`` (m), from
+    :func:`planar_guess`. Keyword arguments go to :func:`fit_chain`."""
+    check_number(gravity, "gravity")
+    n = motion.q.shape[1]
+    if len(lengths) != n:
+        raise ValueError(f"lengths must have {n} entries (one per joint in the data), got {len(lengths)}")
+    if not all(float(v) > 0 for v in lengths):
+        raise ValueError(f"lengths must be positive, got {list(lengths)}")
+    return fit_chain(motion, planar_guess(lengths, gravity), **kwargs)
 
 
 def _tolist(t: torch.Tensor):
@@ -314,16 +346,6 @@ def load_chain(path) -> SerialChain:
         return SpatialChain(axes=f("axes"), rotations=f("rotations"), **common)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
-
-
-def relative_errors(fit: SerialChain, truth: SerialChain, q: torch.Tensor) -> dict:
-    """Max over the samples ``q`` of the relative error of ``M(q)`` (Frobenius) and of ``G(q)``."""
-    Mf, Mt = fit.mass_matrix(q), truth.mass_matrix(q)
-    Gf, Gt = fit.gravity_forces(q), truth.gravity_forces(q)
-    m = (torch.linalg.matrix_norm(Mf - Mt) / torch.linalg.matrix_norm(Mt)).max()
-    g = (torch.linalg.vector_norm(Gf - Gt, dim=-1) / torch.linalg.vector_norm(Gt, dim=-1).max()).max()
-    return {"mass_matrix": float(m), "gravity": float(g)}
-
 
 
 def simulate_motion(chain: SerialChain, seconds: float = 6.0, rate: float = 100.0, noise: float = 1e-3,

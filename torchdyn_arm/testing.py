@@ -7,7 +7,8 @@ import torch
 from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
-__all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions"]
+__all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
+           "mujoco_motion"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -41,3 +42,49 @@ def random_planar_chain(n: int, seed: int = 0) -> PlanarChain:
     r = lambda *s: torch.randn(*s, generator=gen, dtype=torch.float64)
     u = lambda *s: torch.rand(*s, generator=gen, dtype=torch.float64)
     return PlanarChain(a=0.5 * r(n, 2), b=0.5 * r(n, 2), mass=0.5 + u(n), inertia=0.05 + 0.1 * u(n))
+
+
+def held_torques(steps: int, n: int, hold: int = 10, amplitude: float = 2.0, seed: int = 0):
+    """``(steps, n)`` random torques (N·m), uniform in ``±amplitude`` and held for ``hold`` samples: the kind of
+    input a user records when poking a robot. numpy float64."""
+    import numpy as np
+
+    g = np.random.default_rng(seed)
+    levels = g.uniform(-amplitude, amplitude, (-(-steps // hold), n))
+    return np.repeat(levels, hold, axis=0)[:steps]
+
+
+def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, substeps: int = 10,
+                  noise: float = 1e-3, seed: int = 0, q0=None):
+    """Recorded motion made by an independent engine: ``chain`` exported to MuJoCo (RK4 at
+    ``1 / (rate · substeps)`` s), driven by ``tau`` — an array ``(T - 1, n)`` of torques held per sample, or a
+    controller ``tau(k, q, qd) -> (n,)`` called at each of ``steps`` samples with the true state — starting at
+    ``q0`` (default 0) at rest, and its angles recorded at
+    ``rate`` Hz with Gaussian noise of ``noise`` rad. Returns a :class:`~torchdyn_arm.fitting.Motion` (``tau``
+    padded with its last row to ``T`` rows). Needs ``mujoco`` (the ``dev`` extra)."""
+    import mujoco
+    import numpy as np
+
+    from .export import to_mjcf
+    from .fitting import Motion
+
+    model = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=1.0 / (rate * substeps), integrator="RK4"))
+    data = mujoco.MjData(model)
+    if q0 is not None:
+        data.qpos[:] = q0
+    if not callable(tau):
+        table, steps = np.asarray(tau, dtype=np.float64), len(tau)
+        tau = lambda k, q, qd: table[k]
+    elif steps is None:
+        raise ValueError("steps must be given with a controller tau")
+    qs, taus = [data.qpos.copy()], []
+    for k in range(steps):
+        u = np.asarray(tau(k, data.qpos.copy(), data.qvel.copy()), dtype=np.float64)
+        data.ctrl[:] = u
+        taus.append(u)
+        for _ in range(substeps):
+            mujoco.mj_step(model, data)
+        qs.append(data.qpos.copy())
+    q = np.array(qs) + noise * np.random.default_rng(seed).standard_normal((len(qs), chain.num_dof))
+    taus.append(taus[-1])
+    return Motion(np.arange(len(qs)) / rate, q, np.array(taus))

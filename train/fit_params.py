@@ -1,57 +1,108 @@
-"""Fit a planar chain to recorded motion: ``python -m train.fit_params --data FILE.npz --out PARAMS.json``.
+"""Fit a chain to recorded motion: ``python -m train.fit_params --data FILE.npz --out PARAMS.json``.
 
 FILE.npz holds ``t`` (T,) s, ``q`` (T, n) rad (possibly noisy), ``tau`` (T, n) N·m held over each interval and
-optionally ``qd``. The chain's links hang along -y at q = 0 with the given lengths; masses, COM offsets,
-inertias and joint damping are fitted by gradient descent through variational-integrator rollouts. PARAMS.json
-loads back with ``torchdyn_arm.fitting.load_chain`` and also records the fit's loss, its held-out prediction
-error and, for two links, the identifiable base parameters.
+optionally ``qd``. The chain's kinematics come from one of
+
+- ``--urdf robot.urdf [--end-link L]``: a URDF arm (its inertials are the initial guess);
+- ``--chain C.json``: a chain saved by ``torchdyn_arm.fitting.save_chain`` (planar or spatial);
+- ``--lengths l1 l2 ...`` (default 1 m each): a planar chain hanging along -y at q = 0.
+
+Masses, COMs, inertias (physically consistent at every iterate) and joint damping are fitted through
+variational-integrator rollouts (``torchdyn_arm.fitting.fit_chain``). PARAMS.json loads back with
+``torchdyn_arm.load_chain`` and records the fit's loss, its held-out prediction error and the identifiable base
+parameters with their standard deviations; ``--out-urdf F.urdf`` also writes the fitted chain as a URDF.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import torch
 
 
+def _template(args, n: int):
+    """The chain whose kinematics and initial inertials the fit starts from (``ValueError`` on a mismatch)."""
+    from torchdyn_arm import SpatialChain, fitting
+
+    if args.urdf is not None:
+        chain = SpatialChain.from_urdf(args.urdf, end_link=args.end_link)
+    elif args.chain is not None:
+        chain = fitting.load_chain(args.chain)
+    else:
+        lengths = args.lengths or [1.0] * n
+        if len(lengths) != n:
+            raise ValueError(f"--lengths must have {n} entries (one per joint in the data), got {len(lengths)}")
+        ln = torch.as_tensor(lengths, dtype=torch.float64)
+        if not bool((ln > 0).all()):
+            raise ValueError(f"--lengths must be positive, got {lengths}")
+        return fitting.planar_guess(ln, args.gravity)
+    if chain.num_dof != n:
+        source = args.urdf or args.chain
+        raise ValueError(f"{source} has {chain.num_dof} joints (to {args.end_link or 'its leaf'}) but the data's q "
+                         f"has {n} columns")
+    return chain
+
+
 def main(argv=None) -> dict:
-    from torchdyn_arm import fitting
+    from torchdyn_arm import fitting, to_urdf
+    from torchdyn_arm.identification import ExcitationWarning
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help=".npz with t, q, tau (and optionally qd)")
     ap.add_argument("--out", required=True, help="output JSON")
-    ap.add_argument("--lengths", type=float, nargs="+", default=None, help="link lengths, m (default 1 each)")
-    ap.add_argument("--gravity", type=float, default=9.81)
-    ap.add_argument("--window", type=int, default=50, help="shooting window, samples")
-    ap.add_argument("--iters", type=int, default=100, help="shooting Adam iterations")
-    ap.add_argument("--lbfgs-iters", type=int, default=40, help="L-BFGS polish iterations (0: none)")
-    ap.add_argument("--id-iters", type=int, default=1500, help="equation-error iterations")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--urdf", default=None, help="URDF of the arm (kinematics and initial inertials)")
+    src.add_argument("--chain", default=None, help="chain JSON (save_chain) as the template")
+    src.add_argument("--lengths", type=float, nargs="+", default=None, help="planar link lengths, m (default 1)")
+    ap.add_argument("--end-link", default=None, help="URDF link the chain ends at (default: the only leaf)")
+    ap.add_argument("--gravity", type=float, default=9.81, help="planar chains: gravity along -y, m/s²")
+    ap.add_argument("--windows", type=int, nargs="+", default=[10, 25, 50],
+                    help="shooting window lengths (samples) of the successive stages")
+    ap.add_argument("--iters", type=int, default=60, help="L-BFGS iterations per stage")
+    ap.add_argument("--substeps", type=int, default=2, help="integrator steps per data sample")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
+    ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
-    out_dir = Path(args.out).resolve().parent
-    if not out_dir.is_dir():  # checked before the fit, not after minutes of it
-        sys.exit(f"error: --out {args.out}: directory {out_dir} does not exist")
+    for flag, path in (("--out", args.out), ("--out-urdf", args.out_urdf)):
+        out_dir = Path(path).resolve().parent if path else None
+        if out_dir is not None and not out_dir.is_dir():  # checked before the fit, not after minutes of it
+            sys.exit(f"error: {flag} {path}: directory {out_dir} does not exist")
+    if args.end_link is not None and args.urdf is None:
+        sys.exit("error: --end-link needs --urdf")
     try:
         motion = fitting.load_motion(args.data)
-        fitting.check_fit_settings(window=args.window, iters=args.iters, id_iters=args.id_iters,
-                                   lbfgs_iters=args.lbfgs_iters, holdout=args.holdout, gravity=args.gravity)
+        fitting.check_fit_settings(windows=args.windows, iters=args.iters, holdout=args.holdout,
+                                   substeps=args.substeps, gravity=args.gravity)
+        template = _template(args, motion.q.shape[1])
     except ValueError as e:
         sys.exit(f"error: {e}")
+    if args.out_urdf and not hasattr(template, "axes"):
+        sys.exit("error: --out-urdf needs a spatial chain (--urdf or a SpatialChain --chain)")
     n = motion.q.shape[1]
-    lengths = args.lengths or [1.0] * n
-    print(f"fitting {n}-link chain to {motion.q.shape[0]} samples at {1 / motion.dt:.0f} Hz")
-    res = fitting.fit_planar_chain(motion, lengths, gravity=args.gravity, window=args.window, iters=args.iters,
-                                   id_iters=args.id_iters, lbfgs_iters=args.lbfgs_iters, holdout=args.holdout)
+    print(f"fitting a {n}-joint {type(template).__name__} to {motion.q.shape[0]} samples at {1 / motion.dt:.0f} Hz")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ExcitationWarning)
+        try:
+            res = fitting.fit_chain(motion, template, windows=tuple(args.windows), iters=args.iters,
+                                    holdout=args.holdout, substeps=args.substeps)
+        except ValueError as e:
+            sys.exit(f"error: {e}")
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    base = {name: {"value": float(b), "std": float(s)}
+            for name, b, s in zip(res.base.names, res.beta, res.beta_std, strict=True)}
     fit = {"loss_rad2": res.loss, "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout,
-           "wall_time_s": round(res.wall_time, 1), "lengths": lengths,
-           "identifiable": "joint-space data determine the base parameters (for 2 links: Z1, Z2, h1, h2, "
-                           "damping); individual masses, COM offsets and inertias are not identifiable"}
-    if n == 2:
-        fit["base_parameters"] = fitting.base_parameters(res.chain)
+           "wall_time_s": round(res.wall_time, 1), "base_parameters": base, "unexcited": res.unexcited,
+           "identifiable": "joint-space data determine only the base parameters (independent combinations of "
+                           "the links' masses, first moments and inertias, and the dampings); the individual "
+                           "masses, COMs and inertias are one physically consistent choice among many"}
     fitting.save_chain(res.chain, args.out, fit=fit)
+    if args.out_urdf:
+        Path(args.out_urdf).write_text(to_urdf(res.chain))
     print(f"loss {res.loss:.3e} rad², held-out RMS {res.holdout_rms:.4f} rad, {res.wall_time:.0f} s -> {args.out}")
     return fit
 

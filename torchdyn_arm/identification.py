@@ -1,0 +1,389 @@
+"""Inertial parameters of a chain: the linear parametrization of its dynamics, base parameters, least squares.
+
+Inverse dynamics is linear in each link's *inertial parameters* about its joint (link-frame origin):
+
+- planar link, ``p = 4``: ``[m, h_x, h_y, I_zz]`` with ``h = m a`` (first moment) and ``I_zz = J + m |a|²``;
+- spatial link, ``p = 10``: ``[m, h_x, h_y, h_z, I_xx, I_xy, I_xz, I_yy, I_yz, I_zz]`` with
+  ``I = J + m (|a|² 1 - a aᵀ)`` (the inertia about the joint, link frame);
+
+followed by the ``n`` joint dampings: ``π`` has ``n p + n`` entries and ``τ = Y(q, q̇, q̈) π``. The regressor
+``Y`` is built here from the kinematics of the chain with its COMs moved onto the joints (Newton–Euler
+about each joint, projected by Kᵀ): an independent derivation of the dynamics that the tests hold against
+``SerialChain.inverse_dynamics`` and Pinocchio's joint-torque regressor.
+
+Only the *base parameters* (independent combinations of the columns of ``Y``) are determined by joint-space
+data; :func:`base_parameters` finds them numerically (QR of the regressor at random states).
+
+Physical consistency: a link's parameters come from a mass distribution iff its *pseudo-inertia*
+``P = [[Σ, h], [hᵀ, m]] ≻ 0`` with ``Σ = ½ tr(I) 1 - I`` (spatial; planar: ``Σ`` is 2×2 with ``tr Σ = I_zz``)
+(Wensing, Kim & Slotine 2017). :class:`PhysicalParameters` keeps every iterate consistent by the log-Cholesky
+factorization ``P = U Uᵀ`` (Rucker & Wensing 2022).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .chain import PlanarChain, SerialChain, SpatialChain
+
+__all__ = ["parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "momentum_regressors",
+           "momentum_equations", "BaseParameters",
+           "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters", "dynamics_errors",
+           "ExcitationWarning"]
+
+_SPATIAL = ("m", "hx", "hy", "hz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
+_PLANAR = ("m", "hx", "hy", "Izz")
+_UPPER = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]  # (Ixx, Ixy, Ixz, Iyy, Iyz, Izz) of a symmetric 3×3
+
+
+class ExcitationWarning(UserWarning):
+    """The data do not (or barely) excite some base parameters: their estimates are unreliable."""
+
+
+def _per_link(chain: SerialChain) -> int:
+    return 10 if isinstance(chain, SpatialChain) else 4
+
+
+def parameter_names(chain: SerialChain) -> list[str]:
+    """Names of ``π``'s entries: ``m1, hx1, …, Izz1, m2, …, d1, …, dn`` (links and joints counted from 1)."""
+    names = _SPATIAL if isinstance(chain, SpatialChain) else _PLANAR
+    n = chain.num_dof
+    return [f"{k}{i + 1}" for i in range(n) for k in names] + [f"d{i + 1}" for i in range(n)]
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v.unbind(-1)
+    return torch.stack([z, -w, y, w, z, -x, -y, x, z], -1).reshape(*v.shape, 3)
+
+
+def inertial_parameters(chain: SerialChain) -> torch.Tensor:
+    """``π`` of a chain (module docstring): ``(n p + n,)``, keeping the chain's autograd graph."""
+    m, a, J = chain.mass, chain.a, chain.inertia
+    h = m[:, None] * a
+    if isinstance(chain, SpatialChain):
+        Io = chain_inertia_about_joint(chain)
+        per = torch.cat([m[:, None], h, Io[:, _UPPER[0], _UPPER[1]]], -1)
+    else:
+        per = torch.cat([m[:, None], h, (J + m * (a * a).sum(-1))[:, None]], -1)
+    return torch.cat([per.reshape(-1), chain.damping])
+
+
+def _split(chain: SerialChain, pi: torch.Tensor):
+    n, p = chain.num_dof, _per_link(chain)
+    if pi.shape[-1] != n * p + n:
+        raise ValueError(f"pi must have {n * p + n} entries ({n} links × {p} + {n} dampings), got {pi.shape[-1]}")
+    return pi[..., : n * p].reshape(*pi.shape[:-1], n, p), pi[..., n * p :]
+
+
+def chain_from_parameters(template: SerialChain, pi: torch.Tensor) -> SerialChain:
+    """A chain with ``template``'s kinematics (joint offsets ``a + b``, axes, frames, base, gravity) and the
+    inertial parameters ``π`` (``(n p + n,)``; the graph is kept). Raises ``ValueError`` where ``π`` is not a
+    physical body (mass ≤ 0, COM inertia not positive definite, triangle inequality, negative damping)."""
+    per, d = _split(template, pi)
+    m, h = per[:, 0], per[:, 1 : template.dim + 1]
+    if bool((m.detach() <= 0).any()):
+        raise ValueError(f"pi: link masses must be positive, got {m.detach().tolist()}")
+    a = h / m[:, None]
+    offset = template.a + template.b
+    if isinstance(template, SpatialChain):
+        i0, i1 = [0, 0, 0, 1, 1, 2, 1, 2, 2], [0, 1, 2, 1, 2, 2, 0, 0, 1]
+        Io = torch.zeros(template.num_dof, 3, 3, dtype=pi.dtype, device=pi.device)
+        Io = Io.index_put((torch.arange(template.num_dof)[:, None], torch.tensor(i0), torch.tensor(i1)),
+                          per[:, [4, 5, 6, 7, 8, 9, 5, 6, 8]])
+        J = Io - _parallel_axis(m, a)
+        return SpatialChain(template.axes, a, offset - a, m, J, gravity=template.gravity, base=template.base,
+                            rotations=template.rotations, damping=d)
+    J = per[:, 3] - m * (a * a).sum(-1)
+    return PlanarChain(a, offset - a, m, J, gravity=template.gravity, base=template.base, damping=d)
+
+
+def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+    """The joint-torque regressor ``Y (..., n, n p + n)`` with ``τ = Y π`` (module docstring).
+
+    Args: q, qd, qdd ``(..., n)`` rad, rad/s, rad/s² (batch dims broadcast). Only the chain's kinematics
+    (joint offsets, axes, frames, base, gravity) enter; its inertial parameters do not.
+    """
+    (q, qd, qdd), _ = chain._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")])
+    q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
+    like = lambda t: chain._like(q, t.detach())
+    offset = like(chain.a + chain.b)
+    zero = torch.zeros_like(offset)
+    if isinstance(chain, SpatialChain):
+        from .kinematics import spatial_kinematics
+
+        kin = spatial_kinematics(q, qd, like(chain.axes), like(chain.rotations), zero, offset, like(chain.base))
+    else:
+        from .kinematics import planar_kinematics
+
+        kin = planar_kinematics(q, qd, zero, offset, like(chain.base))
+    acc = (kin.K @ qdd[..., None, :, None] + kin.Kdot @ qd[..., None, :, None]).squeeze(-1)  # (..., n, w)
+    g = like(chain.gravity)
+    rt = kin.rot.transpose(-1, -2)
+    if isinstance(chain, SpatialChain):
+        w, al = kin.omega, acc[..., 3:]  # body-frame angular velocity and acceleration
+        u = (rt @ (acc[..., :3] - g).unsqueeze(-1)).squeeze(-1)  # origin acceleration minus gravity, body frame
+        Sw = _skew(w)
+        Z = torch.zeros_like(u[..., 0])
+
+        def L(v):  # I v = L(v) [Ixx, Ixy, Ixz, Iyy, Iyz, Izz]
+            x, y, z = v.unbind(-1)
+            return torch.stack([x, y, z, Z, Z, Z, Z, x, Z, y, z, Z, Z, Z, x, Z, y, z], -1).reshape(*v.shape, 6)
+
+        force = torch.cat([u.unsqueeze(-1), _skew(al) + Sw @ Sw, torch.zeros(*u.shape, 6, dtype=q.dtype,
+                                                                            device=q.device)], -1)
+        force = kin.rot @ force  # K's force rows are world-frame
+        torque = torch.cat([torch.zeros_like(u).unsqueeze(-1), -_skew(u), L(al) + Sw @ L(w)], -1)
+    else:
+        th = acc[..., 2]  # angular acceleration
+        w = torch.cumsum(qd, -1)
+        u = acc[..., :2] - g
+        R = kin.rot  # world first moment R h: force = m u + α e_z × R h - ω² R h
+        perp = torch.stack([-R[..., 1, :], R[..., 0, :]], -2)  # e_z × (R ·)
+        force = torch.cat([u.unsqueeze(-1), th[..., None, None] * perp - (w**2)[..., None, None] * R,
+                           torch.zeros_like(u).unsqueeze(-1)], -1)
+        # torque about the joint: I α + (R h) × u = I α + hᵀ Rᵀ (u_y, -u_x)
+        cu = torch.stack([u[..., 1], -u[..., 0]], -1)
+        torque = torch.cat([torch.zeros_like(th)[..., None], (rt @ cu.unsqueeze(-1)).squeeze(-1),
+                            th[..., None]], -1).unsqueeze(-2)
+    A = torch.cat([force, torque], -2)  # (..., n, w, p): per-link wrench rows of K's layout
+    Y = torch.einsum("...iwj,...iwk->...jik", kin.K, A)  # (..., n joints, n links, p)
+    Y = Y.reshape(*Y.shape[:-2], -1)
+    return torch.cat([Y, torch.diag_embed(qd)], -1)
+
+
+def momentum_regressors(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor):
+    """Regressors of the generalized momentum and of the Lagrangian's configuration gradient, both linear in π:
+    ``p = M(q) q̇ = Y_p π`` and ``∂L/∂q = ∂T/∂q - G(q) = Y_L π``, each ``(..., n, n p + n)`` (damping columns
+    zero). Lagrange's equation ``ṗ = ∂L/∂q + τ - D q̇`` then needs velocities only, not accelerations.
+    ``∂T/∂q`` is the exact derivative of ``T = ½ q̇ᵀ Y_p π`` by forward-mode AD, one pass per joint."""
+    from torch.autograd import forward_ad
+
+    z = torch.zeros_like(q)
+    Yg = regressor(chain, q, z, z)
+    Yp = regressor(chain, q, z, qd) - Yg
+    n = q.shape[-1]
+    dT = []
+    for j in range(n):
+        with forward_ad.dual_level():
+            qj = forward_ad.make_dual(q, torch.zeros_like(q).index_fill_(-1, torch.tensor([j]), 1.0))
+            Tj = 0.5 * (qd.unsqueeze(-1) * (regressor(chain, qj, z, qd) - regressor(chain, qj, z, z))).sum(-2)
+            dT.append(forward_ad.unpack_dual(Tj).tangent)
+    return Yp, torch.stack(dT, -2) - Yg
+
+
+def momentum_equations(chain: SerialChain, q, qd, tau, dt: float, window: int = 10):
+    """The momentum form of the dynamics over windows of ``window`` samples, linear in π: rows ``A π = y`` with
+    ``A = Y_p(b) - Y_p(a) - ∫ₐᵇ Y_L dt + [D cols: q_b - q_a]`` and ``y = ∫ₐᵇ τ dt`` (exact for torques held
+    per sample; ``∫ Y_L`` by the trapezoid rule). Args: q, qd, tau ``(T, n)``; returns ``(A (W n, P), y (W n,))``.
+    Needs no accelerations, so it is far less sensitive to angle noise and torque steps than inverse dynamics."""
+    Yp, YL = momentum_regressors(chain, q, qd)
+    n = q.shape[-1]
+    cum = torch.cat([torch.zeros_like(YL[:1]), torch.cumsum(0.5 * dt * (YL[1:] + YL[:-1]), 0)])
+    taucum = torch.cat([torch.zeros_like(tau[:1]), torch.cumsum(dt * tau[:-1], 0)])
+    a = torch.arange(0, q.shape[0] - window, window)
+    b = a + window
+    A = Yp[b] - Yp[a] - (cum[b] - cum[a])
+    A[..., -n:] = torch.diag_embed(q[b] - q[a])
+    return A.reshape(-1, A.shape[-1]), (taucum[b] - taucum[a]).reshape(-1)
+
+
+@dataclass
+class BaseParameters:
+    """The identifiable combinations ``β = π[independent] + C π[dependent]`` of a chain's parameters.
+
+    independent, dependent: index lists into ``π``; combination: ``(r, P - r)`` matrix ``C``; names: readable
+    expressions of each ``β_k``; :meth:`of` maps ``π (..., P)`` to ``β (..., r)``; :meth:`columns` selects
+    ``Y``'s base columns, so that ``τ = Y[..., independent] β``.
+    """
+
+    independent: list
+    dependent: list
+    combination: torch.Tensor
+    names: list
+
+    @property
+    def rank(self) -> int:
+        return len(self.independent)
+
+    def of(self, pi: torch.Tensor) -> torch.Tensor:
+        C = self.combination.to(pi)
+        return pi[..., self.independent] + pi[..., self.dependent] @ C.T
+
+    def columns(self, Y: torch.Tensor) -> torch.Tensor:
+        return Y[..., self.independent]
+
+
+def base_parameters(chain: SerialChain, samples: int = 500, seed: int = 0, tol: float = 1e-9) -> BaseParameters:
+    """The chain's base parameters (:class:`BaseParameters`), found numerically from the regressor at
+    ``samples`` random states (q uniform in [-π, π], q̇ and q̈ standard normal): a QR of the stacked, column-scaled
+    regressor in a fixed column order picks the independent columns, and ``C`` solves ``Y_dep = Y_ind C``."""
+    gen = torch.Generator().manual_seed(seed)
+    n = chain.num_dof
+    r = lambda: torch.randn(samples, n, generator=gen, dtype=torch.float64)
+    q = math.pi * (2 * torch.rand(samples, n, generator=gen, dtype=torch.float64) - 1)
+    Y = regressor(chain.double(), q, r(), r()).reshape(samples * n, -1).numpy()
+    # a greedy choice of independent columns in a fixed order (per link: inertia, first moment, mass; links
+    # from the base out; dampings last) keeps the names readable: a child's mass then regroups into its
+    # parent's parameters (β = I_zz1 + l1² m2, …), as in the classic symbolic regrouping
+    p = _per_link(chain)
+    order = [i * p + k for i in range(n) for k in reversed(range(p))] + list(range(n * p, n * p + n))
+    scale = np.linalg.norm(Y, axis=0)
+    Ys = Y[:, order] / np.where(scale[order] > 0, scale[order], 1.0)
+    R = np.linalg.qr(Ys, mode="r")
+    keep = (np.abs(np.diag(R)) > tol) & (scale[order] > tol * scale.max())
+    ind = sorted(o for o, k in zip(order, keep, strict=True) if k)
+    dep = sorted(o for o, k in zip(order, keep, strict=True) if not k)
+    rank = len(ind)
+    # β = π_ind + C π_dep with Y_dep = Y_ind C (least squares; exact up to round-off)
+    C = np.linalg.lstsq(Y[:, ind], Y[:, dep], rcond=None)[0] if dep else np.zeros((rank, 0))
+    C[np.abs(C) < 1e-10] = 0.0
+    names_pi = parameter_names(chain)
+    names = []
+    for k, i in enumerate(ind):
+        terms = [names_pi[i]] + [f"{c:+.4g} {names_pi[j]}" for c, j in zip(C[k], dep, strict=True) if c != 0]
+        names.append(" ".join(terms))
+    return BaseParameters(ind, dep, torch.as_tensor(C), names)
+
+
+@dataclass
+class LeastSquares:
+    """A least-squares identification: ``beta (r,)`` base-parameter estimate, ``std (r,)`` its standard
+    deviations (``σ² (Y_bᵀ Y_b)⁻¹`` from the residual), ``base``, and ``unexcited``: the names of the base
+    parameters the data leave undetermined (no excitation, or relative standard deviation above the limit)."""
+
+    beta: torch.Tensor
+    std: torch.Tensor
+    base: BaseParameters
+    unexcited: list
+
+
+def least_squares(chain: SerialChain, q, qd, qdd, tau, base: BaseParameters | None = None, warn: bool = True,
+                  rel_std_warn: float = 0.2) -> LeastSquares:
+    """Classical linear least-squares identification: ``β̂ = argmin Σ |Y_b(q, q̇, q̈) β - τ|²``.
+
+    Args: q, qd, qdd, tau ``(T, n)`` (estimated velocities and accelerations, measured torques);
+    base: from :func:`base_parameters` (computed if None); warn: emit an :class:`ExcitationWarning` naming
+    each base parameter in :attr:`LeastSquares.unexcited`; rel_std_warn: the relative standard deviation
+    above which a base parameter counts as poorly excited.
+    """
+    base = base_parameters(chain) if base is None else base
+    Y = base.columns(regressor(chain, q, qd, qdd)).reshape(-1, base.rank).double()
+    y = torch.as_tensor(tau, dtype=torch.float64).reshape(-1)
+    if Y.shape[0] < base.rank:
+        raise ValueError(f"too few samples: {Y.shape[0]} torque values for {base.rank} base parameters")
+    scale = torch.linalg.vector_norm(Y, dim=0).clamp_min(1e-300)
+    U, S, Vh = torch.linalg.svd(Y / scale, full_matrices=False)
+    ok = S > 1e-8 * S[0]
+    beta = (Vh.T[:, ok] @ ((U[:, ok].T @ y) / S[ok])) / scale
+    sigma2 = float(((Y @ beta - y) ** 2).sum()) / max(Y.shape[0] - base.rank, 1)
+    cov = (Vh.T[:, ok] / S[ok] ** 2) @ Vh[ok] / scale[:, None] / scale[None, :] * sigma2
+    std = torch.sqrt(torch.diagonal(cov).clamp_min(0))
+    # a direction the data do not see at all has no estimate: name it by its largest component
+    for k in torch.nonzero(~ok).flatten().tolist():
+        std[int(Vh[k].abs().argmax())] = float("inf")
+    rel = std / beta.abs().clamp_min(1e-12)
+    bad = [base.names[k] for k in torch.nonzero(rel > rel_std_warn).flatten().tolist()]
+    if bad and warn:
+        warnings.warn(f"the data do not excite these base parameters well (unexcited, or relative standard "
+                      f"deviation > {rel_std_warn:.0%}), their estimates are unreliable: {bad}; record richer "
+                      "motion (move every joint, faster and through more of its range)", ExcitationWarning,
+                      stacklevel=2)
+    return LeastSquares(beta, std, base, bad)
+
+
+class PhysicalParameters(nn.Module):
+    """Physically consistent inertial parameters by the log-Cholesky pseudo-inertia (module docstring).
+
+    ``forward()`` returns ``π (n p + n,)``; every value it can produce is a physical mass distribution with
+    non-negative damping (softplus). Initialized at ``template``'s parameters.
+    """
+
+    def __init__(self, template: SerialChain):
+        super().__init__()
+        self.spatial = isinstance(template, SpatialChain)
+        n, d = template.num_dof, template.dim
+        pi = inertial_parameters(template).detach().double()
+        per, damp = _split(template, pi)
+        m, h = per[:, 0], per[:, 1 : d + 1]
+        if self.spatial:
+            Io = chain_inertia_about_joint(template).detach().double()
+            Sigma = 0.5 * torch.diagonal(Io, dim1=-2, dim2=-1).sum(-1)[:, None, None] * torch.eye(3) - Io
+        else:
+            # planar: only tr Σ = I_zz matters; split it evenly so that P starts well inside the cone
+            # planar: only tr Σ = I_zz enters the dynamics; Σ = h hᵀ/m + (J/2) 1 is the disc-like body with the
+            # COM inertia J = I_zz - |h|²/m, well inside the cone
+            hh = h[:, :, None] * h[:, None, :] / m[:, None, None]
+            J = per[:, 3] - torch.diagonal(hh, dim1=-2, dim2=-1).sum(-1)
+            Sigma = hh + 0.5 * J[:, None, None] * torch.eye(2, dtype=pi.dtype)
+        P = torch.cat([torch.cat([Sigma, h[:, :, None]], -1), torch.cat([h[:, None, :], m[:, None, None]], -1)], -2)
+        # P = U Uᵀ with U upper triangular: flip, Cholesky, flip back
+        flip = lambda X: X.flip(-1).flip(-2)
+        U = flip(torch.linalg.cholesky(flip(P)))
+        self.log_diag = nn.Parameter(torch.log(torch.diagonal(U, dim1=-2, dim2=-1)))
+        iu = torch.triu_indices(d + 1, d + 1, 1)
+        self.register_buffer("iu", iu)
+        self.off = nn.Parameter(U[:, iu[0], iu[1]])
+        self.d_raw = nn.Parameter(torch.log(torch.expm1(damp.clamp_min(1e-4))))
+        self.n, self.d = n, d
+
+    def pseudo_inertia(self) -> torch.Tensor:
+        """``P (n, d+1, d+1)``, positive definite."""
+        n = self.n
+        U = torch.diag_embed(torch.exp(self.log_diag))
+        U = U.index_put((torch.arange(n)[:, None], self.iu[0], self.iu[1]), self.off)
+        return U @ U.transpose(-1, -2)
+
+    def forward(self) -> torch.Tensor:
+        P = self.pseudo_inertia()
+        d = self.d
+        Sigma, h, m = P[:, :d, :d], P[:, :d, d], P[:, d, d]
+        tr = torch.diagonal(Sigma, dim1=-2, dim2=-1).sum(-1)
+        if self.spatial:
+            Io = tr[:, None, None] * torch.eye(3, dtype=P.dtype) - Sigma
+            per = torch.cat([m[:, None], h, Io[:, _UPPER[0], _UPPER[1]]], -1)
+        else:
+            per = torch.cat([m[:, None], h, tr[:, None]], -1)
+        return torch.cat([per.reshape(-1), nn.functional.softplus(self.d_raw)])
+
+
+def _parallel_axis(m: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """``m (|a|² 1 - a aᵀ)`` per link, ``(n, 3, 3)``: a point mass's inertia about the joint."""
+    eye = torch.eye(3, dtype=a.dtype, device=a.device)
+    return m[:, None, None] * ((a * a).sum(-1)[:, None, None] * eye - a[:, :, None] * a[:, None, :])
+
+
+def chain_inertia_about_joint(chain: SpatialChain) -> torch.Tensor:
+    """``I = J + m (|a|² 1 - a aᵀ)``: each link's inertia about its joint, link frame, ``(n, 3, 3)``."""
+    return chain.inertia + _parallel_axis(chain.mass, chain.a)
+
+
+def dynamics_errors(template: SerialChain, pi_fit, pi_true, q: torch.Tensor, qd: torch.Tensor | None = None) -> dict:
+    """Worst-case relative errors of a fitted model over the states ``q (N, n)`` (and ``qd (N, n)``).
+
+    Each error is ``max_q |X_fit(q) - X_true(q)| / max(|X_true(q)|, 1)`` — Frobenius norm for ``M``, Euclidean
+    for ``G = ∂U/∂q`` and the bias forces ``C(q, q̇) + G(q)`` — in the units of ``X`` (kg·m², N·m): the floor
+    of 1 keeps a vanishing reference (G near the upright or hanging poses) from dividing by ~0. ``pi_fit``,
+    ``pi_true``: parameter vectors or chains (least-squares estimates need not be physical).
+    """
+    as_pi = lambda p: inertial_parameters(p).detach() if isinstance(p, SerialChain) else torch.as_tensor(p)
+    pf, pt = as_pi(pi_fit).double(), as_pi(pi_true).double()
+    n = template.num_dof
+    z = torch.zeros_like(q)
+    eye = torch.eye(n, dtype=q.dtype).expand(q.shape[0], n, n)
+    Yg = regressor(template, q, z, z)
+    Ym = regressor(template, q.unsqueeze(-2), torch.zeros_like(eye), eye) - Yg.unsqueeze(-3)  # row j: M e_j
+    nodamp = lambda p: torch.cat([p[: -n], torch.zeros(n, dtype=p.dtype)])
+    rel = lambda a, b, dims: (torch.linalg.vector_norm(a - b, dim=dims)
+                              / torch.linalg.vector_norm(b, dim=dims).clamp_min(1.0)).max().item()
+    out = {"mass_matrix": rel(Ym @ pf, Ym @ pt, (-2, -1)), "gravity": rel(Yg @ pf, Yg @ pt, -1)}
+    if qd is not None:
+        Yb = regressor(template, q, qd, z)
+        out["bias"] = rel(Yb @ nodamp(pf), Yb @ nodamp(pt), -1)
+    return out
