@@ -100,31 +100,15 @@ def test_fit_rejects_a_mismatched_template():
         F.fit_chain(m, truth_chain(), windows=(20, 10), log=None)
 
 
-def issue_data(torque_seed=3, noise_seed=1):
-    """The kind of data a user brings (issue 13): MuJoCo (RK4 at 1 ms), a damped double pendulum with off-axis
-    COMs the fit has not seen, 6 s at 100 Hz, random torques held 0.1 s, 1e-3 rad angle noise."""
-    truth = F.hanging_chain([1.0, 0.8], torch.tensor([1.3, 0.6]), torch.tensor([[0.03, -0.55], [-0.02, -0.38]]),
-                            torch.tensor([0.09, 0.04]), damping=torch.tensor([0.06, 0.02])).double()
-    tau = tda.testing.held_torques(600, 2, hold=10, amplitude=2.0, seed=torque_seed)
-    return truth, tda.testing.mujoco_motion(truth, tau, noise=1e-3, seed=noise_seed)
-
-
-def whole_space(n, motion, samples=20000):
-    """q uniform in [-π, π]ⁿ, q̇ uniform within the data's velocity range."""
-    g = torch.Generator().manual_seed(0)
-    q = np.pi * (2 * torch.rand(samples, n, generator=g, dtype=torch.float64) - 1)
-    vmax = torch.as_tensor(np.abs(np.diff(motion.q, axis=0)).max(0) / motion.dt)
-    return q, vmax * (2 * torch.rand(samples, n, generator=g, dtype=torch.float64) - 1)
-
-
 @pytest.mark.slow
 def test_fits_mujoco_data_over_the_whole_configuration_space():
     from torchdyn_arm.identification import ExcitationWarning, dynamics_errors
 
-    truth, m = issue_data()
+    truth, m = tda.testing.pendulum_recording()  # the data of issue 13: MuJoCo, held torques, 1e-3 rad noise
     with pytest.warns(ExcitationWarning, match="d1"):  # the shoulder barely moves: its damping is not excited
         res = F.fit_planar_chain(m, [1.0, 0.8], log=None)
-    err = dynamics_errors(truth, res.chain, truth, *whole_space(2, m))
+    qd_max = np.abs(np.diff(m.q, axis=0)).max(0) / m.dt
+    err = dynamics_errors(truth, res.chain, truth, *tda.testing.whole_space(2, qd_max))
     # measured (3 torque seeds): M 0.14-0.33 %, G 1.5-2.6 % at the worst q in [-π, π]² (issue target 1 %: missed,
     # see the README), held-out second 0.006-0.008 rad RMS
     assert err["mass_matrix"] < 0.01, err

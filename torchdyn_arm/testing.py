@@ -8,7 +8,7 @@ from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
 __all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
-           "mujoco_motion"]
+           "mujoco_motion", "pendulum_recording", "whole_space"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -88,3 +88,23 @@ def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, sub
     q = np.array(qs) + noise * np.random.default_rng(seed).standard_normal((len(qs), chain.num_dof))
     taus.append(taus[-1])
     return Motion(np.arange(len(qs)) / rate, q, np.array(taus))
+
+
+def pendulum_recording(torque_seed: int = 3, noise_seed: int = 1, noise: float = 1e-3, seconds: float = 6.0):
+    """``(truth, motion)``: the kind of recording a user brings to the fit — MuJoCo (RK4 at 1 ms) running a damped
+    double pendulum with off-axis COMs (1.3 and 0.6 kg, links 1 and 0.8 m), random torques of up to 2 N·m held
+    0.1 s, angles at 100 Hz with ``noise`` rad of Gaussian noise."""
+    from .fitting import hanging_chain
+
+    truth = hanging_chain([1.0, 0.8], torch.tensor([1.3, 0.6]), torch.tensor([[0.03, -0.55], [-0.02, -0.38]]),
+                          torch.tensor([0.09, 0.04]), damping=torch.tensor([0.06, 0.02])).double()
+    tau = held_torques(round(seconds * 100), 2, hold=10, amplitude=2.0, seed=torque_seed)
+    return truth, mujoco_motion(truth, tau, noise=noise, seed=noise_seed)
+
+
+def whole_space(n: int, qd_max, samples: int = 20000, seed: int = 0):
+    """States that cover the configuration space: ``q`` uniform in ``[-π, π]ⁿ``, ``q̇`` uniform in ``±qd_max``
+    (``(n,)`` rad/s, e.g. the recorded range). Returns ``(q, qd)``, each ``(samples, n)`` float64."""
+    g = torch.Generator().manual_seed(seed)
+    u = lambda: 2 * torch.rand(samples, n, generator=g, dtype=torch.float64) - 1
+    return torch.pi * u(), torch.as_tensor(qd_max, dtype=torch.float64) * u()

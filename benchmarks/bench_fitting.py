@@ -1,0 +1,82 @@
+"""Model fitting against the classical anchor: linear least-squares identification (inverse dynamics on
+filtered derivatives, ``τ = Y_b β``) beside the variational-integrator shooting fit, on the same recordings.
+
+Data: ``torchdyn_arm.testing.pendulum_recording`` (MuJoCo RK4 at 1 ms, a damped double pendulum the fit has not
+seen, 6 s at 100 Hz, random torques held 0.1 s), noise-free and with 1e-3 rad angle noise, position-only.
+Errors: worst point over q ∈ [-π, π]² (q̇ within the recorded range) of |ΔX| / max(|X|, 1), X = M, G, C + G;
+base parameters: the median relative error, and the worst one without the two dampings (the shoulder's
+barely moves in this recording: every method gets d1 wrong, and the fit warns about it). Least squares uses
+Savitzky–Golay derivatives of half-width 3 and 8 samples (the filter a user would tune). 2 threads.
+Run: ``python benchmarks/bench_fitting.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import setup_threads, table  # noqa: E402
+
+import torchdyn_arm as tda  # noqa: E402
+from torchdyn_arm import fitting as F  # noqa: E402
+from torchdyn_arm import identification as ident  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "out"
+
+
+def errors(truth, pi, motion, base):
+    qd_max = np.abs(np.diff(motion.q, axis=0)).max(0) / motion.dt
+    e = ident.dynamics_errors(truth, pi, truth, *tda.testing.whole_space(2, qd_max))
+    bt = base.of(ident.inertial_parameters(truth))
+    full = pi if isinstance(pi, torch.Tensor) else ident.inertial_parameters(pi).detach()
+    rel = (base.of(full) - bt).abs() / bt.abs()
+    e["base (median)"] = float(rel.median())
+    e["base, excited (worst)"] = float(rel[:-2].max())  # the shoulder damping d1 is barely excited here
+    return e
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="one noise level, fewer iterations (a smoke run)")
+    args = ap.parse_args(argv)
+    setup_threads(2)
+    rows, out = [], {}
+    for noise in ([1e-3] if args.quick else [0.0, 1e-3]):
+        truth, m = tda.testing.pendulum_recording(noise=noise)
+        base = ident.base_parameters(truth)
+        q = torch.as_tensor(m.q)
+        for half in (3, 8):
+            t0 = time.perf_counter()
+            _, qd, qdd = (torch.as_tensor(x) for x in F._derivatives(m.q, m.dt, half))
+            tau = torch.as_tensor(F._derivatives(m.tau, m.dt, half)[0])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ls = ident.least_squares(truth, q, qd, qdd, tau, base)
+            wall = time.perf_counter() - t0
+            pi = torch.zeros(len(ident.parameter_names(truth)), dtype=torch.float64)
+            pi[base.independent] = ls.beta  # Y π = Y_b β: least squares need not give a physical body
+            rows.append((f"{noise:g}", f"least squares (SG ±{half})", *errors(truth, pi, m, base).values(), wall))
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = F.fit_planar_chain(m, [1.0, 0.8], log=None, **({"iters": 20} if args.quick else {}))
+        rows.append((f"{noise:g}", "VI shooting fit", *errors(truth, res.chain, m, base).values(),
+                     time.perf_counter() - t0))
+    head = ("noise (rad)", "method", "M", "G", "C + G", "base (median)", "base w/o damping (worst)", "wall (s)")
+    fmt = [(r[0], r[1], *(f"{100 * v:.2f} %" for v in r[2:7]), f"{r[7]:.2f}") for r in rows]
+    print(table(fmt, list(head)))
+    out = [dict(zip(head, r, strict=True)) for r in rows]
+    OUT.mkdir(exist_ok=True)
+    (OUT / "fitting.json").write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
