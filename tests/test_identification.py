@@ -32,10 +32,6 @@ def test_regressor_times_parameters_is_inverse_dynamics(kind):
     back = I.chain_from_parameters(chain, pi)
     torch.testing.assert_close(back.inverse_dynamics(q, qd, qdd), chain.inverse_dynamics(q, qd, qdd), rtol=0,
                                atol=1e-12)
-    Yp, YL = I.momentum_regressors(chain, q, qd)
-    dLdq, p = chain.lagrangian_gradient(q, qd)
-    torch.testing.assert_close(Yp @ pi, p, rtol=0, atol=1e-12)
-    torch.testing.assert_close(YL @ pi, dLdq, rtol=0, atol=1e-12)
 
 
 def test_regressor_matches_pinocchio():

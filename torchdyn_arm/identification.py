@@ -32,8 +32,7 @@ from torch import nn
 
 from .chain import PlanarChain, SerialChain, SpatialChain
 
-__all__ = ["parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "momentum_regressors",
-           "momentum_equations", "BaseParameters",
+__all__ = ["parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "BaseParameters",
            "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters", "dynamics_errors",
            "ExcitationWarning"]
 
@@ -156,42 +155,6 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
     Y = torch.einsum("...iwj,...iwk->...jik", kin.K, A)  # (..., n joints, n links, p)
     Y = Y.reshape(*Y.shape[:-2], -1)
     return torch.cat([Y, torch.diag_embed(qd)], -1)
-
-
-def momentum_regressors(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor):
-    """Regressors of the generalized momentum and of the Lagrangian's configuration gradient, both linear in π:
-    ``p = M(q) q̇ = Y_p π`` and ``∂L/∂q = ∂T/∂q - G(q) = Y_L π``, each ``(..., n, n p + n)`` (damping columns
-    zero). Lagrange's equation ``ṗ = ∂L/∂q + τ - D q̇`` then needs velocities only, not accelerations.
-    ``∂T/∂q`` is the exact derivative of ``T = ½ q̇ᵀ Y_p π`` by forward-mode AD, one pass per joint."""
-    from torch.autograd import forward_ad
-
-    z = torch.zeros_like(q)
-    Yg = regressor(chain, q, z, z)
-    Yp = regressor(chain, q, z, qd) - Yg
-    n = q.shape[-1]
-    dT = []
-    for j in range(n):
-        with forward_ad.dual_level():
-            qj = forward_ad.make_dual(q, torch.zeros_like(q).index_fill_(-1, torch.tensor([j]), 1.0))
-            Tj = 0.5 * (qd.unsqueeze(-1) * (regressor(chain, qj, z, qd) - regressor(chain, qj, z, z))).sum(-2)
-            dT.append(forward_ad.unpack_dual(Tj).tangent)
-    return Yp, torch.stack(dT, -2) - Yg
-
-
-def momentum_equations(chain: SerialChain, q, qd, tau, dt: float, window: int = 10):
-    """The momentum form of the dynamics over windows of ``window`` samples, linear in π: rows ``A π = y`` with
-    ``A = Y_p(b) - Y_p(a) - ∫ₐᵇ Y_L dt + [D cols: q_b - q_a]`` and ``y = ∫ₐᵇ τ dt`` (exact for torques held
-    per sample; ``∫ Y_L`` by the trapezoid rule). Args: q, qd, tau ``(T, n)``; returns ``(A (W n, P), y (W n,))``.
-    Needs no accelerations, so it is far less sensitive to angle noise and torque steps than inverse dynamics."""
-    Yp, YL = momentum_regressors(chain, q, qd)
-    n = q.shape[-1]
-    cum = torch.cat([torch.zeros_like(YL[:1]), torch.cumsum(0.5 * dt * (YL[1:] + YL[:-1]), 0)])
-    taucum = torch.cat([torch.zeros_like(tau[:1]), torch.cumsum(dt * tau[:-1], 0)])
-    a = torch.arange(0, q.shape[0] - window, window)
-    b = a + window
-    A = Yp[b] - Yp[a] - (cum[b] - cum[a])
-    A[..., -n:] = torch.diag_embed(q[b] - q[a])
-    return A.reshape(-1, A.shape[-1]), (taucum[b] - taucum[a]).reshape(-1)
 
 
 @dataclass
