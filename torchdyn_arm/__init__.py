@@ -6,6 +6,7 @@ Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion cal
 
 from . import (
     discrete,
+    excitation,
     fitting,  # noqa: E402  (after the classes it uses)
     identification,
     quaternion,
@@ -60,6 +61,7 @@ __all__ = [
     "to_urdf",
     "fitting",
     "identification",
+    "excitation",
     "load_chain",
     "__version__",
 ]

@@ -202,6 +202,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=(10, 25, 50), it
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
     t0 = time.perf_counter()
+    motion = load_motion({"t": motion.t, "q": motion.q, "tau": motion.tau, "qd": motion.qd})  # the boundary check
     template = template.double()
     q = torch.as_tensor(motion.q)
     tau = torch.as_tensor(motion.tau)

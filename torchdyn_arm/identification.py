@@ -256,7 +256,8 @@ def least_squares(chain: SerialChain, q, qd, qdd, tau, base: BaseParameters | No
     if bad and warn:
         warnings.warn(f"the data do not excite these base parameters well (unexcited, or relative standard "
                       f"deviation > {rel_std_warn:.0%}), their estimates are unreliable: {bad}; record richer "
-                      "motion (move every joint, faster and through more of its range)", ExcitationWarning,
+                      "motion (every joint, faster, through more of its range: excitation.design_excitation)",
+                      ExcitationWarning,
                       stacklevel=2)
     return LeastSquares(beta, std, base, bad)
 

@@ -8,7 +8,8 @@ from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
 __all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
-           "mujoco_motion", "pendulum_recording", "whole_space"]
+           "mujoco_motion", "pendulum_recording", "whole_space",
+           "tracking_controller"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -55,11 +56,11 @@ def held_torques(steps: int, n: int, hold: int = 10, amplitude: float = 2.0, see
 
 
 def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, substeps: int = 10,
-                  noise: float = 1e-3, seed: int = 0, q0=None):
+                  noise: float = 1e-3, seed: int = 0, q0=None, qd0=None):
     """Recorded motion made by an independent engine: ``chain`` exported to MuJoCo (RK4 at
     ``1 / (rate · substeps)`` s), driven by ``tau`` — an array ``(T - 1, n)`` of torques held per sample, or a
     controller ``tau(k, q, qd) -> (n,)`` called at each of ``steps`` samples with the true state — starting at
-    ``q0`` (default 0) at rest, and its angles recorded at
+    ``q0`` (default 0) with velocity ``qd0`` (default rest), and its angles recorded at
     ``rate`` Hz with Gaussian noise of ``noise`` rad. Returns a :class:`~torchdyn_arm.fitting.Motion` (``tau``
     padded with its last row to ``T`` rows). Needs ``mujoco`` (the ``dev`` extra)."""
     import mujoco
@@ -72,6 +73,8 @@ def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, sub
     data = mujoco.MjData(model)
     if q0 is not None:
         data.qpos[:] = q0
+    if qd0 is not None:
+        data.qvel[:] = qd0
     if not callable(tau):
         table, steps = np.asarray(tau, dtype=np.float64), len(tau)
         tau = lambda k, q, qd: table[k]
@@ -85,6 +88,9 @@ def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, sub
         for _ in range(substeps):
             mujoco.mj_step(model, data)
         qs.append(data.qpos.copy())
+    if not np.isfinite(np.array(qs)).all():
+        raise ValueError("the MuJoCo simulation diverged (non-finite state): lower the controller's gains or "
+                         "the torques")
     q = np.array(qs) + noise * np.random.default_rng(seed).standard_normal((len(qs), chain.num_dof))
     taus.append(taus[-1])
     return Motion(np.arange(len(qs)) / rate, q, np.array(taus))
@@ -108,3 +114,17 @@ def whole_space(n: int, qd_max, samples: int = 20000, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     u = lambda: 2 * torch.rand(samples, n, generator=g, dtype=torch.float64) - 1
     return torch.pi * u(), torch.as_tensor(qd_max, dtype=torch.float64) * u()
+
+
+def tracking_controller(excitation, model, bandwidth: float = 10.0):
+    """A controller for :func:`mujoco_motion` that follows an :class:`~torchdyn_arm.excitation.Excitation`:
+    its feed-forward torque plus computed-torque PD on the tracking error,
+    ``tau(k, q, qd) = τ_ff[k] + M(q) (ω² e + 2 ω ė)`` with ``M`` of the nominal ``model`` and ``ω = bandwidth``
+    rad/s (critically damped; well below the sample rate, so the held torques stay stable)."""
+
+    def tau(k, q, qd):
+        e, ed = excitation.q[k] - q, excitation.qd[k] - qd
+        M = model.mass_matrix(torch.as_tensor(q, dtype=torch.float64)).numpy()
+        return excitation.tau[k] + M @ (bandwidth**2 * e + 2 * bandwidth * ed)
+
+    return tau

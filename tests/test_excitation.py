@@ -1,0 +1,61 @@
+"""Excitation design: the Fourier series' derivatives, the limits, and a better-conditioned regressor than the
+random-torque recording of issue 13."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchdyn_arm as tda
+from torchdyn_arm import excitation as E
+from torchdyn_arm import identification as I
+from torchdyn_arm.fitting import planar_guess
+
+
+def test_fourier_derivatives_are_exact():
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(2, 3, 4, generator=g, dtype=torch.float64).unbind(0)
+    q0 = torch.randn(3, generator=g, dtype=torch.float64)
+    t = torch.linspace(0, 5, 7, dtype=torch.float64, requires_grad=True)
+    q, qd, qdd = E.fourier_trajectory(t, a, b, q0, 0.2)
+    dq = torch.stack([torch.autograd.grad(q[:, j].sum(), t, create_graph=True)[0] for j in range(3)], -1)
+    ddq = torch.stack([torch.autograd.grad(dq[:, j].sum(), t, retain_graph=True)[0] for j in range(3)], -1)
+    torch.testing.assert_close(dq, qd)
+    torch.testing.assert_close(ddq, qdd)
+    # periodic with period 1 / f
+    torch.testing.assert_close(E.fourier_trajectory(t.detach() + 5.0, a, b, q0, 0.2)[0], q.detach())
+
+
+def scaled_condition(chain, q, qd, qdd):
+    base = I.base_parameters(chain)
+    beta = base.of(I.inertial_parameters(chain))
+    Y = base.columns(I.regressor(chain, q, qd, qdd)).reshape(-1, base.rank) * beta.abs().clamp_min(
+        0.1 * beta.abs().median())
+    s = torch.linalg.svdvals(Y)
+    return float(s[0] / s[-1])
+
+
+def test_designed_excitation_respects_limits_and_is_better_conditioned():
+    nominal = planar_guess([1.0, 0.8])
+    ex = E.design_excitation(nominal, seconds=6.0, harmonics=5, qd_max=4.0, tau_max=15.0, iters=150)
+    assert np.abs(ex.q - ex.q0).max() <= math.pi * 1.01 and np.abs(ex.qd).max() <= 4.0 * 1.01
+    assert np.abs(ex.tau).max() <= 15.0 * 1.01
+    start = E.design_excitation(nominal, seconds=6.0, harmonics=5, qd_max=4.0, tau_max=15.0, iters=0)
+    assert ex.condition < 0.8 * start.condition, (ex.condition, start.condition)
+    # the kind of data users record by poking the robot with held random torques is worse conditioned
+    _, m = tda.testing.pendulum_recording(noise=0.0)
+    from torchdyn_arm.fitting import _derivatives
+
+    _, qd, qdd = (torch.as_tensor(x) for x in _derivatives(m.q, m.dt, 3))
+    assert ex.condition < 0.8 * scaled_condition(nominal, torch.as_tensor(m.q), qd, qdd)
+    # the feed-forward torque is the nominal inverse dynamics along the trajectory
+    x = [torch.as_tensor(v) for v in (ex.q, ex.qd, ex.qdd)]
+    np.testing.assert_allclose(nominal.inverse_dynamics(*x).numpy(), ex.tau, atol=1e-10)
+
+
+def test_impossible_limits_are_a_clear_error():
+    with pytest.raises(ValueError, match="exceeds tau_max"):
+        E.design_excitation(planar_guess([1.0, 0.8]), seconds=2.0, tau_max=0.01, iters=5)
+    with pytest.raises(ValueError, match="harmonics"):
+        E.design_excitation(planar_guess([1.0, 0.8]), harmonics=0)
