@@ -301,7 +301,7 @@ class PhysicalParameters(nn.Module):
         """``P (n, d+1, d+1)``, positive definite."""
         n = self.n
         U = torch.diag_embed(torch.exp(self.log_diag))
-        U = U.index_put((torch.arange(n)[:, None], self.iu[0], self.iu[1]), self.off)
+        U = U.index_put((torch.arange(n, device=U.device)[:, None], self.iu[0], self.iu[1]), self.off)
         return U @ U.transpose(-1, -2)
 
     def forward(self) -> torch.Tensor:
@@ -310,7 +310,7 @@ class PhysicalParameters(nn.Module):
         Sigma, h, m = P[:, :d, :d], P[:, :d, d], P[:, d, d]
         tr = torch.diagonal(Sigma, dim1=-2, dim2=-1).sum(-1)
         if self.spatial:
-            Io = tr[:, None, None] * torch.eye(3, dtype=P.dtype) - Sigma
+            Io = tr[:, None, None] * torch.eye(3, dtype=P.dtype, device=P.device) - Sigma
             per = torch.cat([m[:, None], h, Io[:, _UPPER[0], _UPPER[1]]], -1)
         else:
             per = torch.cat([m[:, None], h, tr[:, None]], -1)
@@ -340,7 +340,7 @@ def dynamics_errors(template: SerialChain, pi_fit, pi_true, q: torch.Tensor, qd:
     pf, pt = as_pi(pi_fit).double(), as_pi(pi_true).double()
     n = template.num_dof
     z = torch.zeros_like(q)
-    eye = torch.eye(n, dtype=q.dtype).expand(q.shape[0], n, n)
+    eye = torch.eye(n, dtype=q.dtype, device=q.device).expand(q.shape[0], n, n)
     Yg = regressor(template, q, z, z)
     Ym = regressor(template, q.unsqueeze(-2), torch.zeros_like(eye), eye) - Yg.unsqueeze(-3)  # row j: M e_j
     nodamp = lambda p: torch.cat([p[: -n], torch.zeros(n, dtype=p.dtype)])
