@@ -5,15 +5,13 @@ the *template* supplies the kinematics (joint offsets, axes, frames, gravity), w
 initial guess of the inertial parameters, which are fitted together with the joint damping.
 
 The fit runs in the space of physically consistent parameters at every iterate (log-Cholesky pseudo-inertia,
-:class:`~torchdyn_arm.identification.PhysicalParameters`) in two stages:
-
-*multiple shooting* through variational-integrator rollouts: windows that start at the recorded angles, each
-with a fitted initial velocity, simulated through the DEL equations (implicit gradients through every step)
-and compared with the recorded angles. No velocity or acceleration is ever estimated from the angles, so
-neither angle noise nor held-torque steps bias the fit (they bias the classical inverse-dynamics least
-squares badly at 100 Hz: README, Model fitting). Stage 1 uses short windows (``short_window``, L-BFGS),
-whose loss is nearly quadratic in the parameters and forgives a poor initial guess; stage 2 long windows
-(``window``, Adam then L-BFGS), which see the parameters better.
+:class:`~torchdyn_arm.identification.PhysicalParameters`) by *multiple shooting* through
+variational-integrator rollouts: windows that start at the recorded angles, each with a fitted initial
+velocity, simulated through the DEL equations (implicit gradients through every step) and compared with the
+recorded angles. No velocity or acceleration is estimated from the angles for the fit, so neither angle noise
+nor held-torque steps bias it (they bias the classical inverse-dynamics least squares badly at 100 Hz: README,
+Model fitting). The stages (``windows``, L-BFGS each) go from short windows, whose loss is nearly quadratic in
+the parameters and forgives a poor initial guess, to long ones, which see the parameters better.
 
 Identifiability: joint-space data determine the dynamics only through the *base parameters*
 (:func:`~torchdyn_arm.identification.base_parameters`): for the double pendulum with known link lengths
@@ -127,21 +125,6 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
     return out
 
 
-def _smooth_samples(tau: np.ndarray, half: int) -> np.ndarray:
-    """``(T,)`` True where no held-torque step falls inside the sample's smoothing window: there the
-    acceleration is smooth and the local quadratic is unbiased (at 100 Hz, fitting across a step costs up to
-    ~0.5 rad/s of velocity and far more of acceleration). A continuous torque signal keeps every sample."""
-    T = tau.shape[0]
-    steps = np.zeros(T, dtype=bool)
-    steps[1:] = (np.abs(np.diff(tau, axis=0)) > 0).any(-1)
-    if steps.mean() > 1 / 3:  # changes at most samples: a continuous signal, not held steps
-        return np.ones(T, dtype=bool)
-    near = np.convolve(steps.astype(float), np.ones(2 * half), mode="full")[half : half + T] > 0
-    ok = ~near
-    ok[:half], ok[T - half :] = False, False  # one-sided fits at the ends
-    return ok
-
-
 def check_fit_settings(*, windows, iters, holdout, substeps=2, gravity=0.0):
     """The fit's settings, validated (``ValueError`` naming the setting): ``(windows, iters, holdout,
     substeps, gravity)`` with ``windows`` a tuple of increasing window lengths (samples)."""
@@ -239,13 +222,15 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=(10, 25, 50), it
     # window continuation: each stage starts from the previous one's parameters and fitted velocities, so
     # the longer (better informed, less convex) windows start close to their optimum
     qd_est = qd_known
-    for length in windows:
+    for stage, length in enumerate(windows):
         idx = torch.arange(0, t_train - length, length)
         seg = idx[:, None] + torch.arange(length + 1)
         q_seg, tau_seg, qd0 = q[seg], tau[seg[:, :-1]], nn.Parameter(qd_est[idx].clone())
         loss = _lbfgs([*model.parameters(), qd0], lambda s=(q_seg, tau_seg, qd0): shooting_loss(*s), iters)
         history.append(loss)
         say(f"windows of {length:3d} samples: loss {loss:.3e} rad²")
+        if stage == len(windows) - 1:
+            break  # the hand-off rollout below only serves a next stage
         with torch.no_grad():
             fitted = rollout(ident.chain_from_parameters(template, model()), q_seg[:, 0], qd0, tau_seg)[1]
             qd_est = qd_known.clone()
@@ -278,11 +263,16 @@ def _lbfgs(params, loss_fn, iters: int) -> float:
         return loss_fn().item()
 
 
-def planar_guess(lengths, gravity: float = 9.81) -> PlanarChain:
+def planar_guess(lengths, n: int | None = None, gravity: float = 9.81, name: str = "lengths") -> PlanarChain:
     """The initial guess for a hanging planar chain of known link ``lengths`` (m): 1 kg uniform rods with light
-    damping (0.02 N·m·s/rad)."""
+    damping (0.02 N·m·s/rad). ``ValueError`` (naming the argument as ``name``) unless the lengths are positive
+    and, where ``n`` is given (the data's joint count), ``n`` of them."""
+    n = len(lengths) if n is None else n
+    if len(lengths) != n:
+        raise ValueError(f"{name} must have {n} entries (one per joint in the data), got {len(lengths)}")
+    if not all(float(v) > 0 for v in lengths):
+        raise ValueError(f"{name} must be positive, got {list(lengths)}")
     ln = torch.as_tensor(lengths, dtype=torch.float64)
-    n = ln.shape[0]
     return hanging_chain(ln, torch.ones(n, dtype=torch.float64), torch.stack([torch.zeros_like(ln), -ln / 2], -1),
                          ln**2 / 12, damping=torch.full((n,), 0.02, dtype=torch.float64), gravity=gravity)
 
@@ -291,12 +281,7 @@ def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, **kwargs
     """:func:`fit_chain` for a hanging planar chain with known link ``lengths`` (m), from
     :func:`planar_guess`. Keyword arguments go to :func:`fit_chain`."""
     check_number(gravity, "gravity")
-    n = motion.q.shape[1]
-    if len(lengths) != n:
-        raise ValueError(f"lengths must have {n} entries (one per joint in the data), got {len(lengths)}")
-    if not all(float(v) > 0 for v in lengths):
-        raise ValueError(f"lengths must be positive, got {list(lengths)}")
-    return fit_chain(motion, planar_guess(lengths, gravity), **kwargs)
+    return fit_chain(motion, planar_guess(lengths, motion.q.shape[1], gravity), **kwargs)
 
 
 def _tolist(t: torch.Tensor):

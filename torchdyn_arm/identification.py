@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .chain import PlanarChain, SerialChain, SpatialChain
+from .chain import NonNegative, PlanarChain, SerialChain, SpatialChain
+from .kinematics import planar_kinematics, spatial_kinematics
 
 __all__ = ["parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "BaseParameters",
            "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters", "dynamics_errors",
@@ -92,10 +93,8 @@ def chain_from_parameters(template: SerialChain, pi: torch.Tensor) -> SerialChai
     a = h / m[:, None]
     offset = template.a + template.b
     if isinstance(template, SpatialChain):
-        i0, i1 = [0, 0, 0, 1, 1, 2, 1, 2, 2], [0, 1, 2, 1, 2, 2, 0, 0, 1]
-        Io = torch.zeros(template.num_dof, 3, 3, dtype=pi.dtype, device=pi.device)
-        Io = Io.index_put((torch.arange(template.num_dof)[:, None], torch.tensor(i0), torch.tensor(i1)),
-                          per[:, [4, 5, 6, 7, 8, 9, 5, 6, 8]])
+        # the symmetric 3×3 from (Ixx, Ixy, Ixz, Iyy, Iyz, Izz), row by row
+        Io = per[:, [4, 5, 6, 5, 7, 8, 6, 8, 9]].reshape(-1, 3, 3)
         J = Io - _parallel_axis(m, a)
         return SpatialChain(template.axes, a, offset - a, m, J, gravity=template.gravity, base=template.base,
                             rotations=template.rotations, damping=d)
@@ -115,12 +114,8 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
     offset = like(chain.a + chain.b)
     zero = torch.zeros_like(offset)
     if isinstance(chain, SpatialChain):
-        from .kinematics import spatial_kinematics
-
         kin = spatial_kinematics(q, qd, like(chain.axes), like(chain.rotations), zero, offset, like(chain.base))
     else:
-        from .kinematics import planar_kinematics
-
         kin = planar_kinematics(q, qd, zero, offset, like(chain.base))
     acc = (kin.K @ qdd[..., None, :, None] + kin.Kdot @ qd[..., None, :, None]).squeeze(-1)  # (..., n, w)
     g = like(chain.gravity)
@@ -280,7 +275,6 @@ class PhysicalParameters(nn.Module):
             Io = chain_inertia_about_joint(template).detach().double()
             Sigma = 0.5 * torch.diagonal(Io, dim1=-2, dim2=-1).sum(-1)[:, None, None] * torch.eye(3) - Io
         else:
-            # planar: only tr Σ = I_zz matters; split it evenly so that P starts well inside the cone
             # planar: only tr Σ = I_zz enters the dynamics; Σ = h hᵀ/m + (J/2) 1 is the disc-like body with the
             # COM inertia J = I_zz - |h|²/m, well inside the cone
             hh = h[:, :, None] * h[:, None, :] / m[:, None, None]
@@ -294,7 +288,7 @@ class PhysicalParameters(nn.Module):
         iu = torch.triu_indices(d + 1, d + 1, 1)
         self.register_buffer("iu", iu)
         self.off = nn.Parameter(U[:, iu[0], iu[1]])
-        self.d_raw = nn.Parameter(torch.log(torch.expm1(damp.clamp_min(1e-4))))
+        self.d_raw = nn.Parameter(NonNegative().right_inverse(damp.clamp_min(1e-4)))
         self.n, self.d = n, d
 
     def pseudo_inertia(self) -> torch.Tensor:
@@ -314,7 +308,7 @@ class PhysicalParameters(nn.Module):
             per = torch.cat([m[:, None], h, Io[:, _UPPER[0], _UPPER[1]]], -1)
         else:
             per = torch.cat([m[:, None], h, tr[:, None]], -1)
-        return torch.cat([per.reshape(-1), nn.functional.softplus(self.d_raw)])
+        return torch.cat([per.reshape(-1), NonNegative()(self.d_raw)])
 
 
 def _parallel_axis(m: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -343,7 +337,7 @@ def dynamics_errors(template: SerialChain, pi_fit, pi_true, q: torch.Tensor, qd:
     eye = torch.eye(n, dtype=q.dtype, device=q.device).expand(q.shape[0], n, n)
     Yg = regressor(template, q, z, z)
     Ym = regressor(template, q.unsqueeze(-2), torch.zeros_like(eye), eye) - Yg.unsqueeze(-3)  # row j: M e_j
-    nodamp = lambda p: torch.cat([p[: -n], torch.zeros(n, dtype=p.dtype)])
+    nodamp = lambda p: torch.cat([p[: -n], torch.zeros_like(p[-n:])])
     rel = lambda a, b, dims: (torch.linalg.vector_norm(a - b, dim=dims)
                               / torch.linalg.vector_norm(b, dim=dims).clamp_min(1.0)).max().item()
     out = {"mass_matrix": rel(Ym @ pf, Ym @ pt, (-2, -1)), "gravity": rel(Yg @ pf, Yg @ pt, -1)}

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
 __all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
-           "mujoco_motion", "pendulum_recording", "whole_space",
-           "tracking_controller"]
+           "mujoco_motion", "pendulum_recording", "whole_space", "tracking_controller"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -48,8 +48,6 @@ def random_planar_chain(n: int, seed: int = 0) -> PlanarChain:
 def held_torques(steps: int, n: int, hold: int = 10, amplitude: float = 2.0, seed: int = 0):
     """``(steps, n)`` random torques (N·m), uniform in ``±amplitude`` and held for ``hold`` samples: the kind of
     input a user records when poking a robot. numpy float64."""
-    import numpy as np
-
     g = np.random.default_rng(seed)
     levels = g.uniform(-amplitude, amplitude, (-(-steps // hold), n))
     return np.repeat(levels, hold, axis=0)[:steps]
@@ -64,7 +62,6 @@ def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, sub
     ``rate`` Hz with Gaussian noise of ``noise`` rad. Returns a :class:`~torchdyn_arm.fitting.Motion` (``tau``
     padded with its last row to ``T`` rows). Needs ``mujoco`` (the ``dev`` extra)."""
     import mujoco
-    import numpy as np
 
     from .export import to_mjcf
     from .fitting import Motion

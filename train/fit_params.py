@@ -32,13 +32,7 @@ def _template(args, n: int):
     elif args.chain is not None:
         chain = fitting.load_chain(args.chain)
     else:
-        lengths = args.lengths or [1.0] * n
-        if len(lengths) != n:
-            raise ValueError(f"--lengths must have {n} entries (one per joint in the data), got {len(lengths)}")
-        ln = torch.as_tensor(lengths, dtype=torch.float64)
-        if not bool((ln > 0).all()):
-            raise ValueError(f"--lengths must be positive, got {lengths}")
-        return fitting.planar_guess(ln, args.gravity)
+        return fitting.planar_guess(args.lengths or [1.0] * n, n, args.gravity, name="--lengths")
     if chain.num_dof != n:
         source = args.urdf or args.chain
         raise ValueError(f"{source} has {chain.num_dof} joints (to {args.end_link or 'its leaf'}) but the data's q "
@@ -47,7 +41,7 @@ def _template(args, n: int):
 
 
 def main(argv=None) -> dict:
-    from torchdyn_arm import fitting, to_urdf
+    from torchdyn_arm import SpatialChain, fitting, to_urdf
     from torchdyn_arm.identification import ExcitationWarning
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -80,7 +74,7 @@ def main(argv=None) -> dict:
         template = _template(args, motion.q.shape[1])
     except ValueError as e:
         sys.exit(f"error: {e}")
-    if args.out_urdf and not hasattr(template, "axes"):
+    if args.out_urdf and not isinstance(template, SpatialChain):
         sys.exit("error: --out-urdf needs a spatial chain (--urdf or a SpatialChain --chain)")
     n = motion.q.shape[1]
     print(f"fitting a {n}-joint {type(template).__name__} to {motion.q.shape[0]} samples at {1 / motion.dt:.0f} Hz")
