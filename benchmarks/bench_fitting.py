@@ -6,7 +6,9 @@ seen, 6 s at 100 Hz, random torques held 0.1 s), noise-free and with 1e-3 rad an
 Errors: worst point over q ∈ [-π, π]² (q̇ within the recorded range) of |ΔX| / max(|X|, 1), X = M, G, C + G;
 base parameters: the median relative error, and the worst one without the two dampings (the shoulder's
 barely moves in this recording: every method gets d1 wrong, and the fit warns about it). Least squares uses
-Savitzky–Golay derivatives of half-width 3 and 8 samples (the filter a user would tune). 2 threads.
+Savitzky–Golay derivatives of half-width 3 and 8 samples (the filter a user would tune). The VI fit with both
+of its optimizers (``fit_chain(method=...)``); the first fit's time includes loading the compiled kernels.
+2 threads.
 Run: ``python benchmarks/bench_fitting.py [--quick]``.
 """
 
@@ -64,12 +66,13 @@ def main(argv=None):
             pi = torch.zeros(len(ident.parameter_names(truth)), dtype=torch.float64)
             pi[base.independent] = ls.beta  # Y π = Y_b β: least squares need not give a physical body
             rows.append((f"{noise:g}", f"least squares (SG ±{half})", *errors(truth, pi, m, base).values(), wall))
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            res = F.fit_planar_chain(m, [1.0, 0.8], log=None, **({"iters": 20} if args.quick else {}))
-        rows.append((f"{noise:g}", "VI shooting fit", *errors(truth, res.chain, m, base).values(),
-                     time.perf_counter() - t0))
+        for method, label in (("lm", "VI fit, Levenberg-Marquardt (default)"), ("lbfgs", "VI fit, L-BFGS")):
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = F.fit_planar_chain(m, [1.0, 0.8], log=None, method=method,
+                                         **({"iters": 10} if args.quick else {}))
+            rows.append((f"{noise:g}", label, *errors(truth, res.chain, m, base).values(), time.perf_counter() - t0))
     head = ("noise (rad)", "method", "M", "G", "C + G", "base (median)", "base w/o damping (worst)", "wall (s)")
     fmt = [(r[0], r[1], *(f"{100 * v:.2f} %" for v in r[2:7]), f"{r[7]:.2f}") for r in rows]
     print(table(fmt, list(head)))

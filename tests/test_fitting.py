@@ -1,5 +1,6 @@
 """Model fitting: data validation, the CLI end to end, load_chain round trip, and parameter recovery."""
 
+import functools
 import json
 import warnings
 
@@ -104,20 +105,50 @@ def test_fit_rejects_a_mismatched_template():
         F.fit_chain(m, truth_chain(), log=None)
 
 
-@pytest.mark.slow
-def test_fits_mujoco_data_over_the_whole_configuration_space():
-    from torchdyn_arm.identification import ExcitationWarning, dynamics_errors
+def test_fits_mujoco_data_over_the_whole_configuration_space(monkeypatch):
+    from torchdyn_arm.identification import ExcitationWarning, dynamics_errors, inertial_parameters
+
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")  # the fit's default path: Levenberg-Marquardt on fused rollouts
 
     truth, m = tda.testing.pendulum_recording()  # the data of issue 13: MuJoCo, held torques, 1e-3 rad noise
     with pytest.warns(ExcitationWarning, match="d1"):  # the shoulder barely moves: its damping is not excited
         res = F.fit_planar_chain(m, [1.0, 0.8], log=None)
     qd_max = np.abs(np.diff(m.q, axis=0)).max(0) / m.dt
     err = dynamics_errors(truth, res.chain, truth, *tda.testing.whole_space(2, qd_max))
-    # measured (3 torque seeds): M 0.14-0.33 %, G 1.5-2.6 % at the worst q in [-π, π]² (issue target 1 %: missed,
-    # see the README), held-out second 0.006-0.008 rad RMS
-    assert err["mass_matrix"] < 0.01, err
-    assert err["gravity"] < 0.035, err
-    assert res.holdout_rms < 0.02
+    # measured (Levenberg-Marquardt, 6 torque seeds): M 0.02-0.15 %, G 0.09-0.70 % at the worst q in [-π, π]²
+    # (this seed: 0.05 %, 0.27 %), held-out second 0.0010-0.0042 rad RMS; 2-5 s
+    assert err["mass_matrix"] < 0.01 and err["gravity"] < 0.01, err  # the issue's targets
+    assert res.holdout_rms < 0.005
+    # the fit's own standard deviations are calibrated: every base parameter within 4 of them of the truth
+    # (measured: 0.4-1.9 here)
+    true_beta = res.base.of(inertial_parameters(truth))
+    assert ((res.beta - true_beta).abs() < 4 * res.beta_std).all(), ((res.beta - true_beta) / res.beta_std)
+
+
+def test_levenberg_marquardt_jacobian_matches_forward_mode_ad():
+    """The shooting Jacobian (central differences of fused rollouts) against exact forward-mode tangents through
+    the integrator's implicit steps (the general code), column by column."""
+    import torch.autograd.forward_ad as fwAD
+
+    from torchdyn_arm.identification import PhysicalParameters
+
+    truth, m = tda.testing.pendulum_recording(seconds=0.5)
+    template = F.planar_guess([1.0, 0.8])
+    physics = F._Physics(template, PhysicalParameters(template))
+    q, tau = torch.as_tensor(m.q), torch.as_tensor(m.tau)
+    seg = torch.arange(0, 30, 15)[:, None] + torch.arange(16)
+    shoot = F._Shooting(physics, functools.partial(F.held_rollout, dt=m.dt), q[seg], tau[seg[:, :-1]])
+    theta = torch.cat([physics.vector(), torch.linspace(-1, 1, 4, dtype=torch.float64), q[seg[:, 0]].reshape(-1)])
+    with torch.no_grad():
+        J = shoot.jacobian(theta)
+    assert J.shape == (2 * 16 * 2, theta.numel())
+    for j in [0, 3, 7, 12, physics.vector().numel() + 1, theta.numel() - 2]:
+        with fwAD.dual_level():
+            e = torch.zeros_like(theta)
+            e[j] = 1.0
+            exact = fwAD.unpack_dual(shoot.residual(fwAD.make_dual(theta, e))).tangent
+        torch.testing.assert_close(J[:, j], exact, atol=1e-7 * (1 + exact.abs().max()), rtol=1e-6)
+        assert exact.abs().max() > 1e-6, j
 
 
 def spatial_arm(mass, com, inertia, damping):

@@ -181,6 +181,32 @@ def test_implicit_gradients_match_unrolled_autograd_and_finite_differences():
             assert abs(fd - g_imp[k].reshape(-1)[i]) < 1e-6 * max(1.0, abs(fd)), (k, i, fd, g_imp[k])
 
 
+def test_forward_mode_tangents_match_reverse_mode_and_finite_differences():
+    """Forward-mode AD (``torch.autograd.forward_ad``) through a rollout: the root's tangent ``-J⁻¹ dr`` at every
+    step; checked against the implicit reverse-mode gradient (vᵀ (J u) = (Jᵀ v)ᵀ u) and central differences."""
+    import torch.autograd.forward_ad as fwAD
+
+    q0, qd0, tau = torch.tensor([0.7, -0.3]), torch.tensor([0.2, 0.5]), torch.tensor([[0.3, -0.1]]).repeat(15, 1)
+
+    def final(x):  # x = (q0, qd0, masses): the rollout's last angles and momenta
+        chain = tda.double_pendulum(masses=x[4:])
+        traj = tda.VariationalIntegrator(chain, 0.05).rollout(x[:2], x[2:4], tau)
+        return torch.cat([traj.q[-1], traj.p[-1]])
+
+    x = torch.cat([q0, qd0, torch.tensor([1.0, 0.8])])
+    u = torch.tensor([0.3, -0.2, 0.5, 0.1, -0.4, 0.7])
+    with fwAD.dual_level():
+        jvp = fwAD.unpack_dual(final(fwAD.make_dual(x, u))).tangent
+    v = torch.tensor([1.0, -2.0, 0.5, 0.3])
+    xg = x.clone().requires_grad_(True)
+    (vjp,) = torch.autograd.grad(final(xg) @ v, xg)
+    torch.testing.assert_close(jvp @ v, vjp @ u, atol=1e-10, rtol=1e-9)
+    with torch.no_grad():
+        fd = (final(x + 1e-6 * u) - final(x - 1e-6 * u)) / 2e-6
+    torch.testing.assert_close(jvp, fd, atol=1e-6, rtol=1e-6)
+    assert jvp.abs().max() > 0.1
+
+
 def test_gradients_reach_learnable_chain_parameters():
     chain = tda.double_pendulum().make_learnable("mass", "inertia", "damping", "a")
     traj = tda.VariationalIntegrator(chain, 0.05).rollout(torch.tensor([0.5, 0.5]), torch.zeros(2), steps=10)

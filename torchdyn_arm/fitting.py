@@ -22,7 +22,9 @@ damping. The fit is judged on ``M(q)``, ``G(q)`` and the bias forces over the wh
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,14 +32,16 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.func import functional_call
 
+from . import fused
 from . import identification as ident
 from ._batch import check_number
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
 
 __all__ = ["Motion", "load_motion", "fit_chain", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
-           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings"]
+           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout"]
 
 
 @dataclass
@@ -127,13 +131,15 @@ def _derivatives(q: np.ndarray, dt: float, half: int = 3):
 
 def check_fit_settings(*, windows, iters, holdout, substeps=2, gravity=0.0):
     """The fit's settings, validated (``ValueError`` naming the setting): ``(windows, iters, holdout,
-    substeps, gravity)`` with ``windows`` a tuple of increasing window lengths (samples)."""
+    substeps, gravity)`` with ``windows`` a tuple of increasing window lengths (samples); ``windows`` and
+    ``iters`` may be None (the method's defaults)."""
     if isinstance(windows, (int, np.integer)):
         windows = (windows,)
-    windows = tuple(check_number(w, "windows", integer=True, minimum=2) for w in windows)
-    if not windows or list(windows) != sorted(windows):
-        raise ValueError(f"windows must be one or more increasing window lengths (samples), got {windows}")
-    iters = check_number(iters, "iters", integer=True, minimum=1)
+    if windows is not None:
+        windows = tuple(check_number(w, "windows", integer=True, minimum=2) for w in windows)
+        if not windows or list(windows) != sorted(windows):
+            raise ValueError(f"windows must be one or more increasing window lengths (samples), got {windows}")
+    iters = None if iters is None else check_number(iters, "iters", integer=True, minimum=1)
     holdout = check_number(holdout, "holdout (s)", minimum=0)
     substeps = check_number(substeps, "substeps", integer=True, minimum=1)
     return windows, iters, holdout, substeps, check_number(gravity, "gravity")
@@ -162,28 +168,42 @@ class FitResult:
     unexcited: list = field(default_factory=list)
 
 
-def fit_chain(motion: Motion, template: SerialChain, *, windows=(10, 25, 50), iters: int = 60,
-              holdout: float = 1.0, substeps: int = 2, log=print) -> FitResult:
+def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int | None = None,
+              holdout: float = 1.0, substeps: int = 2, method: str | None = None, log=print) -> FitResult:
     """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to ``motion``.
 
     Args:
         motion: recorded motion (:func:`load_motion`); the last ``holdout`` seconds are kept out of the fit.
         template: a chain with the robot's kinematics and an initial guess of its inertial parameters
             (for example ``SpatialChain.from_urdf``); its joint count must match the data's.
-        windows: the shooting stages' window lengths (samples), increasing (module docstring);
-        iters: L-BFGS iterations per stage;
+        windows: the shooting stages' window lengths (samples), increasing (module docstring); default
+            ``(10, 25, 50, 100)`` for ``"lm"``, ``(10, 25, 50)`` for ``"lbfgs"`` (the settings measured);
+        iters: iterations per stage, default 30 (``"lm"``) / 60 (``"lbfgs"``);
         substeps: integrator steps per data sample: the midpoint rule's O(h²) error at the data's rate is a
             model error that would bias the parameters;
+        method: the optimizer of each stage (module docstring): ``"lm"``, Levenberg–Marquardt over the
+            parameters and every window's start state, with a Jacobian by differences of rollouts; ``"lbfgs"``,
+            L-BFGS with implicit gradients, the start angles held at the recorded samples; ``None`` (default):
+            ``"lm"`` where the chain's rollouts run on the compiled fused kernel
+            (:func:`torchdyn_arm.fused.worth_compiling`: planar chains up to 3 links), ``"lbfgs"`` otherwise
+            (there a rollout is the general code's, ~200x slower, and the Jacobian needs 2 per parameter);
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
-    triangle inequalities, damping ≥ 0). The base parameters' standard deviations and the excitation warning
-    (:class:`~torchdyn_arm.identification.ExcitationWarning`) come from the classical least squares on the same
-    data (:func:`~torchdyn_arm.identification.least_squares`).
+    triangle inequalities, damping ≥ 0). The excitation warning
+    (:class:`~torchdyn_arm.identification.ExcitationWarning`) comes from the classical least squares on the same
+    data (:func:`~torchdyn_arm.identification.least_squares`), and so do the base parameters' standard
+    deviations under ``"lbfgs"``; under ``"lm"`` they are the fit's own (Gauss–Newton covariance).
     """
-    windows, iters, holdout, substeps, _ = check_fit_settings(windows=windows, iters=iters, holdout=holdout,
-                                                              substeps=substeps)
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
+    if method is None:
+        method = "lm" if fused.worth_compiling(fused.structure_of(template, (), True), None) else "lbfgs"
+    if method not in ("lm", "lbfgs"):
+        raise ValueError(f"method must be 'lm', 'lbfgs' or None, got {method!r}")
+    windows = windows if windows is not None else (10, 25, 50, 100) if method == "lm" else (10, 25, 50)
+    iters = iters if iters is not None else 30 if method == "lm" else 60
+    windows, iters, holdout, substeps, _ = check_fit_settings(windows=windows, iters=iters, holdout=holdout,
+                                                              substeps=substeps)
     t0 = time.perf_counter()
     motion = load_motion({"t": motion.t, "q": motion.q, "tau": motion.tau, "qd": motion.qd})  # the boundary check
     template = template.double()
@@ -208,48 +228,167 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=(10, 25, 50), it
     qd_known = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt, half=3)[1])
     model = ident.PhysicalParameters(template)
 
-    def rollout(chain, q0, qd0, tau_held):
-        """The states at the data's samples of a rollout at ``substeps`` steps per sample (torques held)."""
-        vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag")
-        traj = vi.rollout(q0, qd0, tau_held.repeat_interleave(substeps, dim=-2))
-        return traj.q[..., ::substeps, :], traj.qd[..., ::substeps, :]
+    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps)
 
-    def shooting_loss(q_seg, tau_seg, qd0):
-        """Mean squared angle error of all windows simulated from their starts (rad²)."""
-        chain = ident.chain_from_parameters(template, model())
-        return ((rollout(chain, q_seg[:, 0], qd0, tau_seg)[0] - q_seg) ** 2).mean()
-
-    # window continuation: each stage starts from the previous one's parameters and fitted velocities, so
+    physics = _Physics(template, model)
+    theta_m = physics.vector()
+    # window continuation: each stage starts from the previous one's parameters and fitted start states, so
     # the longer (better informed, less convex) windows start close to their optimum
-    qd_est = qd_known
+    qd_est, q_est = qd_known, q
     for stage, length in enumerate(windows):
         idx = torch.arange(0, t_train - length, length)
         seg = idx[:, None] + torch.arange(length + 1)
-        q_seg, tau_seg, qd0 = q[seg], tau[seg[:, :-1]], nn.Parameter(qd_est[idx].clone())
-        loss = _lbfgs([*model.parameters(), qd0], lambda s=(q_seg, tau_seg, qd0): shooting_loss(*s), iters)
+        shoot = _Shooting(physics, rollout, q[seg], tau[seg[:, :-1]])
+        if method == "lm":
+            with torch.no_grad():
+                start = torch.cat([theta_m, qd_est[idx].reshape(-1), q_est[idx].reshape(-1)])
+                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.jacobian, iters)
+        else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: README)
+            start = torch.cat([theta_m, qd_est[idx].reshape(-1), q[idx].reshape(-1)])
+            theta, loss = _lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
+        theta_m, qd0, q0 = shoot.split(theta)
         history.append(loss)
         say(f"windows of {length:3d} samples: loss {loss:.3e} rad²")
         if stage == len(windows) - 1:
             break  # the hand-off rollout below only serves a next stage
         with torch.no_grad():
-            fitted = rollout(ident.chain_from_parameters(template, model()), q_seg[:, 0], qd0, tau_seg)[1]
-            qd_est = qd_known.clone()
-            qd_est[: seg.numel() - len(idx)] = fitted[:, :-1].reshape(-1, n)
+            fitted_q, fitted_qd = rollout(physics(theta_m), q0, qd0, shoot.tau)
+            qd_est, q_est = qd_known.clone(), q.clone()
+            qd_est[: seg.numel() - len(idx)] = fitted_qd[:, :-1].reshape(-1, n)
+            q_est[: seg.numel() - len(idx)] = fitted_q[:, :-1].reshape(-1, n)
     k = int(idx[-1])
     with torch.no_grad():
-        chain = ident.chain_from_parameters(template, model())
-        pred = rollout(chain, q[k], qd0[-1], tau[k : T - 1])[0]
+        chain = physics(theta_m)
+        pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1])[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
         beta = ls.base.of(ident.inertial_parameters(chain))
-    return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, ls.std,
+        beta_std = _base_std(shoot, theta, ls.base) if method == "lm" else ls.std
+    return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, beta_std,
                      ls.unexcited)
 
 
-def _lbfgs(params, loss_fn, iters: int) -> float:
-    """``iters`` strong-Wolfe L-BFGS iterations of ``loss_fn``; returns the final loss. The shooting loss sits
-    at the noise floor (~1e-6 rad²): the default tolerances (1e-9 change) would stop it at once."""
-    lb = torch.optim.LBFGS(params, lr=1.0, max_iter=iters, history_size=20, line_search_fn="strong_wolfe",
+def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int = 2):
+    """``(q, q̇)`` at the data's samples ``(..., T + 1, n)`` of a DEL rollout from ``(q0, qd0)`` under the torques
+    ``tau (..., T, n)`` held over each sample interval ``dt``, at ``substeps`` integrator steps per sample."""
+    vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag")
+    traj = vi.rollout(q0, qd0, tau.repeat_interleave(substeps, dim=-2))
+    return traj.q[..., ::substeps, :], traj.qd[..., ::substeps, :]
+
+
+class _Physics:
+    """The chain of a flat vector ``θ_m`` of :class:`~torchdyn_arm.identification.PhysicalParameters`' unconstrained
+    values (every ``θ_m`` is a physical chain)."""
+
+    def __init__(self, template, model):
+        self.template, self.model = template, model
+        self.names, self.shapes = zip(*[(k, p.shape) for k, p in model.named_parameters()], strict=True)
+        self.sizes = [math.prod(s) for s in self.shapes]
+
+    def vector(self) -> torch.Tensor:
+        return torch.cat([p.detach().reshape(-1) for p in self.model.parameters()])
+
+    def __call__(self, theta_m) -> SerialChain:
+        parts = {k: t.view(s) for k, t, s in zip(self.names, theta_m.split(self.sizes), self.shapes, strict=True)}
+        return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
+
+
+class _Shooting:
+    """One multiple-shooting stage: ``W`` windows of recorded angles ``q_seg (W, L+1, n)`` under held torques
+    ``tau (W, L, n)``, each simulated from its own start state. The unknowns
+    ``θ = [θ_m, q̇_0 (W n), q_0 (W n)]``: the model's parameters and every window's start velocity and angle (the
+    start angles are fitted too: pinning them to noisy samples biased the parameters, README)."""
+
+    def __init__(self, physics: _Physics, rollout, q_seg, tau):
+        self.physics, self.rollout, self.q_seg, self.tau = physics, rollout, q_seg, tau
+        self.W, self.n, self.pm = q_seg.shape[0], q_seg.shape[-1], sum(physics.sizes)
+
+    def split(self, theta):
+        """``(θ_m, q̇_0 (W, n), q_0 (W, n))``."""
+        pm, W, n = self.pm, self.W, self.n
+        return theta[:pm], theta[pm : pm + W * n].view(W, n), theta[pm + W * n :].view(W, n)
+
+    def simulate(self, theta_m, q0, qd0):
+        """``(..., W, L+1, n)``: the windows' angles at the data's samples."""
+        return self.rollout(self.physics(theta_m), q0, qd0, self.tau)[0]
+
+    def residual(self, theta):
+        """Simulated minus recorded angles, flat ``(W (L+1) n,)`` (rad)."""
+        tm, qd0, q0 = self.split(theta)
+        return (self.simulate(tm, q0, qd0) - self.q_seg).reshape(-1)
+
+    def jacobian(self, theta):
+        """``∂r/∂θ`` by central differences of rollouts: two per model parameter, and one batched rollout for
+        all start-state columns (component j of every window at once: a window depends only on its own start).
+        Differences, not the implicit gradient, because a rollout on the fused kernel costs milliseconds and
+        the Jacobian needs one column per unknown (tested against forward-mode AD through the integrator)."""
+        tm, qd0, q0 = self.split(theta)
+        pm, W, n = self.pm, self.W, self.n
+        h = torch.finfo(theta.dtype).eps ** (1 / 3) * (1 + theta.abs())
+        cols = []
+        for j in range(pm):
+            e = torch.zeros_like(tm)
+            e[j] = h[j]
+            cols.append(((self.simulate(tm + e, q0, qd0) - self.simulate(tm - e, q0, qd0)) / (2 * h[j])).reshape(-1))
+        hv, hq = h[pm : pm + W * n].view(W, n), h[pm + W * n :].view(W, n)
+        I = torch.eye(n, dtype=theta.dtype)[:, None, :]
+        Ev, Eq, Z = I * hv, I * hq, torch.zeros_like(I * hq)  # (n, W, n): row j perturbs component j
+        out = self.simulate(tm, q0 + torch.cat([Z, Z, Eq, -Eq]), qd0 + torch.cat([Ev, -Ev, Z, Z]))
+        blocks = [torch.stack(cols, -1)]
+        for k, hs in ((0, hv), (2 * n, hq)):
+            D = (out[k : k + n] - out[k + n : k + 2 * n]) / (2 * hs.t()[:, :, None, None])  # (j, W, L+1, n)
+            blocks.append(torch.einsum("jwtk,wv->wtkvj", D, torch.eye(W, dtype=theta.dtype)).reshape(-1, W * n))
+        return torch.cat(blocks, -1)
+
+
+def _base_std(shoot: _Shooting, theta, base: ident.BaseParameters) -> torch.Tensor:
+    """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance
+    ``σ̂² (JᵀJ)⁺`` (angle noise estimated from the residual), mapped through ``β(θ_m)`` to first order."""
+    with torch.no_grad():
+        r, J = shoot.residual(theta), shoot.jacobian(theta)
+    N, P = J.shape
+    scale = J.norm(dim=0)
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))  # a column without influence keeps variance 0
+    Js = J / scale
+    cov = torch.linalg.pinv(Js.t() @ Js, rtol=1e-10, hermitian=True) / (scale[:, None] * scale[None, :])
+    cov = cov * float(r @ r) / max(N - P, 1)
+    pm = shoot.pm
+    G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm))),
+                                           theta[:pm].clone())
+    return torch.sqrt(torch.diagonal(G @ cov[:pm, :pm] @ G.t()).clamp_min(0))
+
+
+def _levenberg_marquardt(theta, residual, jacobian, iters: int, lam: float = 1e-3):
+    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); returns ``(θ, mean r²)``."""
+    r = residual(theta)
+    loss = float(r @ r)
+    for _ in range(iters):
+        J = jacobian(theta)
+        A, g = J.t() @ J, J.t() @ r
+        D = torch.diag(torch.diagonal(A).clamp_min(1e-12 * float(torch.diagonal(A).max())))
+        while lam < 1e12:
+            step = torch.linalg.solve(A + lam * D, -g)
+            r_new = residual(theta + step)
+            new = float(r_new @ r_new)
+            if new < loss:  # NaN compares False: a diverged trial is rejected
+                break
+            lam *= 4.0
+        else:
+            break
+        theta, r, done = theta + step, r_new, (loss - new) <= 1e-10 * loss
+        loss, lam = new, max(lam / 3.0, 1e-12)
+        if done:
+            break
+    return theta, loss / r.numel()
+
+
+def _lbfgs(theta, residual, iters: int, free: int):
+    """``iters`` strong-Wolfe L-BFGS iterations on ``mean r(θ)²`` over the first ``free`` entries of ``θ`` (the
+    rest held), with implicit gradients through the rollouts; returns ``(θ, mean r²)``. The loss sits at the
+    noise floor (~1e-6 rad²): the default tolerances (1e-9 change) would stop it at once."""
+    x, rest = nn.Parameter(theta[:free].clone()), theta[free:]
+    loss_fn = lambda: (residual(torch.cat([x, rest])) ** 2).mean()
+    lb = torch.optim.LBFGS([x], lr=1.0, max_iter=iters, history_size=20, line_search_fn="strong_wolfe",
                            tolerance_grad=1e-14, tolerance_change=1e-16)
 
     def closure():
@@ -260,7 +399,7 @@ def _lbfgs(params, loss_fn, iters: int) -> float:
 
     lb.step(closure)
     with torch.no_grad():
-        return loss_fn().item()
+        return torch.cat([x.detach(), rest]), loss_fn().item()
 
 
 def planar_guess(lengths, n: int | None = None, gravity: float = 9.81, name: str = "lengths") -> PlanarChain:

@@ -60,7 +60,14 @@ class _ImplicitStep(torch.autograd.Function):
     @staticmethod
     def forward(ctx, residual, jacobian):
         ctx.save_for_backward(jacobian)
+        ctx.save_for_forward(jacobian)
         return torch.zeros_like(residual)
+
+    @staticmethod
+    def jvp(ctx, residual_tangent, jacobian_tangent):
+        """Forward mode: the root's tangent ``dz = -J⁻¹ dr`` (``dr``: the residual's tangent at the fixed root)."""
+        (J,) = ctx.saved_tensors
+        return -torch.linalg.solve(J, residual_tangent.unsqueeze(-1)).squeeze(-1)
 
     @staticmethod
     def backward(ctx, grad):

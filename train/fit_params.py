@@ -53,9 +53,14 @@ def main(argv=None) -> dict:
     src.add_argument("--lengths", type=float, nargs="+", default=None, help="planar link lengths, m (default 1)")
     ap.add_argument("--end-link", default=None, help="URDF link the chain ends at (default: the only leaf)")
     ap.add_argument("--gravity", type=float, default=9.81, help="planar chains: gravity along -y, m/s²")
-    ap.add_argument("--windows", type=int, nargs="+", default=[10, 25, 50],
-                    help="shooting window lengths (samples) of the successive stages")
-    ap.add_argument("--iters", type=int, default=60, help="L-BFGS iterations per stage")
+    ap.add_argument("--windows", type=int, nargs="+", default=None,
+                    help="shooting window lengths (samples) of the successive stages (default: 10 25 50 100 for lm, "
+                         "10 25 50 for lbfgs)")
+    ap.add_argument("--iters", type=int, default=None, help="optimizer iterations per stage (default: 30 for lm, "
+                    "60 for lbfgs)")
+    ap.add_argument("--method", choices=["lm", "lbfgs"], default=None,
+                    help="Levenberg-Marquardt or L-BFGS (default: lm where the chain's rollouts are compiled, "
+                         "planar chains up to 3 links; see fit_chain)")
     ap.add_argument("--substeps", type=int, default=2, help="integrator steps per data sample")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
@@ -81,8 +86,9 @@ def main(argv=None) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExcitationWarning)
         try:
-            res = fitting.fit_chain(motion, template, windows=tuple(args.windows), iters=args.iters,
-                                    holdout=args.holdout, substeps=args.substeps)
+            res = fitting.fit_chain(motion, template, windows=args.windows and tuple(args.windows),
+                                    iters=args.iters, holdout=args.holdout, substeps=args.substeps,
+                                    method=args.method)
         except ValueError as e:
             sys.exit(f"error: {e}")
     for w in caught:
