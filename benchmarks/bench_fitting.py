@@ -74,7 +74,7 @@ def main(argv=None):
                                          **({"iters": 10} if args.quick else {}))
             rows.append((f"{noise:g}", label, *errors(truth, res.chain, m, base).values(), time.perf_counter() - t0))
     head = ("noise (rad)", "method", "M", "G", "C + G", "base (median)", "base w/o damping (worst)", "wall (s)")
-    fmt = [(r[0], r[1], *(f"{100 * v:.2f} %" for v in r[2:7]), f"{r[7]:.2f}") for r in rows]
+    fmt = [(r[0], r[1], *(f"{100 * v:.3g} %" for v in r[2:7]), f"{r[7]:.2f}") for r in rows]
     print(table(fmt, list(head)))
     out = [dict(zip(head, r, strict=True)) for r in rows]
     OUT.mkdir(exist_ok=True)

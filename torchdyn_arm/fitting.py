@@ -6,12 +6,14 @@ initial guess of the inertial parameters, which are fitted together with the joi
 
 The fit runs in the space of physically consistent parameters at every iterate (log-Cholesky pseudo-inertia,
 :class:`~torchdyn_arm.identification.PhysicalParameters`) by *multiple shooting* through
-variational-integrator rollouts: windows that start at the recorded angles, each with a fitted initial
-velocity, simulated through the DEL equations (implicit gradients through every step) and compared with the
-recorded angles. No velocity or acceleration is estimated from the angles for the fit, so neither angle noise
-nor held-torque steps bias it (they bias the classical inverse-dynamics least squares badly at 100 Hz: README,
-Model fitting). The stages (``windows``, L-BFGS each) go from short windows, whose loss is nearly quadratic in
-the parameters and forgives a poor initial guess, to long ones, which see the parameters better.
+variational-integrator rollouts: the data are cut into windows, each simulated through the DEL equations from
+its own start state, and the parameters are fitted together with every window's start velocity (and, under
+Levenberg–Marquardt, start angle) to the recorded angles. No velocity or acceleration is estimated from the
+angles for the fit, so neither angle noise nor held-torque steps bias it (they bias the classical
+inverse-dynamics least squares badly at 100 Hz: README, Model fitting). The stages (``windows``) go from short
+windows, whose loss is nearly quadratic in the parameters and forgives a poor initial guess, to long ones, which
+see the parameters better. Each stage is solved by Levenberg–Marquardt (Jacobian by differences of fused
+rollouts, milliseconds each) where the chain's rollouts are compiled, else by L-BFGS with implicit gradients.
 
 Identifiability: joint-space data determine the dynamics only through the *base parameters*
 (:func:`~torchdyn_arm.identification.base_parameters`): for the double pendulum with known link lengths
