@@ -155,7 +155,9 @@ class FitResult:
     loss: the final shooting loss (mean squared angle error, rad²); holdout_rms: RMS angle error (rad) of
     predicting the held-out part from the last fitted window's state; history: the loss per iteration;
     wall_time: s; base: the chain's base parameters; beta: their fitted values; beta_std: their standard
-    deviations from the least-squares regression on the same data (an estimate of their uncertainty);
+    deviations (the Gauss–Newton covariance of the Levenberg–Marquardt fit, or the least-squares regression's on
+    the same data under L-BFGS: an estimate of their uncertainty from the noise, not from model error; NaN for
+    a parameter at its bound, such as a damping fitted to 0);
     unexcited: names of the base parameters the data leave poorly determined (also warned about).
     """
 

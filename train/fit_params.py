@@ -16,6 +16,7 @@ parameters with their standard deviations; ``--out-urdf F.urdf`` also writes the
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -93,7 +94,7 @@ def main(argv=None) -> dict:
             sys.exit(f"error: {e}")
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
-    base = {name: {"value": float(b), "std": float(s)}
+    base = {name: {"value": float(b), "std": float(s) if math.isfinite(s) else None}  # None: at a bound
             for name, b, s in zip(res.base.names, res.beta, res.beta_std, strict=True)}
     fit = {"loss_rad2": res.loss, "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout,
            "wall_time_s": round(res.wall_time, 1), "base_parameters": base, "unexcited": res.unexcited,
