@@ -132,13 +132,18 @@ def check_number(x, name: str, *, integer: bool = False, minimum=None, strict: b
 
 def differentiated(t) -> bool:
     """Whether ``t`` takes part in a derivative: it requires grad, or carries a forward-mode tangent
-    (``torch.autograd.forward_ad``; checked only inside a dual level, so the common case costs one compare)."""
+    (``torch.autograd.forward_ad``; looked up only inside a dual level)."""
     return t is not None and (t.requires_grad or (fwAD._current_level >= 0 and fwAD.unpack_dual(t).tangent is not None))
 
 
 def module_requires_grad(m: torch.nn.Module) -> bool:
     """Whether a parameter or buffer of ``m`` (or its submodules) is :func:`differentiated`: a direct walk of the
-    module's dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step)."""
-    return (any(differentiated(t) for t in m._parameters.values())
-            or any(differentiated(t) for t in m._buffers.values())
+    module's dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step); outside a dual level
+    only ``requires_grad`` is read, inline (this runs in every batch-1 step)."""
+    if fwAD._current_level >= 0:
+        return (any(differentiated(t) for t in m._parameters.values())
+                or any(differentiated(t) for t in m._buffers.values())
+                or any(module_requires_grad(c) for c in m._modules.values()))
+    return (any(t is not None and t.requires_grad for t in m._parameters.values())
+            or any(t is not None and t.requires_grad for t in m._buffers.values())
             or any(module_requires_grad(c) for c in m._modules.values()))

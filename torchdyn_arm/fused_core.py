@@ -22,7 +22,7 @@ import time
 import torch
 
 from . import fused
-from ._batch import differentiated, module_requires_grad
+from ._batch import differentiated, fwAD, module_requires_grad
 from .aot import call, compile_enabled, is_built
 from .fused import Dual, _entries, _kinematics, _qmul, _unpack, dynamics_terms
 
@@ -203,9 +203,14 @@ def general_code():
 
 def needs_grad(chain, tensors, wrenches) -> bool:
     """Whether autograd needs the graph of a call on ``chain`` with these tensors and wrenches."""
-    return torch.is_grad_enabled() and (
-        any(differentiated(t) for t in tensors) or module_requires_grad(chain)
-        or any(differentiated(getattr(w, f)) for w in wrenches for f in ("force", "torque", "point")))
+    if not torch.is_grad_enabled():
+        return False
+    if fwAD._current_level >= 0:  # forward-mode tangents count too (dual tensors take the general code)
+        return (any(differentiated(t) for t in tensors) or module_requires_grad(chain)
+                or any(differentiated(getattr(w, f)) for w in wrenches for f in ("force", "torque", "point")))
+    return (any(t is not None and t.requires_grad for t in tensors) or module_requires_grad(chain)
+            or any(getattr(w, f) is not None and getattr(w, f).requires_grad
+                   for w in wrenches for f in ("force", "torque", "point")))
 
 
 def use_fused(chain, tensors, wrenches=()) -> bool:
