@@ -125,6 +125,19 @@ def test_fits_mujoco_data_over_the_whole_configuration_space(monkeypatch):
     assert ((res.beta - true_beta).abs() < 4 * res.beta_std).all(), ((res.beta - true_beta) / res.beta_std)
 
 
+def test_levenberg_marquardt_rejects_steps_that_cannot_be_simulated():
+    """A Gauss-Newton step far out (here θ = 0.01 → 100) where the model raises is rejected, not fatal."""
+
+    def residual(theta):
+        if theta.abs().max() > 10:
+            raise ValueError("overflow")
+        return theta**2 - 2.0
+
+    theta, loss = F._levenberg_marquardt(torch.tensor([0.01]), residual, lambda t: 2 * t[:, None], iters=100,
+                                         lam=1e-12)
+    assert abs(float(theta) - 2**0.5) < 1e-8 and loss < 1e-15
+
+
 def test_levenberg_marquardt_jacobian_matches_forward_mode_ad():
     """The shooting Jacobian (central differences of fused rollouts) against exact forward-mode tangents through
     the integrator's implicit steps (the general code), column by column."""

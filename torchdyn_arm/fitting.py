@@ -363,7 +363,9 @@ def _base_std(shoot: _Shooting, theta, base: ident.BaseParameters) -> torch.Tens
 
 
 def _levenberg_marquardt(theta, residual, jacobian, iters: int, lam: float = 1e-3):
-    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); returns ``(θ, mean r²)``."""
+    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); returns ``(θ, mean r²)``.
+    A trial step whose residual is not finite, or at which ``residual`` raises ``ValueError`` (parameters so
+    far out that they overflow: no chain to simulate), is rejected like one that raises the loss."""
     r = residual(theta)
     loss = float(r @ r)
     for _ in range(iters):
@@ -372,8 +374,11 @@ def _levenberg_marquardt(theta, residual, jacobian, iters: int, lam: float = 1e-
         D = torch.diag(torch.diagonal(A).clamp_min(1e-12 * float(torch.diagonal(A).max())))
         while lam < 1e12:
             step = torch.linalg.solve(A + lam * D, -g)
-            r_new = residual(theta + step)
-            new = float(r_new @ r_new)
+            try:
+                r_new = residual(theta + step)
+                new = float(r_new @ r_new)
+            except ValueError:
+                new = float("nan")
             if new < loss:  # NaN compares False: a diverged trial is rejected
                 break
             lam *= 4.0
