@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from . import fused
+from . import fused, fused_core
 from . import identification as ident
 from ._batch import check_number
 from .chain import PlanarChain, SerialChain, SpatialChain
@@ -263,7 +263,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     k = int(idx[-1])
     with torch.no_grad():
         chain = physics(theta_m)
-        pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1])[0]
+        with fused_core.general_code():  # one sample: the general code (~1 s) beats compiling batch-1 kernels
+            pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
         beta = ls.base.of(ident.inertial_parameters(chain))
@@ -272,10 +273,11 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
                      ls.unexcited)
 
 
-def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int = 2):
+def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int = 2, compile: bool | None = None):
     """``(q, q̇)`` at the data's samples ``(..., T + 1, n)`` of a DEL rollout from ``(q0, qd0)`` under the torques
-    ``tau (..., T, n)`` held over each sample interval ``dt``, at ``substeps`` integrator steps per sample."""
-    vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag")
+    ``tau (..., T, n)`` held over each sample interval ``dt``, at ``substeps`` integrator steps per sample
+    (``compile``: :class:`~torchdyn_arm.VariationalIntegrator`'s)."""
+    vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag", compile=compile)
     traj = vi.rollout(q0, qd0, tau.repeat_interleave(substeps, dim=-2))
     return traj.q[..., ::substeps, :], traj.qd[..., ::substeps, :]
 
