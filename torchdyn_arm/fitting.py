@@ -153,7 +153,7 @@ class FitResult:
 
     chain: the fitted chain (the template's kinematics, fitted inertial parameters and damping);
     loss: the final shooting loss (mean squared angle error, rad²); holdout_rms: RMS angle error (rad) of
-    predicting the held-out part from the last fitted window's state; history: the loss per iteration;
+    predicting the held-out part from the last fitted window's state; history: each stage's final loss;
     wall_time: s; base: the chain's base parameters; beta: their fitted values; beta_std: their standard
     deviations (the Gauss–Newton covariance of the Levenberg–Marquardt fit, or the least-squares regression's on
     the same data under L-BFGS: an estimate of their uncertainty from the noise, not from model error; NaN for
@@ -201,7 +201,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
     if method is None:
-        method = "lm" if fused.worth_compiling(fused.structure_of(template, (), True), None) else "lbfgs"
+        with_torques = fused.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
+        method = "lm" if fused.worth_compiling(with_torques, None) else "lbfgs"
     if method not in ("lm", "lbfgs"):
         raise ValueError(f"method must be 'lm', 'lbfgs' or None, got {method!r}")
     windows = windows if windows is not None else (10, 25, 50, 100) if method == "lm" else (10, 25, 50)
@@ -263,7 +264,9 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     k = int(idx[-1])
     with torch.no_grad():
         chain = physics(theta_m)
-        with fused_core.general_code():  # one sample: the general code (~1 s) beats compiling batch-1 kernels
+        # one sample: the general code (~1 s) beats compiling batch-1 kernels, for the step (compile=False) and
+        # for the core calls the rollout's velocities use (general_code)
+        with fused_core.general_code():
             pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
