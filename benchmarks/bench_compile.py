@@ -20,7 +20,7 @@ CASES = {
         "vi.step(q, torch.zeros_like(q))"),
     "gym.make env step": (
         "import gymnasium as gym, numpy as np, torch, torchdyn_arm; torch.set_num_threads(2);"
-        "e = gym.make('torchdyn_arm/ForcedDoublePendulum-v0'); e.reset(seed=0); e.step(np.zeros(2, np.float32))"),
+        "e = gym.make('torchdyn_arm/ForcedDoublePendulum-v1'); e.reset(seed=0); e.step(np.zeros(2, np.float32))"),
     "DEL step, rigid body, batch 64": (
         "import torch, torchdyn_arm as tda; torch.set_num_threads(2); b = tda.RigidBody(2.0, [1.0, 2.0, 3.0]);"
         "vi = tda.VariationalIntegrator(b, 0.01); q = torch.zeros(64, 7, dtype=torch.float64); q[:, 3] = 1;"

@@ -1,4 +1,4 @@
-"""Environment benchmark: ForcedDoublePendulum-v0 against Gymnasium's Acrobot-v1, measured in the same run.
+"""Environment benchmark: ForcedDoublePendulum-v1 against Gymnasium's Acrobot-v1, measured in the same run.
 
 - a single env step through ``gym.make`` (both with their default settings);
 - the native vector env's per-env step at N = 1024 and 16384 against ``SyncVectorEnv`` of Acrobot-v1.
@@ -54,7 +54,7 @@ def main(quick=False):
         what = "vector env, per env step, " + ("compiled (default)" if compile is None else "general code")
         rows.append([N, what, f"{1e6 * t_v:.2f}", f"{1e6 * t_s:.1f}",
                      f"{t_s / t_v:.1f}x faster" if t_s > t_v else f"{t_v / t_s:.1f}x slower"])
-    print("ForcedDoublePendulum-v0 (dt 0.05 s, 4 DEL substeps, pushes on) against Acrobot-v1 (dt 0.2 s, 1 RK4 "
+    print("ForcedDoublePendulum-v1 (dt 0.05 s, 4 DEL substeps, pushes on) against Acrobot-v1 (dt 0.2 s, 1 RK4 "
           "step); per-env times for the vector rows (SyncVectorEnv of Acrobot-v1)")
     print(table(rows, ["N", "what", "ours µs", "Acrobot-v1 µs", "ratio"]))
 

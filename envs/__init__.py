@@ -1,7 +1,7 @@
 """Gymnasium environments on torchdyn_arm's physics (installed as ``torchdyn_arm.envs``).
 
-``torchdyn_arm/ForcedDoublePendulum-v0`` is registered when ``torchdyn_arm`` is imported (if gymnasium is
-installed): ``gym.make`` gives :class:`ForcedDoublePendulumEnv`, ``gym.make_vec(...,
+``torchdyn_arm/ForcedDoublePendulum-v1`` (and v0, the earlier reward) is registered when ``torchdyn_arm`` is
+imported (if gymnasium is installed): ``gym.make`` gives :class:`ForcedDoublePendulumEnv`, ``gym.make_vec(...,
 vectorization_mode="vector_entry_point")`` gives :class:`ForcedDoublePendulumVectorEnv`. :class:`SB3VecEnv`
 (imported on demand: it needs stable-baselines3) adapts the latter to stable-baselines3.
 """
@@ -11,7 +11,7 @@ from .vector import ForcedDoublePendulumVectorEnv
 
 __all__ = ["ForcedDoublePendulumEnv", "ForcedDoublePendulumVectorEnv", "SB3VecEnv", "ENV_ID"]
 
-ENV_ID = "torchdyn_arm/ForcedDoublePendulum-v0"
+ENV_ID = "torchdyn_arm/ForcedDoublePendulum-v1"
 
 
 def __getattr__(name):

@@ -27,9 +27,9 @@ ACTUATION = {"full": (0, 1), "acrobot": (1,), "pendubot": (0,)}
 # With Acrobot-v1's link inertias (1 kg·m²) for the acrobot, 10 N·m and the pushes scaled down, the LQR holds
 # 98-100 % of 100 episodes (two seeds) in both modes.
 MODE_DEFAULTS = {
-    "full": {"torque_limit": 4.0, "push_magnitude": 3.0, "inertia": None},
-    "acrobot": {"torque_limit": 10.0, "push_magnitude": 0.75, "inertia": (1.0, 1.0)},
-    "pendubot": {"torque_limit": 10.0, "push_magnitude": 1.5, "inertia": None},
+    "full": {"torque_limit": 4.0, "push_magnitude": 3.0, "inertia": None, "hold_bonus": 1.0},
+    "acrobot": {"torque_limit": 10.0, "push_magnitude": 0.75, "inertia": (1.0, 1.0), "hold_bonus": 0.0},
+    "pendubot": {"torque_limit": 10.0, "push_magnitude": 1.5, "inertia": None, "hold_bonus": 0.0},
 }
 TASKS = ("swingup", "balance")
 MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is treated as blown up
@@ -49,6 +49,7 @@ class EnvConfig(NamedTuple):
     energy_cost: float
     energy_top: float
     energy_gap: float
+    hold_bonus: float
     length: float
     success_steps: int
 
@@ -104,6 +105,8 @@ def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, 
         if cfg.energy_cost > 0 and cfg.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
             gap = (energy - cfg.energy_top).abs() / cfg.energy_gap
             reward = reward - cfg.energy_cost * torch.clamp(gap, max=2.0)
+        if cfg.hold_bonus > 0:  # inside the target circle, closer to the top pays more (the indicator is flat)
+            reward = reward + cfg.hold_bonus * torch.clamp(1.0 - dist / (0.1 * cfg.length), min=0.0)
         terminated = torch.zeros_like(near)
         success = on_target >= cfg.success_steps
     else:
@@ -146,7 +149,7 @@ class PendulumCore:
     def __init__(self, num_envs: int, *, masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None,
                  gravity=9.81, damping=(0.0, 0.0), dt=0.05, substeps=4, actuation="full", task="swingup",
                  torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2,
-                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, compile=None, device="cpu"):
+                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, hold_bonus=None, compile=None, device="cpu"):
         if actuation not in ACTUATION:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
@@ -185,6 +188,8 @@ class PendulumCore:
         self.max_episode_steps = max_episode_steps
         self.ctrl_cost = ctrl_cost
         self.energy_cost = check_number(energy_cost, "energy_cost", minimum=0)
+        hold_bonus = defaults["hold_bonus"] if hold_bonus is None else hold_bonus
+        self.hold_bonus = check_number(hold_bonus, "hold_bonus", minimum=0)
         # swing-up shaping: the energy of resting upright and the energy gap from hanging at rest to it
         z2 = torch.zeros(2, dtype=self.dtype, device=self.device)
         up = torch.tensor([math.pi, 0.0], dtype=self.dtype, device=self.device)
@@ -207,8 +212,8 @@ class PendulumCore:
         self.P = fused.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
         self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, 3, task, self.joints, self.torque_limit,
-                             float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.length,
-                             self.success_steps)
+                             float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.hold_bonus,
+                             self.length, self.success_steps)
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
         self.fast_tol = torch.tensor(1e3 * torch.finfo(self.dtype).eps, dtype=self.dtype, device=self.device)
         self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step

@@ -50,11 +50,15 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ## Rewards
 
-    ``"swingup"``: ``0.5 (1 + h) + 1[tip within 0.1 (l1 + l2) of the top] - energy_cost · min(|E - E_top| / ΔE, 2)
-    - ctrl_cost · Σ a²`` with ``h = y_tip / (l1 + l2)`` in [-1, 1], ``E`` the mechanical energy, ``E_top`` that of
-    resting upright and ``ΔE = E_top - E_bottom`` (39.2 J by default). The energy term is zero at the goal; it
-    rewards pumping at every step, which the height term alone does not (without it SAC and PPO learned to swing,
-    not to swing up, in the training budget). ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
+    ``"swingup"``: ``0.5 (1 + h) + 1[d < ρ] + hold_bonus · max(1 - d / ρ, 0) - energy_cost · min(|E - E_top| / ΔE,
+    2) - ctrl_cost · Σ a²`` with ``h = y_tip / (l1 + l2)`` in [-1, 1], ``d`` the tip's distance from the top,
+    ``ρ = 0.1 (l1 + l2)`` the target radius, ``E`` the mechanical energy, ``E_top`` that of resting upright and
+    ``ΔE = E_top - E_bottom`` (39.2 J by default). The energy term is zero at the goal; it rewards pumping at every
+    step, which the height term alone does not (without it SAC and PPO learned to swing, not to swing up, in the
+    training budget). The hold bonus (v1) pays for holding the tip close to the top rather than anywhere inside
+    the target circle, where the indicator is flat: under v0's reward one of three SAC seeds held the tip a median
+    0.11 m from the top (ρ = 0.2 m) and pushes knocked it out (86 % success); see the README's Training section.
+    ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
 
     ## Starting State
 
@@ -70,22 +74,23 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     ## Arguments
 
-    ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0", actuation="full", task="swingup", masses=(1, 1),
+    ``gym.make("torchdyn_arm/ForcedDoublePendulum-v1", actuation="full", task="swingup", masses=(1, 1),
     lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
     torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
-    compile=None, render_mode=None)``
+    hold_bonus=None, compile=None, render_mode=None)``
 
     - physics: the ``tda.double_pendulum`` preset (COM mid-link, inertia: see the mode table below), ``dt`` the
       control period (s), ``substeps`` integrator steps per control step;
     - each actuation mode has its own defaults for ``torque_limit`` (N·m), ``push_magnitude`` (N) and, for the
       acrobot, the link inertias, chosen so that its task is feasible (a saturated LQR at the top, ``python -m
-      train.baselines --actuation MODE``, holds 96-100 % of 50-100 pushed episodes with them):
+      train.baselines --actuation MODE``, holds 96-100 % of 50-100 pushed episodes with them), and for
+      ``hold_bonus`` (the under-actuated modes' training figures were measured without it):
 
-      | actuation | torque_limit | push_magnitude | inertia (kg·m²) |
-      |-----------|--------------|----------------|-----------------|
-      | ``"full"`` | 4 | 3 | uniform rods, ``m l² / 12`` |
-      | ``"acrobot"`` | 10 | 0.75 | Acrobot-v1's, (1, 1) |
-      | ``"pendubot"`` | 10 | 1.5 | uniform rods |
+      | actuation | torque_limit | push_magnitude | inertia (kg·m²) | hold_bonus |
+      |-----------|--------------|----------------|-----------------|------------|
+      | ``"full"`` | 4 | 3 | uniform rods, ``m l² / 12`` | 1 |
+      | ``"acrobot"`` | 10 | 0.75 | Acrobot-v1's, (1, 1) | 0 |
+      | ``"pendubot"`` | 10 | 1.5 | uniform rods | 0 |
 
       (with uniform rods the acrobot's LQR basin at the top is < 0.03 rad: it is not held even without pushes);
     - pushes: pulses of ``push_magnitude · U(0.5, 1)`` N in a random direction, ``push_duration`` s long, arriving
@@ -105,6 +110,9 @@ class ForcedDoublePendulumEnv(gym.Env):
       (vectorized over the envs; ~3.5x faster for the vector env). Later, full mode unchanged: the
       under-actuated modes got their own defaults (table above; before: 6 N·m, 3 N pushes, uniform rods, under
       which the acrobot and the pendubot could not hold the top).
+    * v1: the swing-up reward of the full mode adds the hold bonus (``hold_bonus=1``; same dynamics, same
+      success rule). v0 stays registered: ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0")`` is v1 with
+      ``hold_bonus=0``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

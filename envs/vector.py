@@ -22,7 +22,7 @@ __all__ = ["ForcedDoublePendulumVectorEnv"]
 class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` copies of :class:`~torchdyn_arm.envs.ForcedDoublePendulumEnv` in one batched simulation.
 
-    Created by ``gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v0", num_envs=N,
+    Created by ``gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v1", num_envs=N,
     vectorization_mode="vector_entry_point", device="cpu", autoreset_mode=...)``; accepts the single env's
     arguments. ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i`` like ``SyncVectorEnv``, so with the same
     seeds and actions it reproduces N single envs. Time limits are applied here (``max_episode_steps``).

@@ -99,12 +99,13 @@ def test_undisturbed_unforced_physics_conserves_energy():
 
 
 def test_swingup_reward_terms():
-    """Hanging at rest: height 0, energy gap 1 -> reward -1. Upright at rest: height 1 + near bonus 1, no gap -> 2.
-    ΔE in closed form: the mid-link COMs rise by l1 = 1 m and 2 l1 + l2 = 3 m, so ΔE = g (m1 · 1 + m2 · 3)."""
+    """Hanging at rest: height 0, energy gap 1 -> reward -1. Upright at rest: height 1 + near bonus 1 + hold bonus 1,
+    no gap -> 3 (v0, without the hold bonus: 2). ΔE in closed form: the mid-link COMs rise by l1 = 1 m and
+    2 l1 + l2 = 3 m, so ΔE = g (m1 · 1 + m2 · 3)."""
     env = ForcedDoublePendulumEnv(push_magnitude=0.0)
     core = env.core
     assert core.energy_gap == pytest.approx(9.81 * (1.0 + 3.0), rel=1e-12)  # 39.24 J
-    for q, expected in (([0.0, 0.0], -1.0), ([np.pi, 0.0], 2.0)):
+    for q, expected in (([0.0, 0.0], -1.0), ([np.pi, 0.0], 3.0)):
         env.reset(seed=0)
         core.q[:] = core.q.new_tensor([q])
         core.p[:] = 0.0
@@ -117,6 +118,29 @@ def test_swingup_reward_terms():
     assert no_shaping.step(np.zeros(2, dtype=np.float32))[1] == pytest.approx(0.0, abs=1e-3)
     with pytest.raises(ValueError, match="energy_cost"):
         ForcedDoublePendulumEnv(energy_cost=-1.0)
+
+
+def test_hold_bonus_is_v1_and_linear_inside_the_target_circle():
+    """v1 minus v0 at the same state is ``max(1 - d / ρ, 0)``, d the tip's distance from the top after the step,
+    ρ = 0.1 (l1 + l2); the under-actuated modes default to no bonus."""
+    import gymnasium as gym
+
+    v1 = gym.make("torchdyn_arm/ForcedDoublePendulum-v1", push_magnitude=0.0).unwrapped
+    v0 = gym.make("torchdyn_arm/ForcedDoublePendulum-v0", push_magnitude=0.0).unwrapped
+    assert (v1.core.hold_bonus, v0.core.hold_bonus) == (1.0, 0.0)
+    for q in ([np.pi, 0.05], [np.pi - 0.02, 0.06], [np.pi - 0.3, 0.0]):
+        rewards = []
+        for env in (v1, v0):
+            env.reset(seed=0)
+            env.core.q[:] = env.core.q.new_tensor([q])
+            env.core.p[:] = 0.0
+            rewards.append(env.step(np.zeros(2, dtype=np.float32))[1])
+        tip = v1.core.tip()[0].numpy()
+        d = np.hypot(tip[0], tip[1] - 2.0)
+        np.testing.assert_allclose(v0.core.tip()[0].numpy(), tip, atol=1e-12)
+        assert rewards[0] - rewards[1] == pytest.approx(max(1.0 - d / 0.2, 0.0), abs=1e-6)
+    assert ForcedDoublePendulumEnv(actuation="acrobot").core.hold_bonus == 0.0
+    assert ForcedDoublePendulumEnv(actuation="pendubot").core.hold_bonus == 0.0
 
 
 @pytest.mark.parametrize("mode,joints", [("full", [0, 1]), ("acrobot", [1]), ("pendubot", [0])])

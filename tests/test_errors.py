@@ -213,7 +213,8 @@ def test_bad_time_steps_and_step_counts(bad):
                 make(chain, 0.01).rollout(torch.zeros(2), torch.zeros(2), steps=bad)
 
 
-ENV_NUMBERS = {"torque_limit": 0, "ctrl_cost": 1, "energy_cost": 1, "push_magnitude": 1, "push_rate": 1,
+ENV_NUMBERS = {"torque_limit": 0, "ctrl_cost": 1, "energy_cost": 1, "hold_bonus": 1, "push_magnitude": 1,
+               "push_rate": 1,
                "push_duration": 0, "dt": 0, "max_episode_steps": 0, "substeps": 0, "gravity": None}
 
 
@@ -223,11 +224,12 @@ def test_env_arguments_are_validated(name, bad, vector):
     lowest = ENV_NUMBERS[name]  # None: any finite real is valid
     if isinstance(bad, (int, float)) and not isinstance(bad, bool) and math.isfinite(bad):
         if lowest is None or bad > lowest or (bad == lowest and name in ("ctrl_cost", "energy_cost",
-                                                                          "push_magnitude", "push_rate")):
+                                                                          "hold_bonus", "push_magnitude",
+                                                                          "push_rate")):
             return  # a valid value
-        if name in ("ctrl_cost", "energy_cost", "push_magnitude", "push_rate") and bad >= 0:
+        if name in ("ctrl_cost", "energy_cost", "hold_bonus", "push_magnitude", "push_rate") and bad >= 0:
             return
-    if name in ("torque_limit", "push_magnitude") and bad is None:
+    if name in ("torque_limit", "push_magnitude", "hold_bonus") and bad is None:
         return  # None: the actuation mode's default
     if name == "max_episode_steps" and not vector:
         return  # gym.make hands it to Gymnasium's TimeLimit wrapper, which validates it itself

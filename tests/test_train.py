@@ -67,12 +67,12 @@ def test_rl_zoo_trains_with_the_shipped_hyperparameters(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "torchdyn_arm/ForcedDoublePendulum-v0",
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "torchdyn_arm/ForcedDoublePendulum-v1",
            "--gym-packages", "torchdyn_arm", "-conf", str(root / "train/zoo/sac.yml"), "-n", "300",
            "-f", str(tmp_path), "--eval-freq", "-1", "--seed", "0", "--device", "cpu",
            "-params", "learning_starts:100", "n_envs:2", "--env-kwargs", "compile:False"]
     env = {**os.environ, "TORCHDYN_ARM_COMPILE": "0", "CUDA_VISIBLE_DEVICES": ""}
     done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    models = list(tmp_path.rglob("*ForcedDoublePendulum-v0.zip"))
+    models = list(tmp_path.rglob("*ForcedDoublePendulum-v1.zip"))
     assert models, f"no model saved under {tmp_path}: {sorted(p.name for p in tmp_path.rglob('*'))}"

@@ -24,19 +24,22 @@ __version__ = "0.1.0"
 
 
 def _register_envs() -> None:
-    """Register ``torchdyn_arm/ForcedDoublePendulum-v0`` with Gymnasium, if it is installed (optional)."""
+    """Register ``torchdyn_arm/ForcedDoublePendulum-v1`` (and v0, its reward without the hold bonus) with
+    Gymnasium, if it is installed (optional)."""
     try:
         import gymnasium
     except ImportError:
         return
-    env_id = "torchdyn_arm/ForcedDoublePendulum-v0"
-    if env_id not in gymnasium.registry:
-        gymnasium.register(
-            id=env_id,
-            entry_point="torchdyn_arm.envs:ForcedDoublePendulumEnv",
-            vector_entry_point="torchdyn_arm.envs:ForcedDoublePendulumVectorEnv",
-            max_episode_steps=200,
-        )
+    for version, kwargs in (("v1", {}), ("v0", {"hold_bonus": 0.0})):
+        env_id = f"torchdyn_arm/ForcedDoublePendulum-{version}"
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="torchdyn_arm.envs:ForcedDoublePendulumEnv",
+                vector_entry_point="torchdyn_arm.envs:ForcedDoublePendulumVectorEnv",
+                max_episode_steps=200,
+                kwargs=kwargs,
+            )
 
 
 _register_envs()

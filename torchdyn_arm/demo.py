@@ -69,13 +69,13 @@ def main(argv=None) -> dict:
         import gymnasium as gym
         from PIL import Image
 
-        env = gym.make("torchdyn_arm/ForcedDoublePendulum-v0", render_mode="rgb_array", push_rate=2.0,
+        env = gym.make("torchdyn_arm/ForcedDoublePendulum-v1", render_mode="rgb_array", push_rate=2.0,
                        compile=False)  # 30 steps: not worth a compile
         env.reset(seed=0)
         for _ in range(30):
             env.step(env.action_space.sample())
         Image.fromarray(env.render()).save(args.out / "frame.png")
-        print(f"wrote {args.out / 'frame.png'} (ForcedDoublePendulum-v0 after 30 random steps)")
+        print(f"wrote {args.out / 'frame.png'} (ForcedDoublePendulum-v1 after 30 random steps)")
     except ImportError:
         pass
     return {k: float(v[1].abs().max()) for k, v in results.items()}

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ENV_ARGS = ("actuation", "task", "push_magnitude", "push_rate", "push_duration", "torque_limit", "dt", "substeps",
-            "max_episode_steps")
+ENV_ARGS = ("actuation", "task", "push_magnitude", "push_rate", "push_duration", "torque_limit", "hold_bonus", "dt",
+            "substeps", "max_episode_steps")
 
 
 def env_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -27,6 +27,8 @@ def env_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--push-rate", type=float, default=None, help="pushes per second (default 0.2)")
     ap.add_argument("--push-duration", type=float, default=None, help="s (default 0.2)")
     ap.add_argument("--torque-limit", type=float, default=None, help="N·m (default: the mode's, 4 for full)")
+    ap.add_argument("--hold-bonus", type=float, default=None, help="weight of the swing-up reward's bonus for "
+                    "holding the tip close to the top (default: the mode's, 1 for full, 0 under-actuated)")
     ap.add_argument("--dt", type=float, default=None, help="control period, s (default 0.05)")
     ap.add_argument("--substeps", type=int, default=None, help="integrator steps per control step (default 4)")
     ap.add_argument("--max-episode-steps", type=int, default=200, help="episode length in control steps")
@@ -37,7 +39,7 @@ def env_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def parser(algo: str) -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=f"Train {algo.upper()} on torchdyn_arm/ForcedDoublePendulum-v0")
+    ap = argparse.ArgumentParser(description=f"Train {algo.upper()} on torchdyn_arm/ForcedDoublePendulum-v1")
     ap.add_argument("--timesteps", type=int, default=None, help="total environment steps (at most)")
     ap.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                     help="stop training after MIN minutes of wall time (the final evaluation still runs)")
@@ -203,7 +205,7 @@ def train(algo: str, args, make_model) -> dict:
                **result,
                "eval_success_during_training": history, "eval_every": every, "env_kwargs": kwargs}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_curve(out, f"{algo.upper()} on ForcedDoublePendulum-v0 ({args.actuation}, {args.task})")
+    plot_curve(out, f"{algo.upper()} on ForcedDoublePendulum-v1 ({args.actuation}, {args.task})")
     write_gif(model, kwargs, out / "rollout.gif", seed=30_000 + args.seed)
     print(json.dumps(summary, indent=2))
     return summary
