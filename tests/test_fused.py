@@ -120,6 +120,48 @@ def test_integrator_fused_path_equals_general_code(kind, n):
                                atol=1e-12, rtol=0)
 
 
+def adjoint_case(integ, q, p, tau, wrenches, steps=3):
+    """Gradients of a loss on (q, p) after a few steps w.r.t. the start state and the torques."""
+    q, p, tau = (x.clone().requires_grad_(True) for x in (q, p, tau))
+    w1, w2 = torch.linspace(-1, 1, q.shape[-1]), torch.linspace(2, 0.5, q.shape[-1])
+    qk, pk = q, p
+    for _ in range(steps):
+        qk, pk = integ.step(qk, pk, tau, wrenches)
+    loss = (torch.sin(qk) * w1).sum() + (pk * pk * w2).sum()
+    return torch.autograd.grad(loss, (q, p, tau))
+
+
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 3)])
+def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
+    """The fused reverse mode (adjoint kernel, run eagerly here) = the general path's implicit gradients for the
+    start state and the torques (batch dims, torques broadcast over them); the chain's parameters take the
+    general path (their gradients are the general code's); a second derivative raises instead of being wrong."""
+    chain, q, v, tau, wrenches = make_case(kind, n, B=6)
+    ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(chain, 0.01, compile=False, fast_iters=3)
+    p = ref.momentum(q, v)
+    qb, pb = q.reshape(2, 3, n), p.reshape(2, 3, n)
+    batched = lambda t, d: t.reshape(2, 3, *t.shape[1:]) if t is not None and t.dim() > d else t
+    wb = [tda.Wrench(w.link, batched(w.force, 1), batched(w.torque, 0 if chain.dim == 2 else 1), w.point)
+          for w in wrenches]
+    for taux in (tau.reshape(2, 3, n), tau[0]):
+        for a, b in zip(adjoint_case(ref, qb, pb, taux, wb), adjoint_case(fast, qb, pb, taux, wb), strict=True):
+            assert b.shape == a.shape
+            torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9)
+    m = chain.mass
+    with torch.no_grad():
+        chain.mass.requires_grad_(True)
+    try:
+        grads = [torch.autograd.grad(integ.step(q, p, tau, wrenches)[1].sum(), m)[0] for integ in (ref, fast)]
+    finally:
+        chain.mass.requires_grad_(False)
+    torch.testing.assert_close(grads[1], grads[0], atol=1e-12, rtol=1e-10)
+    qg = q.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(fast.step(qg, p, tau, wrenches)[0].sum(), qg, create_graph=True)
+    with pytest.raises(RuntimeError):
+        g.sum().backward()
+
+
 def test_compiled_kernels_equal_the_general_code(monkeypatch):
     """The compiled path (the default outside this test suite): one graph serves several batch sizes."""
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
@@ -133,6 +175,10 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         a, b = ref.step(q[:B], p, tau[:B], wb), fast.step(q[:B], p, tau[:B], wb)
         torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+        # the reverse mode on the compiled adjoint kernel
+        for ga, gb in zip(adjoint_case(ref, q[:B], p, tau[:B], wb), adjoint_case(fast, q[:B], p, tau[:B], wb),
+                          strict=True):
+            torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
     assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
 
 

@@ -40,10 +40,10 @@ from . import quaternion as quat
 from .aot import call, compile_enabled
 
 __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values", "dynamics_terms", "mass_matrix",
-           "inverse_dynamics", "forward_dynamics", "solve", "del_step", "del_jacobian", "energy_and_tip", "velocity",
-           "rk4_step",
-           "step_kernel", "jacobian_kernel", "rk4_kernel", "velocity_kernel", "call", "compile_enabled",
-           "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench"]
+           "inverse_dynamics", "forward_dynamics", "solve", "del_step", "del_jacobian", "del_adjoint",
+           "energy_and_tip", "velocity", "rk4_step",
+           "step_kernel", "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "call",
+           "compile_enabled", "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -711,6 +711,39 @@ def del_jacobian(st: Structure, P, q0, p0, q1, tau, wv, h: float) -> torch.Tenso
     return torch.stack([torch.stack([x.tangent(j) for j in range(n)], -1) for x in r], -2)
 
 
+def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1):
+    """Reverse mode of one DEL step at its root (the implicit function theorem), column layout ``(n, B)``:
+    cotangents ``gq1, gp1`` of ``(q1, p1)`` → ``(gq0, gp0, gtau)`` (each ``(n, B)``).
+
+    With ``r(q1; q0, p0, τ) = 0`` and ``p1 = p1(q0, q1, τ)``: ``λ = -J⁻ᵀ (gq1 + (∂p1/∂q1)ᵀ gp1)``, ``J = ∂r/∂q1``;
+    then ``gθ = (∂r/∂θ)ᵀ λ + (∂p1/∂θ)ᵀ gp1``: ``gp0 = λ`` (``r = p0 + …``), ``gτ = (h/2)(λ + gp1)`` (the midpoint
+    forcing adds ``(h/2) τ`` to both ``r`` and ``p1``), and ``gq0`` from the partials along ``q0``. One dual pass of
+    :func:`_residual` carries the ``2n`` tangents along ``q1`` and ``q0``; the chain's parameters and the wrenches
+    get no cotangent here (the integrator takes the general path when they need one).
+    """
+    n, k = st.n, 2 * st.n
+    unit = lambda i: tuple(1.0 if j == i else None for j in range(k))
+    Z = [Dual(q1[i], unit(i)) for i in range(n)]
+    Q0 = [Dual(q0[i], unit(n + i)) for i in range(n)]
+    r, p1 = _residual(st, P, Q0, _entries(p0, n), Z, tau, wv, h)
+    gp = [gp1[i] for i in range(n)]
+    dot = lambda col, xs: _sum([xs[i].tangent(col) * gp[i] for i in range(n)])
+    a = [gq1[j] + dot(j, p1) for j in range(n)]
+    lam = solve([[r[j].tangent(i) for j in range(n)] for i in range(n)], a)  # Jᵀ λ' = a, λ = -λ'
+    lam = [-x for x in lam]
+    gq0 = [_sum([r[i].tangent(n + j) * lam[i] for i in range(n)]) + dot(n + j, p1) for j in range(n)]
+    gtau = [(0.5 * h) * (lam[i] + gp[i]) for i in range(n)]
+    return torch.stack(gq0), torch.stack(lam), torch.stack(gtau)
+
+
+def _sum(xs):
+    """Sum of a list of tensors (unrolled)."""
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
 def energy_and_tip(st: Structure, P, q, v):
     """Mechanical energy ``T + U`` ``(B,)`` and the tip point (world, ``d`` tensors) at column-layout ``q, v``."""
     n = st.n
@@ -769,6 +802,11 @@ def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
 def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
     """:func:`del_jacobian`: ``(B, n, n)``."""
     return _physics(st).del_jacobian(st, P, q0, p0, q1, tau, wv, h)
+
+
+def adjoint_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv, gq1, gp1):
+    """:func:`del_adjoint`: ``(gq0, gp0, gtau)``."""
+    return del_adjoint(st, P, q0, p0, q1, tau, wv, h, gq1, gp1)
 
 
 def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):

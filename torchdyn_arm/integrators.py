@@ -10,9 +10,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.autograd.forward_ad as fwAD
+from torch.autograd.function import once_differentiable
 
 from . import fused, fused_core
-from ._batch import check_number, spd_solve, trusted
+from ._batch import check_number, module_requires_grad, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
 from .floating import RigidBody
@@ -73,6 +75,27 @@ class _ImplicitStep(torch.autograd.Function):
     def backward(ctx, grad):
         (J,) = ctx.saved_tensors
         return -torch.linalg.solve(J.transpose(-1, -2), grad.unsqueeze(-1)).squeeze(-1), None
+
+
+class _FusedAdjoint(torch.autograd.Function):
+    """``(q1, p1)`` of a solved step with its reverse mode on the fused adjoint kernel
+    (:func:`torchdyn_arm.fused.del_adjoint`): gradients for ``q0, p0, tau`` in one compiled call per step, with
+    no graph of the residual kept (the general path rebuilds and differentiates the general residual instead).
+    Used only when neither the chain's parameters nor the wrenches need a gradient. First order only: a
+    second derivative raises (``once_differentiable``)."""
+
+    @staticmethod
+    def forward(ctx, q0, p0, tau, q1, p1, adjoint):
+        ctx.save_for_backward(q0, p0, q1, tau)
+        ctx.adjoint = adjoint
+        return q1.clone(), p1.clone()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gq1, gp1):
+        q0, p0, q1, tau = ctx.saved_tensors
+        gq0, gp0, gtau = ctx.adjoint(q0, p0, q1, tau, gq1, gp1)
+        return gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None
 
 
 def _rows(y, x, create_graph: bool = False):
@@ -231,7 +254,12 @@ class VariationalIntegrator(_Stepper):
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
-    step in the backward pass), never through the Newton iterations.
+    step in the backward pass), never through the Newton iterations. On the fused path, when only the state and
+    the controls need gradients (not the chain's parameters or the wrenches), each step's backward is one call
+    of the fused adjoint kernel (:func:`torchdyn_arm.fused.del_adjoint`: the exact Jacobian and the partials
+    along ``q_k`` from one dual pass, the transposed solve unrolled); it is first order only (a second
+    derivative raises). Otherwise the general residual is rebuilt with its graph at the root and
+    differentiated.
     """
 
     def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,
@@ -399,6 +427,11 @@ class VariationalIntegrator(_Stepper):
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         needs_grad = self._needs_grad((q, p, tau), wrenches)
         mode = None if general else self._fused_mode(wrenches)
+        # reverse mode of the state and controls alone on the fused adjoint kernel (chains, not a rigid body)
+        adjoint = (needs_grad and mode is not None and isinstance(self.chain, SerialChain)
+                   and fwAD._current_level < 0 and not module_requires_grad(self.chain)
+                   and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
+                               for w in wrenches for f in ("force", "torque", "point")))
         with torch.no_grad():
             q0d, p0d = q0.detach(), p0.detach()
             taud = None if tau is None else tau.detach().expand(*batch, tau.shape[-1])
@@ -407,7 +440,7 @@ class VariationalIntegrator(_Stepper):
             if mode is not None:
                 z, p1, converged, err, it = self._fused_solve(q0d, p0d, taud, wd, batch, tol, mode)
                 J = None
-                if needs_grad:  # own copies: the graph keeps z, and compiled outputs can view larger buffers
+                if needs_grad and not adjoint:  # own copies: the graph keeps z; compiled outputs can view buffers
                     z = z.clone()
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:  # the oracle of the fused step: its building blocks stay on the general code too
@@ -423,7 +456,10 @@ class VariationalIntegrator(_Stepper):
                 f"of {converged.numel()} samples (first: {bad}; max scaled residual {float(err.max()):.3g} > "
                 f"tol {tol:.3g}); reduce dt, raise max_iters, or pass on_failure='flag'"
             )
-        if needs_grad:
+        if adjoint:
+            tau_b = None if tau is None else tau.expand(*batch, tau.shape[-1])
+            z, p1 = _FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode))
+        elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
             dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
             Rg = self._system(q0, p0, tau, wrenches, dc0g)
@@ -467,6 +503,20 @@ class VariationalIntegrator(_Stepper):
             err, converged = err.reshape(batch), converged.reshape(batch)
             it = max(iters, it_b)
         return z, p1, converged, err, it
+
+    def _adjoint_call(self, wrenches, batch, mode):
+        """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau)`` on the adjoint kernel."""
+        n = self.chain.nq
+
+        def adjoint(q0, p0, q1, tau, gq1, gp1):
+            st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
+            cols = lambda x: x.reshape(-1, n).t()
+            out = fused.call(fused.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, P, q0c, p0c,
+                             cols(q1), tauc, wv, cols(gq1), cols(gp1), compile=mode == "compiled",
+                             batch=q0c.shape[-1])
+            return tuple(g.t().reshape(*batch, n) for g in out)
+
+        return adjoint
 
     def _fused_jacobian(self, q0, p0, q1, tau, wrenches, batch, mode):
         """Exact DEL Jacobian at the root from the fused kernel, for the implicit gradient: ``(..., n, n)``."""
