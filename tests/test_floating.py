@@ -127,6 +127,32 @@ def test_floating_base_analytic_lagrangian_gradient_equals_autograd():
     torch.testing.assert_close(da, db, atol=1e-11, rtol=1e-11)
 
 
+def test_floating_base_bias_terms_equal_the_generic_double_vjp():
+    """FloatingBaseChain's Hamel bias terms (analytic gradient and momentum, Ṁν by a double vjp of the analytic
+    momentum) against the generic autograd version, broadcasting batch dims, and the gradient through both."""
+    g = torch.Generator().manual_seed(6)
+    fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
+    q, v = random_state(fb, g, (4,))
+    for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
+        for a, b in zip(fb._bias_terms(qq, vv), FloatingSystem._bias_terms(fb, qq, vv), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
+    # gradients w.r.t. ν of the forward dynamics and of Ṁν, both versions, against central differences
+    vg = v.clone().requires_grad_()
+    w = torch.randn(4, fb.nv, generator=g)
+    losses = [lambda vv: (fb.forward_dynamics(q, vv) * w).sum(),
+              lambda vv: (fb._bias_terms(q, vv)[2] * w).sum(),
+              lambda vv: (FloatingSystem._bias_terms(fb, q, vv)[2] * w).sum()]
+    for loss in losses:
+        (grad,) = torch.autograd.grad(loss(vg), vg)
+        fd = torch.zeros_like(v)
+        for i in range(v.shape[0]):
+            for j in range(fb.nv):
+                dv = torch.zeros_like(v)
+                dv[i, j] = 1e-6
+                fd[i, j] = (loss(v + dv) - loss(v - dv)) / 2e-6
+        torch.testing.assert_close(grad, fd, atol=1e-7, rtol=1e-7)
+
+
 def test_rigid_body_newton_euler_matches_generic_hamel_and_mujoco():
     g = torch.Generator().manual_seed(3)
     body = tda.RigidBody(2.0, J_BODY, gravity=(0.1, 0.2, -9.81))
