@@ -159,9 +159,10 @@ def gradient_case(name: str, T: int) -> tuple[float, float]:
     B, h = 1024, 0.01
     chain = tda.double_pendulum()
 
-    def implicit(compile, steps):
-        def run():
-            q0 = (0.5 * torch.ones(B, 2)).requires_grad_(True)
+    def implicit(compile, steps, masses=False):
+        def run():  # the gradient w.r.t. the start angles, or (masses) w.r.t. the chain's link masses
+            q0 = (0.5 * torch.ones(B, 2)).requires_grad_(not masses)
+            chain.mass.requires_grad_(masses)
             tr = tda.VariationalIntegrator(chain, h, compile=compile).rollout(q0, torch.zeros(B, 2), steps=steps)
             tr.q[:, -1].sum().backward()
         return run
@@ -175,9 +176,10 @@ def gradient_case(name: str, T: int) -> tuple[float, float]:
         q.sum().backward()
         return q0.grad
 
-    fn = {"fused": implicit(None, T), "general": implicit(False, T), "unrolled": unrolled}[name]
-    if name == "fused":
-        implicit(None, 2)()  # compile (or load) the fused solve and Jacobian outside the timing
+    fn = {"fused": implicit(None, T), "general": implicit(False, T), "unrolled": unrolled,
+          "fused-masses": implicit(None, T, True), "general-masses": implicit(False, T, True)}[name]
+    if name.startswith("fused"):
+        implicit(None, 2, name == "fused-masses")()  # compile (or load) the fused kernels outside the timing
     t0 = time.perf_counter()
     m = peak_memory(fn)
     return time.perf_counter() - t0, m / 2**20
@@ -188,7 +190,7 @@ def gradient_memory(quick):
 
     T = 200 if quick else 1000
     res = {}
-    for name in ("fused", "general", "unrolled"):
+    for name in ("fused", "general", "unrolled", "fused-masses", "general-masses"):
         out = subprocess.run([sys.executable, __file__, "--gradient-case", name, "--steps", str(T)], check=True,
                              capture_output=True, text=True).stdout.split()
         res[name] = (float(out[-2]), float(out[-1]))
@@ -196,6 +198,9 @@ def gradient_memory(quick):
     print(f"\n{T}-step rollout at batch 1024 with backward (implicit gradients), each in a fresh process: fused "
           f"solve + exact dual-number Jacobian {tf:.1f} s, {mf:.0f} MiB; general code {tg:.1f} s, {mg:.0f} MiB "
           f"({tg / tf:.1f}x the time); unrolled Newton autograd {tu:.1f} s, {mu:.0f} MiB")
+    (tfm, mfm), (tgm, mgm) = res["fused-masses"], res["general-masses"]
+    print(f"the same w.r.t. the link masses: fused adjoint {tfm:.1f} s, {mfm:.0f} MiB; general code {tgm:.1f} s, "
+          f"{mgm:.0f} MiB ({tgm / tfm:.1f}x the time)")
 
 
 def main(quick=False):
@@ -211,7 +216,8 @@ def main(quick=False):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--gradient-case", choices=["fused", "general", "unrolled"], help=argparse.SUPPRESS)
+    ap.add_argument("--gradient-case", choices=["fused", "general", "unrolled", "fused-masses", "general-masses"],
+                    help=argparse.SUPPRESS)
     ap.add_argument("--steps", type=int, default=1000, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.gradient_case:

@@ -134,8 +134,8 @@ def adjoint_case(integ, q, p, tau, wrenches, steps=3):
 @pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 3)])
 def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
     """The fused reverse mode (adjoint kernel, run eagerly here) = the general path's implicit gradients for the
-    start state and the torques (batch dims, torques broadcast over them); the chain's parameters take the
-    general path (their gradients are the general code's); a second derivative raises instead of being wrong."""
+    start state and the torques (batch dims, torques broadcast over them) and for every parameter of the chain;
+    a second derivative raises instead of being wrong."""
     chain, q, v, tau, wrenches = make_case(kind, n, B=6)
     ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
     fast = tda.VariationalIntegrator(chain, 0.01, compile=False, fast_iters=3)
@@ -148,14 +148,27 @@ def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
         for a, b in zip(adjoint_case(ref, qb, pb, taux, wb), adjoint_case(fast, qb, pb, taux, wb), strict=True):
             assert b.shape == a.shape
             torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9)
-    m = chain.mass
-    with torch.no_grad():
-        chain.mass.requires_grad_(True)
+    names = ["a", "b", "mass", "inertia", "gravity", "base", "damping"] + (["axes", "rotations"] if kind == "spatial"
+                                                                          else [])
+    params = [getattr(chain, k) for k in names]
+    for t in params:
+        t.requires_grad_(True)
     try:
-        grads = [torch.autograd.grad(integ.step(q, p, tau, wrenches)[1].sum(), m)[0] for integ in (ref, fast)]
+        grads = []
+        for integ in (ref, fast):
+            qk, pk = q, p
+            for _ in range(3):
+                qk, pk = integ.step(qk, pk, tau, wrenches)
+            grads.append(torch.autograd.grad((torch.sin(qk) + pk * pk).sum(), params, allow_unused=True))
     finally:
-        chain.mass.requires_grad_(False)
-    torch.testing.assert_close(grads[1], grads[0], atol=1e-12, rtol=1e-10)
+        for t in params:
+            t.requires_grad_(False)
+    for name, t, a, b in zip(names, params, *grads, strict=True):
+        a = torch.zeros_like(b) if a is None else a
+        if name in ("axes", "rotations"):  # unit vectors: the two formulations agree along the sphere only
+            tangent = lambda g, t=t: g - (g * t).sum(-1, keepdim=True) * t.detach()
+            a, b = tangent(a), tangent(b)
+        torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9, msg=lambda m, name=name: f"{name}: {m}")
     qg = q.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(fast.step(qg, p, tau, wrenches)[0].sum(), qg, create_graph=True)
     with pytest.raises(RuntimeError):
@@ -179,6 +192,14 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         for ga, gb in zip(adjoint_case(ref, q[:B], p, tau[:B], wb), adjoint_case(fast, q[:B], p, tau[:B], wb),
                           strict=True):
             torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
+    # and its variant with the chain's parameters (another package)
+    chain.mass.requires_grad_(True)
+    try:
+        g = [torch.autograd.grad(integ.step(q, ref.momentum(q, v), tau, wrenches)[1].sum(), chain.mass)[0]
+             for integ in (ref, fast)]
+    finally:
+        chain.mass.requires_grad_(False)
+    torch.testing.assert_close(g[1], g[0], atol=1e-10, rtol=1e-9)
     assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
 
 

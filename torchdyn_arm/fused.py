@@ -266,14 +266,14 @@ def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
     return hit[2]
 
 
-def _kernel_params(chain, like: torch.Tensor) -> tuple:
+def _kernel_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
     """The chain's parameters as tensors in ``like``'s dtype/device, in the layout the kernels index.
 
     Planar: ``(a, b, mass, inertia, gravity, base, damping)``. Spatial: the joint factor
     ``F_i S_i(q) = E0_i + sin q E1_i + cos q E2_i`` (``E0 = F (I + S²)``, ``E1 = F S``, ``E2 = -F S²`` with
     ``S = [s_i]×``), then ``(axes, a, b, mass, inertia, gravity, base, damping)``.
     """
-    c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
+    c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
     if chain.dim == 2:
         return tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base,
                                     chain.damping))
@@ -326,11 +326,15 @@ def _entries(x, d: int):
     return tuple(Dual(x[i]) for i in range(d))
 
 
-def _tree(t: torch.Tensor, dims: int):
-    """The leading ``dims`` dims of a parameter tensor as nested tuples of (0-d) Duals."""
+def _tree(t: torch.Tensor, dims: int, slots=None):
+    """The leading ``dims`` dims of a parameter tensor as nested tuples of (0-d) Duals; with ``slots = (counter,
+    k)`` each gets the next unit tangent of ``k`` (the adjoint's parameter directions)."""
     if dims == 0:
-        return Dual(t)
-    return tuple(_tree(t[i], dims - 1) for i in range(t.shape[0]))
+        if slots is None:
+            return Dual(t)
+        i = next(slots[0])
+        return Dual(t, tuple(1.0 if j == i else None for j in range(slots[1])))
+    return tuple(_tree(t[i], dims - 1, slots) for i in range(t.shape[0]))
 
 
 class _Params(NamedTuple):
@@ -345,14 +349,20 @@ class _Params(NamedTuple):
     axes: tuple  # spatial (n, 3); planar ()
 
 
-def _unpack(st: Structure, P: tuple) -> _Params:
+def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
+    """``P`` (:func:`kernel_params`) as Duals; ``slots``: seed every scalar with a unit tangent, in the order of
+    ``P``'s tensors and their entries (see :func:`_tree`). An already unpacked ``_Params`` passes through."""
+    if isinstance(P, _Params):
+        return P
+    T = lambda t, d: _tree(t, d, slots)
     if st.kind == "planar":
         a, b, m, J, g, base, dmp = P
-        return _Params(_tree(a, 2), _tree(b, 2), _tree(m, 1), _tree(J, 1), _tree(g, 1), _tree(base, 1),
-                       _tree(dmp, 1), (), ())
+        return _Params(T(a, 2), T(b, 2), T(m, 1), T(J, 1), T(g, 1), T(base, 1), T(dmp, 1), (), ())
     E0, E1, E2, axes, a, b, m, J, g, base, dmp = P
-    return _Params(_tree(a, 2), _tree(b, 2), _tree(m, 1), _tree(J, 3), _tree(g, 1), _tree(base, 1),
-                   _tree(dmp, 1), (_tree(E0, 3), _tree(E1, 3), _tree(E2, 3)), _tree(axes, 2))
+    E = (T(E0, 3), T(E1, 3), T(E2, 3))
+    axes = T(axes, 2)
+    a, b, m, J, g, base, dmp = T(a, 2), T(b, 2), T(m, 1), T(J, 3), T(g, 1), T(base, 1), T(dmp, 1)
+    return _Params(a, b, m, J, g, base, dmp, E, axes)
 
 
 class _Kin(NamedTuple):
@@ -711,21 +721,26 @@ def del_jacobian(st: Structure, P, q0, p0, q1, tau, wv, h: float) -> torch.Tenso
     return torch.stack([torch.stack([x.tangent(j) for j in range(n)], -1) for x in r], -2)
 
 
-def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1):
+def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1, params: bool = False):
     """Reverse mode of one DEL step at its root (the implicit function theorem), column layout ``(n, B)``:
-    cotangents ``gq1, gp1`` of ``(q1, p1)`` → ``(gq0, gp0, gtau)`` (each ``(n, B)``).
+    cotangents ``gq1, gp1`` of ``(q1, p1)`` → ``(gq0, gp0, gtau)`` (each ``(n, B)``), and with ``params`` the
+    cotangent of every scalar of ``P`` summed over the batch, ``(m,)`` in ``P``'s order.
 
     With ``r(q1; q0, p0, τ) = 0`` and ``p1 = p1(q0, q1, τ)``: ``λ = -J⁻ᵀ (gq1 + (∂p1/∂q1)ᵀ gp1)``, ``J = ∂r/∂q1``;
     then ``gθ = (∂r/∂θ)ᵀ λ + (∂p1/∂θ)ᵀ gp1``: ``gp0 = λ`` (``r = p0 + …``), ``gτ = (h/2)(λ + gp1)`` (the midpoint
-    forcing adds ``(h/2) τ`` to both ``r`` and ``p1``), and ``gq0`` from the partials along ``q0``. One dual pass of
-    :func:`_residual` carries the ``2n`` tangents along ``q1`` and ``q0``; the chain's parameters and the wrenches
-    get no cotangent here (the integrator takes the general path when they need one).
+    forcing adds ``(h/2) τ`` to both ``r`` and ``p1``), and ``gq0`` (``gP``) from the partials along ``q0``
+    (``P``). One dual pass of :func:`_residual` carries the ``2n`` tangents along ``q1`` and ``q0`` (plus one per
+    parameter scalar); the wrenches get no cotangent here (the integrator takes the general path when they need
+    one).
     """
-    n, k = st.n, 2 * st.n
+    n = st.n
+    m = sum(t.numel() for t in P) if params else 0
+    k = 2 * n + m
     unit = lambda i: tuple(1.0 if j == i else None for j in range(k))
     Z = [Dual(q1[i], unit(i)) for i in range(n)]
     Q0 = [Dual(q0[i], unit(n + i)) for i in range(n)]
-    r, p1 = _residual(st, P, Q0, _entries(p0, n), Z, tau, wv, h)
+    K = _unpack(st, P, (iter(range(2 * n, k)), k)) if params else P
+    r, p1 = _residual(st, K, Q0, _entries(p0, n), Z, tau, wv, h)
     gp = [gp1[i] for i in range(n)]
     dot = lambda col, xs: _sum([xs[i].tangent(col) * gp[i] for i in range(n)])
     a = [gq1[j] + dot(j, p1) for j in range(n)]
@@ -733,7 +748,11 @@ def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1):
     lam = [-x for x in lam]
     gq0 = [_sum([r[i].tangent(n + j) * lam[i] for i in range(n)]) + dot(n + j, p1) for j in range(n)]
     gtau = [(0.5 * h) * (lam[i] + gp[i]) for i in range(n)]
-    return torch.stack(gq0), torch.stack(lam), torch.stack(gtau)
+    out = (torch.stack(gq0), torch.stack(lam), torch.stack(gtau))
+    if params:
+        gP = [_sum([r[i].tangent(s) * lam[i] for i in range(n)]) + dot(s, p1) for s in range(2 * n, k)]
+        out = out + (torch.stack(gP).sum(-1),)
+    return out
 
 
 def _sum(xs):
@@ -804,9 +823,9 @@ def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
     return _physics(st).del_jacobian(st, P, q0, p0, q1, tau, wv, h)
 
 
-def adjoint_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv, gq1, gp1):
-    """:func:`del_adjoint`: ``(gq0, gp0, gtau)``."""
-    return del_adjoint(st, P, q0, p0, q1, tau, wv, h, gq1, gp1)
+def adjoint_kernel(st: Structure, h: float, params: bool, P, q0, p0, q1, tau, wv, gq1, gp1):
+    """:func:`del_adjoint`: ``(gq0, gp0, gtau[, gP])``."""
+    return del_adjoint(st, P, q0, p0, q1, tau, wv, h, gq1, gp1, params)
 
 
 def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):

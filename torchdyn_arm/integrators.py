@@ -79,23 +79,26 @@ class _ImplicitStep(torch.autograd.Function):
 
 class _FusedAdjoint(torch.autograd.Function):
     """``(q1, p1)`` of a solved step with its reverse mode on the fused adjoint kernel
-    (:func:`torchdyn_arm.fused.del_adjoint`): gradients for ``q0, p0, tau`` in one compiled call per step, with
-    no graph of the residual kept (the general path rebuilds and differentiates the general residual instead).
-    Used only when neither the chain's parameters nor the wrenches need a gradient. First order only: a
-    second derivative raises (``once_differentiable``)."""
+    (:func:`torchdyn_arm.fused.del_adjoint`): gradients for ``q0, p0, tau`` and, given the kernel parameters ``P``
+    with their graph to the chain's tensors, for the chain's parameters, in one compiled call per step, with no
+    graph of the residual kept (the general path rebuilds and differentiates the general residual instead).
+    Not used when the wrenches need a gradient. First order only: a second derivative raises
+    (``once_differentiable``)."""
 
     @staticmethod
-    def forward(ctx, q0, p0, tau, q1, p1, adjoint):
+    def forward(ctx, q0, p0, tau, q1, p1, adjoint, *P):
         ctx.save_for_backward(q0, p0, q1, tau)
-        ctx.adjoint = adjoint
+        ctx.adjoint, ctx.shapes = adjoint, [t.shape for t in P]
         return q1.clone(), p1.clone()
 
     @staticmethod
     @once_differentiable
     def backward(ctx, gq1, gp1):
         q0, p0, q1, tau = ctx.saved_tensors
-        gq0, gp0, gtau = ctx.adjoint(q0, p0, q1, tau, gq1, gp1)
-        return gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None
+        gq0, gp0, gtau, *gP = ctx.adjoint(q0, p0, q1, tau, gq1, gp1)
+        if gP:  # the parameter scalars in P's order -> one gradient per P tensor
+            gP = [g.reshape(s) for g, s in zip(gP[0].split([s.numel() for s in ctx.shapes]), ctx.shapes, strict=True)]
+        return (gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None, *gP)
 
 
 def _rows(y, x, create_graph: bool = False):
@@ -429,7 +432,7 @@ class VariationalIntegrator(_Stepper):
         mode = None if general else self._fused_mode(wrenches)
         # reverse mode of the state and controls alone on the fused adjoint kernel (chains, not a rigid body)
         adjoint = (needs_grad and mode is not None and isinstance(self.chain, SerialChain)
-                   and fwAD._current_level < 0 and not module_requires_grad(self.chain)
+                   and fwAD._current_level < 0
                    and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
                                for w in wrenches for f in ("force", "torque", "point")))
         with torch.no_grad():
@@ -458,7 +461,9 @@ class VariationalIntegrator(_Stepper):
             )
         if adjoint:
             tau_b = None if tau is None else tau.expand(*batch, tau.shape[-1])
-            z, p1 = _FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode))
+            # the chain's parameters as the kernel lays them out, with their graph, when they need gradients
+            Pg = fused._kernel_params(self.chain, q0, detach=False) if module_requires_grad(self.chain) else ()
+            z, p1 = _FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
         elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
             dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
@@ -504,17 +509,18 @@ class VariationalIntegrator(_Stepper):
             it = max(iters, it_b)
         return z, p1, converged, err, it
 
-    def _adjoint_call(self, wrenches, batch, mode):
-        """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau)`` on the adjoint kernel."""
+    def _adjoint_call(self, wrenches, batch, mode, params: bool):
+        """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau[, gP (m,)])`` on the
+        adjoint kernel (``params``: also the cotangents of the kernel parameters)."""
         n = self.chain.nq
 
         def adjoint(q0, p0, q1, tau, gq1, gp1):
             st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
             cols = lambda x: x.reshape(-1, n).t()
-            out = fused.call(fused.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, P, q0c, p0c,
-                             cols(q1), tauc, wv, cols(gq1), cols(gp1), compile=mode == "compiled",
+            out = fused.call(fused.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, params, P, q0c,
+                             p0c, cols(q1), tauc, wv, cols(gq1), cols(gp1), compile=mode == "compiled",
                              batch=q0c.shape[-1])
-            return tuple(g.t().reshape(*batch, n) for g in out)
+            return (*(g.t().reshape(*batch, n) for g in out[:3]), *out[3:])
 
         return adjoint
 
