@@ -257,12 +257,13 @@ class VariationalIntegrator(_Stepper):
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
-    step in the backward pass), never through the Newton iterations. On the fused path, when only the state and
-    the controls need gradients (not the chain's parameters or the wrenches), each step's backward is one call
-    of the fused adjoint kernel (:func:`torchdyn_arm.fused.del_adjoint`: the exact Jacobian and the partials
-    along ``q_k`` from one dual pass, the transposed solve unrolled); it is first order only (a second
-    derivative raises). Otherwise the general residual is rebuilt with its graph at the root and
-    differentiated.
+    step in the backward pass), never through the Newton iterations. On the fused path (unless the wrenches need
+    gradients) each step's backward is one call of the fused adjoint kernel
+    (:func:`torchdyn_arm.fused.del_adjoint`: the exact Jacobian and the partials along ``q_k`` and, when the
+    chain's parameters need gradients, along each of them, from one dual pass; the transposed solve unrolled);
+    it is first order only (a second derivative raises). Gradients w.r.t. a spatial chain's unit axes and joint
+    quaternions equal the general code's along the unit sphere (off it the two formulations differ). Otherwise
+    the general residual is rebuilt with its graph at the root and differentiated.
     """
 
     def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,
