@@ -175,6 +175,32 @@ def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
         g.sum().backward()
 
 
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("spatial", 2)])
+def test_fused_rollout_gradients_equal_the_general_code(kind, n):
+    """A differentiable rollout on the fused path (steps as one fused loop, backward by the adjoint kernel in
+    reverse) = the general path's, for the start state, a torque sequence or a held torque, and the chain's
+    masses, with a loss on q, q̇ and p of the whole trajectory."""
+    chain, q, v, tau, wrenches = make_case(kind, n, B=4)
+    ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(chain, 0.01, compile=False, fast_iters=3)
+    seq = 0.5 * torch.randn(4, 6, n, generator=torch.Generator().manual_seed(1))
+    w = torch.linspace(-1.0, 2.0, n)
+    for controls in (dict(tau=seq), dict(tau=tau, steps=6)):
+        grads = []
+        for integ in (ref, fast):
+            x = [t.clone().requires_grad_(True) for t in (q, v, controls["tau"])]
+            chain.mass.requires_grad_(True)
+            try:
+                tr = integ.rollout(x[0], x[1], x[2], steps=controls.get("steps"), wrenches=wrenches)
+                loss = (torch.sin(tr.q) * w).sum() + (tr.qd ** 2).sum() + (tr.p * w).sum()
+                grads.append(torch.autograd.grad(loss, [*x, chain.mass]))
+            finally:
+                chain.mass.requires_grad_(False)
+        assert tr.q.shape == (4, 7, n)
+        for a, b in zip(*grads, strict=True):
+            torch.testing.assert_close(b, a, atol=1e-9, rtol=1e-9)
+
+
 def test_compiled_kernels_equal_the_general_code(monkeypatch):
     """The compiled path (the default outside this test suite): one graph serves several batch sizes."""
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")

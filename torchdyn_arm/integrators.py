@@ -101,6 +101,37 @@ class _FusedAdjoint(torch.autograd.Function):
         return (gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None, *gP)
 
 
+class _FusedRollout(torch.autograd.Function):
+    """The trajectory ``(Q, P) (..., T + 1, n)`` of a fused rollout, differentiable w.r.t. the start state, the
+    controls ``(..., T, n)`` and (``*P``: the kernel parameters with their graph) the chain's parameters: the
+    backward walks the steps in reverse, one call of the adjoint kernel each (the cotangent of each state is
+    its own plus what the next step sends back). First order only."""
+
+    @staticmethod
+    def forward(ctx, q0, p0, taus, Q, P, adjoint, *params):
+        ctx.save_for_backward(Q, P, taus)
+        ctx.adjoint, ctx.shapes = adjoint, [t.shape for t in params]
+        return Q.clone(), P.clone()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gQ, gP):
+        Q, P, taus = ctx.saved_tensors
+        gq, gp = gQ[..., -1, :], gP[..., -1, :]
+        gtaus, gpar = [], None
+        for k in reversed(range(Q.shape[-2] - 1)):
+            tau = None if taus is None else taus[..., k, :]
+            gq0, gp0, gtau, *g = ctx.adjoint(Q[..., k, :], P[..., k, :], Q[..., k + 1, :], tau, gq, gp)
+            gtaus.append(gtau)
+            if g:
+                gpar = g[0] if gpar is None else gpar + g[0]
+            gq, gp = gQ[..., k, :] + gq0, gP[..., k, :] + gp0
+        gtaus = torch.stack(gtaus[::-1], -2) if taus is not None and ctx.needs_input_grad[2] else None
+        gpar = [] if gpar is None else [t.reshape(s) for t, s in zip(
+            gpar.split([s.numel() for s in ctx.shapes]), ctx.shapes, strict=True)]
+        return (gq, gp, gtaus, None, None, None, *gpar)
+
+
 def _rows(y, x, create_graph: bool = False):
     """Per-sample Jacobian ``∂y/∂x`` ``(..., k, d)`` of a batched, sample-wise ``y = f(x)`` already evaluated
     with its graph: one reverse pass per output row (samples are independent, so the gradient of a row
@@ -431,11 +462,7 @@ class VariationalIntegrator(_Stepper):
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         needs_grad = self._needs_grad((q, p, tau), wrenches)
         mode = None if general else self._fused_mode(wrenches)
-        # reverse mode of the state and controls alone on the fused adjoint kernel (chains, not a rigid body)
-        adjoint = (needs_grad and mode is not None and isinstance(self.chain, SerialChain)
-                   and fwAD._current_level < 0
-                   and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
-                               for w in wrenches for f in ("force", "torque", "point")))
+        adjoint = needs_grad and mode is not None and self._adjoint_serves(wrenches)
         with torch.no_grad():
             q0d, p0d = q0.detach(), p0.detach()
             taud = None if tau is None else tau.detach().expand(*batch, tau.shape[-1])
@@ -462,8 +489,7 @@ class VariationalIntegrator(_Stepper):
             )
         if adjoint:
             tau_b = None if tau is None else tau.expand(*batch, tau.shape[-1])
-            # the chain's parameters as the kernel lays them out, with their graph, when they need gradients
-            Pg = fused._kernel_params(self.chain, q0, detach=False) if module_requires_grad(self.chain) else ()
+            Pg = self._params_with_graph(q0)
             z, p1 = _FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
         elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
@@ -509,6 +535,17 @@ class VariationalIntegrator(_Stepper):
             err, converged = err.reshape(batch), converged.reshape(batch)
             it = max(iters, it_b)
         return z, p1, converged, err, it
+
+    def _adjoint_serves(self, wrenches) -> bool:
+        """Whether the fused adjoint kernel can carry a fused step's gradients: a fixed-base chain (not a rigid
+        body), no wrench needing a gradient, outside a forward-mode level."""
+        return (isinstance(self.chain, SerialChain) and fwAD._current_level < 0
+                and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
+                            for w in wrenches for f in ("force", "torque", "point")))
+
+    def _params_with_graph(self, like):
+        """The chain's kernel parameters with their graph to its tensors when they need gradients, else ()."""
+        return fused._kernel_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
 
     def _adjoint_call(self, wrenches, batch, mode, params: bool):
         """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau[, gP (m,)])`` on the
@@ -595,8 +632,11 @@ class VariationalIntegrator(_Stepper):
     def _rollout(self, q0, qd0, controls, wrenches):
         p0 = self.momentum(q0, qd0)
         mode = self._fused_mode(wrenches)
-        if mode is not None and controls and not self._needs_grad((q0, qd0, *controls), wrenches):
-            return self._fused_rollout(q0, p0, controls, wrenches, mode)
+        if mode is not None and controls:
+            if not self._needs_grad((q0, qd0, *controls), wrenches):
+                return self._fused_rollout(q0, p0, controls, wrenches, mode)
+            if self._adjoint_serves(wrenches):
+                return self._fused_rollout_adjoint(q0, p0, controls, wrenches, mode)
         q, p = q0, p0
         qs, ps, conv = [q], [p], []
         for tau in controls:
@@ -608,6 +648,24 @@ class VariationalIntegrator(_Stepper):
         P = torch.stack(torch.broadcast_tensors(*ps), dim=-2)
         C = torch.stack(conv, dim=-1) if conv else torch.ones(*Q.shape[:-2], 0, dtype=torch.bool)
         return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=self._times(len(qs), q0))
+
+    def _fused_rollout_adjoint(self, q0, p0, controls, wrenches, mode):
+        """A differentiable fused rollout: the steps as :meth:`_fused_rollout` (no per-step validation or
+        autograd node), the backward one adjoint kernel call per step, in reverse (:class:`_FusedRollout`); the
+        velocities from the trajectory's momenta by the general code, with their graph."""
+        n = self.chain.nq
+        batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
+                                                                       for t in controls))
+        q0, p0 = q0.expand(*batch, n), p0.expand(*batch, n)
+        wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
+        with torch.no_grad():
+            plain = self._fused_rollout(q0.detach(), p0.detach(), [None if t is None else t.detach()
+                                                                   for t in controls], wd, mode)
+        taus = None if controls[0] is None else torch.stack([t.expand(*batch, n) for t in controls], -2)
+        Pg = self._params_with_graph(q0)
+        Q, P = _FusedRollout.apply(q0, p0, taus, plain.q, plain.p, self._adjoint_call(wd, batch, mode, bool(Pg)),
+                                   *Pg)
+        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=plain.converged, t=plain.t)
 
     def _times(self, count, like):
         return self.dt * torch.arange(count, dtype=like.dtype, device=like.device)
