@@ -132,6 +132,27 @@ class _FusedRollout(torch.autograd.Function):
         return (gq, gp, gtaus, None, None, None, *gpar)
 
 
+class _LazyVelocity(torch.autograd.Function):
+    """A trajectory's velocities ``q̇ = M(q)⁻¹ p`` as the fused kernel computed them, differentiable: the backward
+    (run only when ``q̇`` is in the loss) rebuilds them on the general code with their graph and pulls the
+    cotangent back to ``Q``, ``P`` and the chain's tensors that need gradients (``leaves``). First order only."""
+
+    @staticmethod
+    def forward(ctx, Q, P, V, velocity, *leaves):
+        ctx.save_for_backward(Q, P)
+        ctx.velocity, ctx.leaves = velocity, leaves
+        return V.clone()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gV):
+        Q, P = ctx.saved_tensors
+        with torch.enable_grad(), trusted():
+            Qg, Pg = Q.detach().requires_grad_(True), P.detach().requires_grad_(True)
+            grads = torch.autograd.grad(ctx.velocity(Qg, Pg), [Qg, Pg, *ctx.leaves], gV, allow_unused=True)
+        return (grads[0], grads[1], None, None, *grads[2:])
+
+
 def _rows(y, x, create_graph: bool = False):
     """Per-sample Jacobian ``∂y/∂x`` ``(..., k, d)`` of a batched, sample-wise ``y = f(x)`` already evaluated
     with its graph: one reverse pass per output row (samples are independent, so the gradient of a row
@@ -652,7 +673,8 @@ class VariationalIntegrator(_Stepper):
     def _fused_rollout_adjoint(self, q0, p0, controls, wrenches, mode):
         """A differentiable fused rollout: the steps as :meth:`_fused_rollout` (no per-step validation or
         autograd node), the backward one adjoint kernel call per step, in reverse (:class:`_FusedRollout`); the
-        velocities from the trajectory's momenta by the general code, with their graph."""
+        velocities are the fused kernel's, differentiated through the general code only when a loss uses them
+        (:class:`_LazyVelocity`: at batch 1024 × 1000 steps building their graph up front was most of the time)."""
         n = self.chain.nq
         batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
                                                                        for t in controls))
@@ -665,7 +687,9 @@ class VariationalIntegrator(_Stepper):
         Pg = self._params_with_graph(q0)
         Q, P = _FusedRollout.apply(q0, p0, taus, plain.q, plain.p, self._adjoint_call(wd, batch, mode, bool(Pg)),
                                    *Pg)
-        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=plain.converged, t=plain.t)
+        leaves = [t for t in (*self.chain.parameters(), *self.chain.buffers()) if t.requires_grad]
+        qd = _LazyVelocity.apply(Q, P, plain.qd, self.velocity, *leaves)
+        return Trajectory(q=Q, qd=qd, p=P, converged=plain.converged, t=plain.t)
 
     def _times(self, count, like):
         return self.dt * torch.arange(count, dtype=like.dtype, device=like.device)
