@@ -111,15 +111,21 @@ def test_floating_arm_matches_mujoco_free_joint():
                                    * np.sign(fb.forward_kinematics(q)[1][:, :1].numpy()), atol=1e-12)
 
 
+def assert_equal_over_broadcasts(f, ref, q, v):
+    """``f(q, v)`` = ``ref(q, v)`` (tuples of tensors) for equal, broadcast and unbatched-against-batched inputs."""
+    for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
+        for a, b in zip(f(qq, vv), ref(qq, vv), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
+
+
 def test_floating_base_analytic_lagrangian_gradient_equals_autograd():
     """The analytic ∂̃L/∂q and ∂L/∂ν of FloatingBaseChain against the generic autograd version (the oracle), with
     gravity off the axes, broadcasting batch dims, and their own derivatives (the implicit gradient needs them)."""
     g = torch.Generator().manual_seed(5)
     fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
     q, v = random_state(fb, g, (4,))
-    for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
-        for a, b in zip(fb.lagrangian_gradient(qq, vv), FloatingSystem.lagrangian_gradient(fb, qq, vv), strict=True):
-            torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
+    assert_equal_over_broadcasts(fb.lagrangian_gradient, lambda qq, vv: FloatingSystem.lagrangian_gradient(fb, qq, vv),
+                                 q, v)
     vg = v.clone().requires_grad_()
     w = torch.randn(4, fb.nv, generator=g)
     da = torch.autograd.grad((fb.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
@@ -133,9 +139,7 @@ def test_floating_base_bias_terms_equal_the_generic_double_vjp():
     g = torch.Generator().manual_seed(6)
     fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
     q, v = random_state(fb, g, (4,))
-    for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
-        for a, b in zip(fb._bias_terms(qq, vv), FloatingSystem._bias_terms(fb, qq, vv), strict=True):
-            torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
+    assert_equal_over_broadcasts(fb._bias_terms, lambda qq, vv: FloatingSystem._bias_terms(fb, qq, vv), q, v)
     # gradients w.r.t. ν of the forward dynamics and of Ṁν, both versions, against central differences
     vg = v.clone().requires_grad_()
     w = torch.randn(4, fb.nv, generator=g)

@@ -77,6 +77,12 @@ class _ImplicitStep(torch.autograd.Function):
         return -torch.linalg.solve(J.transpose(-1, -2), grad.unsqueeze(-1)).squeeze(-1), None
 
 
+def _split_params(flat, shapes):
+    """The adjoint kernel's parameter cotangents ``(m,)`` (the scalars in kernel-parameter order) as one gradient
+    per kernel-parameter tensor."""
+    return [g.reshape(s) for g, s in zip(flat.split([s.numel() for s in shapes]), shapes, strict=True)]
+
+
 class _FusedAdjoint(torch.autograd.Function):
     """``(q1, p1)`` of a solved step with its reverse mode on the fused adjoint kernel
     (:func:`torchdyn_arm.fused.del_adjoint`): gradients for ``q0, p0, tau`` and, given the kernel parameters ``P``
@@ -96,8 +102,7 @@ class _FusedAdjoint(torch.autograd.Function):
     def backward(ctx, gq1, gp1):
         q0, p0, q1, tau = ctx.saved_tensors
         gq0, gp0, gtau, *gP = ctx.adjoint(q0, p0, q1, tau, gq1, gp1)
-        if gP:  # the parameter scalars in P's order -> one gradient per P tensor
-            gP = [g.reshape(s) for g, s in zip(gP[0].split([s.numel() for s in ctx.shapes]), ctx.shapes, strict=True)]
+        gP = _split_params(gP[0], ctx.shapes) if gP else []
         return (gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None, *gP)
 
 
@@ -127,8 +132,7 @@ class _FusedRollout(torch.autograd.Function):
                 gpar = g[0] if gpar is None else gpar + g[0]
             gq, gp = gQ[..., k, :] + gq0, gP[..., k, :] + gp0
         gtaus = torch.stack(gtaus[::-1], -2) if taus is not None and ctx.needs_input_grad[2] else None
-        gpar = [] if gpar is None else [t.reshape(s) for t, s in zip(
-            gpar.split([s.numel() for s in ctx.shapes]), ctx.shapes, strict=True)]
+        gpar = [] if gpar is None else _split_params(gpar, ctx.shapes)
         return (gq, gp, gtaus, None, None, None, *gpar)
 
 
