@@ -54,7 +54,7 @@ def throughput(quick):
             for _ in range(steps):
                 q, p = vi.step(q, p)
 
-        steps = 200 if B == 1 else T
+        steps = 2000 if B == 1 else T  # batch 1: long enough to average out scheduling noise (µs per call)
         t_fast = median_time(lambda: run(fast, steps), repeats=5, min_time=0.0) / steps
         t_gen = median_time(lambda: run(general, 5), repeats=3, min_time=0.0) / 5
         x0 = np.zeros((B, ns))

@@ -229,6 +229,52 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
     assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
 
 
+def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
+    """A step of a known signature (no gradient, no wrench) skips validation and dispatch: its memoized kernel
+    call (VariationalIntegrator._plans) gives the full path's numbers, follows in-place changes of the chain,
+    and hands anything it does not serve (bad inputs, a sample missing the tolerance, gradients) to the full
+    path. Batch 1 (its own package and layout) and batch > 1."""
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    chain = tda.double_pendulum()
+    fast, ref = tda.VariationalIntegrator(chain, 0.01), tda.VariationalIntegrator(chain, 0.01, compile=False)
+    g = torch.Generator().manual_seed(3)
+    for shape in ((4, 2), (1, 2), (2,)):
+        q, v, tau = (torch.randn(*shape, generator=g, dtype=torch.float64) for _ in range(3))
+        p = ref.momentum(q, v)
+        first = fast.step(q, p, tau)  # the full path, which keeps the plan
+        assert len(fast._plans) > 0
+        for _ in range(2):  # the plan, twice: equal to the oracle and to the full path
+            b = fast.step(q, p, tau)
+            a = ref.step(q, p, tau)
+            assert b[0].shape == q.shape and b[1].shape == p.shape
+            torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+            torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+            torch.testing.assert_close(b[0], first[0], atol=0, rtol=0)
+        with torch.no_grad():  # in place: the plan reads the new parameters
+            chain.mass.mul_(1.5)
+        try:
+            torch.testing.assert_close(fast.step(q, p, tau)[1], ref.step(q, p, tau)[1], atol=1e-12, rtol=1e-12)
+        finally:
+            with torch.no_grad():
+                chain.mass.div_(1.5)
+        bad = q.clone()
+        bad[..., 0] = float("nan")
+        with pytest.raises(ValueError, match="q must be finite"):
+            fast.step(bad, p, tau)
+        fast_p = p + 60.0  # |q̇| ~ 1e2 rad/s: 3 iterations miss the tolerance, the adaptive solver finishes
+        info = fast.step(q, fast_p, tau, return_info=True)[2]
+        assert info.iterations > 3 and bool(info.converged.all())  # the fused kernel's 3 did not do
+        a, b = ref.step(q, fast_p, tau), fast.step(q, fast_p, tau)
+        torch.testing.assert_close(b[0], a[0], atol=1e-10, rtol=0)
+        qg = q.clone().requires_grad_()  # a gradient takes the full path
+        ga = torch.autograd.grad(ref.step(qg, p, tau)[1].sum(), qg)[0]
+        gb = torch.autograd.grad(fast.step(qg, p, tau)[1].sum(), qg)[0]
+        torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
+    with pytest.raises(ValueError, match="tau"):  # a known shape's sibling with a wrong tau
+        fast.step(q, p, torch.zeros(3))
+    assert not aot._BROKEN, aot._BROKEN
+
+
 @pytest.mark.slow
 def test_a_second_process_loads_the_package_instead_of_compiling(tmp_path):
     """The persistent cache: the first process builds the package (announced on stderr), a second one only

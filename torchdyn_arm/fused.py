@@ -245,6 +245,10 @@ DEFAULT_TRACE_BUDGET = 3200
 
 
 _PARAMS_CACHE: dict = {}
+# the tensors a chain's kernel parameters derive from (a parametrized one is read through its property)
+_RIGID_NAMES = ("mass", "inertia", "gravity")
+_CHAIN_NAMES = {2: ("a", "b", "mass", "inertia", "gravity", "base", "damping"),
+                3: ("a", "b", "mass", "inertia", "gravity", "base", "damping", "axes", "rotations")}
 
 
 def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
@@ -255,10 +259,10 @@ def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
         from .fused_rigid import rigid_params
 
         build = _kernel_params if hasattr(chain, "a") else rigid_params
-    tensors = ((chain.mass, chain.inertia, chain.gravity) if not hasattr(chain, "a") else
-               (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, chain.damping,
-                *((chain.axes, chain.rotations) if chain.dim == 3 else ())))
-    key = (like.dtype, like.device, tuple((t.data_ptr(), t._version) for t in tensors))
+    names = (_RIGID_NAMES if not hasattr(chain, "a") else _CHAIN_NAMES[chain.dim])
+    own = chain._parameters, chain._buffers  # direct: nn.Module.__getattr__ was ~5 µs of a batch-1 step
+    tensors = [own[0][k] if k in own[0] else own[1][k] if k in own[1] else getattr(chain, k) for k in names]
+    key = (like.dtype, like.device, [(t.data_ptr(), t._version) for t in tensors])
     hit = _PARAMS_CACHE.get((id(chain), build))
     if hit is None or hit[0]() is not chain or hit[1] != key:  # the weakref: ids are reused after a chain dies
         hit = (weakref.ref(chain), key, build(chain, like))

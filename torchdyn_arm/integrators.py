@@ -13,7 +13,7 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from torch.autograd.function import once_differentiable
 
-from . import fused, fused_core
+from . import aot, fused, fused_core
 from ._batch import check_number, module_requires_grad, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
@@ -358,6 +358,7 @@ class VariationalIntegrator(_Stepper):
         self.compile = compile
         # a floating base carrying an arm keeps the general fixed-iteration step (compiled on request)
         self._fusable = fusable
+        self._plans: dict = {}  # step signature -> its memoized kernel call (see _plan_key)
         self.fast_iters = fast_iters
         self._fast = None
         if not fusable and not fixed_base and fast_iters is not None:
@@ -437,6 +438,12 @@ class VariationalIntegrator(_Stepper):
             wrenches: sequence of :class:`~torchdyn_arm.Wrench`, held over the step.
             return_info: also return the per-sample convergence report.
         """
+        key = None if wrenches or return_info else self._plan_key(q, p, tau)
+        if key is not None:
+            plan = self._plans.get(key)
+            out = None if plan is None else plan(q, p, tau)
+            if out is not None:
+                return out
         states = [("q", q, "config"), ("p", p, "state"), ("tau", tau, "force")]
         # finiteness is checked lazily, when a sample fails (a non-finite input always does): no host sync here
         (q, p, tau), ws = self.chain._validate(states, wrenches, finite=False)
@@ -446,7 +453,72 @@ class VariationalIntegrator(_Stepper):
                 self.chain._validate(states, wrenches)
 
         with trusted():
-            return self._step(q, p, tau, ws, return_info, on_failure=recheck)
+            out = self._step(q, p, tau, ws, return_info, on_failure=recheck)
+        if key is not None and key not in self._plans and self._fused_mode() == "compiled":
+            self._remember_plan(key, q, p, tau)
+        return out
+
+    # -- the planned step: a signature's validated dispatch, memoized -----------------------------------------
+
+    _MAX_PLANS = 8
+
+    def _plan_key(self, q, p, tau):
+        """The signature of a no-gradient step on plain tensors (None when a gradient, a forward-mode level or
+        a tensor subclass rules the plan out): everything the validation and the dispatch of :meth:`step`
+        depend on — the inputs' types, shapes, dtypes and devices and the integrator's settings — so a step
+        with a known key can skip them (the values' finiteness is checked lazily, as in the full path)."""
+        if type(q) is not torch.Tensor or type(p) is not torch.Tensor or not (tau is None or type(tau) is torch.Tensor):
+            return None
+        if fwAD._current_level >= 0 or (torch.is_grad_enabled() and (
+                q.requires_grad or p.requires_grad or (tau is not None and tau.requires_grad)
+                or module_requires_grad(self.chain))):
+            return None
+        tk = None if tau is None else (tau.shape, tau.dtype, tau.device)
+        return (q.shape, q.dtype, q.device, p.shape, p.dtype, p.device, tk, self.dt, self.fast_iters, self.tol,
+                self.compile)
+
+    def _remember_plan(self, key, q, p, tau):
+        """After a full step of signature ``key`` on the compiled fused path: keep its kernel call, so that the
+        next step of that signature is the runner call, the layout and the convergence check (at batch 1 the
+        validation and dispatch around the runner took ~75 of ~100 µs). Inputs whose batch shapes differ (a
+        broadcast) keep the full path."""
+        if q.shape[:-1] != p.shape[:-1] or (tau is not None and tau.shape[:-1] != q.shape[:-1]):
+            return
+        nq, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or 3
+        st, P, q0c, p0c, tauc, wv = self._kernel_args(q, p, tau, (), q.shape[:-1])
+        B = q0c.shape[-1]
+        run = aot.compiled(fused.step_kernel, ("del_step", st, q.dtype), st, self.dt, iters, P, q0c, p0c, tauc, wv,
+                           batch=B)
+        if run is None:
+            return
+        dt = torch.tensor(self.dt, dtype=torch.float64, device=q.device)  # as aot.call passes a Python float
+        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+        chain, shapes = self.chain, [t.shape for t in P]
+        qs, ps = tuple(q.shape), tuple(p.shape)  # ints: reshape(torch.Size) costs twice reshape(*ints)
+
+        def plan(q, p, tau):
+            nonlocal P
+            P_now = fused.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
+            if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
+                return None  # compiling was turned off, or the parameters changed shape: the full path
+            P = P_now
+            if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
+                col = lambda x, k: x.reshape(k, 1).contiguous()
+                args = [dt, *P, col(q, nq), col(p, nv)] + ([] if tau is None else [col(tau, nv)])
+                q1c, p1c, err = run(args)
+                if not float(err) <= tol:  # NaN compares False: the full path re-solves or raises
+                    return None
+                return q1c.reshape(*qs), p1c.reshape(*ps)
+            cols = lambda x, k: x.reshape(B, k).t().contiguous()
+            args = [dt, *P, cols(q, nq), cols(p, nv)] + ([] if tau is None else [cols(tau, nv)])
+            q1c, p1c, err = run(args)
+            if not bool((err <= tol).all()):
+                return None
+            return q1c.t().reshape(*qs), p1c.t().reshape(*ps)
+
+        if len(self._plans) >= self._MAX_PLANS:
+            self._plans.clear()
+        self._plans[key] = plan
 
     def _warm_start(self, q0, p0, tau, wrenches):
         """Second-order explicit guess ``q + h q̇ + h²/2 q̈`` (on the group: retracted): close enough to stay in the
