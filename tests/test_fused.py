@@ -367,7 +367,13 @@ def test_rigid_body_compiled_step_equals_the_general_code(monkeypatch):
     body, q, v, tau, _ = rigid_case(B=7)  # no wrench: that kernel compiles in ~3 min (tested eagerly above)
     ref = tda.VariationalIntegrator(body, 0.01, compile=False)
     p = ref.momentum(q, v)
-    a, b = ref.step(q, p, tau), tda.VariationalIntegrator(body, 0.01).step(q, p, tau)
-    torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
-    torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    fast = tda.VariationalIntegrator(body, 0.01)
+    a = ref.step(q, p, tau)
+    for _ in range(2):  # the full path, then the step's plan
+        b = fast.step(q, p, tau)
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    assert len(fast._plans) == 1
+    with pytest.raises(ValueError, match="unit quaternion"):  # a value the plan checks too
+        fast.step(torch.cat([q[:, :3], 2 * q[:, 3:]], -1), p, tau)
     assert not aot._BROKEN, aot._BROKEN

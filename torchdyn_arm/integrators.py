@@ -494,6 +494,8 @@ class VariationalIntegrator(_Stepper):
         dt = torch.tensor(self.dt, dtype=torch.float64, device=q.device)  # as aot.call passes a Python float
         tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
         chain, shapes = self.chain, [t.shape for t in P]
+        # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
+        check_q = None if isinstance(chain, SerialChain) else chain._check_config
         qs, ps = tuple(q.shape), tuple(p.shape)  # ints: reshape(torch.Size) costs twice reshape(*ints)
 
         def plan(q, p, tau):
@@ -502,6 +504,8 @@ class VariationalIntegrator(_Stepper):
             if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
                 return None  # compiling was turned off, or the parameters changed shape: the full path
             P = P_now
+            if check_q is not None:
+                check_q(q, "q", finite=False)
             if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
                 col = lambda x, k: x.reshape(k, 1).contiguous()
                 args = [dt, *P, col(q, nq), col(p, nv)] + ([] if tau is None else [col(tau, nv)])
