@@ -3,6 +3,7 @@ matrix, forward dynamics, the DEL step and its exact Jacobian, the integrators' 
 the per-sample fallback, implicit gradients, and the compile-failure fallback."""
 
 import os
+import pickle
 import subprocess
 import sys
 
@@ -272,6 +273,9 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
         torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
     with pytest.raises(ValueError, match="tau"):  # a known shape's sibling with a wrong tau
         fast.step(q, p, torch.zeros(3))
+    again = pickle.loads(pickle.dumps(fast))  # plans are not pickled; the copy plans anew
+    assert again._plans == {} and len(fast._plans) > 0
+    torch.testing.assert_close(again.step(q, p, tau)[0], fast.step(q, p, tau)[0], atol=0, rtol=0)
     assert not aot._BROKEN, aot._BROKEN
 
 

@@ -437,6 +437,11 @@ class VariationalIntegrator(_Stepper):
             tau: ``(..., nv)`` generalized forces held over the step (joint torques, N·m), or None.
             wrenches: sequence of :class:`~torchdyn_arm.Wrench`, held over the step.
             return_info: also return the per-sample convergence report.
+
+        A step whose signature (shapes, dtypes and devices of the inputs, the integrator's settings; no
+        gradient, no wrench) was stepped before on the compiled fused path reuses that step's kernel call
+        (at batch 1 ~25 µs instead of ~100 µs); values are still checked (a non-finite one is reported by
+        the full path).
         """
         key = None if wrenches or return_info else self._plan_key(q, p, tau)
         if key is not None:
@@ -461,6 +466,9 @@ class VariationalIntegrator(_Stepper):
     # -- the planned step: a signature's validated dispatch, memoized -----------------------------------------
 
     _MAX_PLANS = 8
+
+    def __getstate__(self):  # plans are closures over loaded packages: rebuilt after unpickling, not pickled
+        return {**self.__dict__, "_plans": {}}
 
     def _plan_key(self, q, p, tau):
         """The signature of a no-gradient step on plain tensors (None when a gradient, a forward-mode level or
