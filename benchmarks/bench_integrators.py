@@ -97,9 +97,13 @@ def single_step():
     chain = acrobot_chain()
     q, p = torch.tensor([0.1, 0.1]), torch.zeros(2)
     times = []
-    for vi in (tda.VariationalIntegrator(chain, 0.2), tda.VariationalIntegrator(chain, 0.2, compile=False)):
-        times.append(median_time(lambda: vi.step(q, p, torch.tensor([0.0, 1.0])), repeats=7))
+    tau = torch.tensor([0.0, 1.0])
+    for vi in (tda.VariationalIntegrator(chain, 0.2), tda.VariationalIntegrator(chain, 0.2, compile=False),
+               tda.RK4(chain, 0.2), tda.RK4(chain, 0.2, compile=False)):
+        vi.step(q, p, tau)  # compiles or loads the package
+        times.append(median_time(lambda: vi.step(q, p, tau), repeats=7))
     print(f"\none step at batch 1, dt 0.2 s: DEL fused {1e6 * times[0]:.0f} µs, general {1e6 * times[1]:.0f} µs; "
+          f"RK4 fused {1e6 * times[2]:.0f} µs, general {1e6 * times[3]:.0f} µs; "
           f"Acrobot-v1 env.step (its RK4) {1e6 * t_acro:.0f} µs")
 
 

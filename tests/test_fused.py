@@ -238,6 +238,7 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     chain = tda.double_pendulum()
     fast, ref = tda.VariationalIntegrator(chain, 0.01), tda.VariationalIntegrator(chain, 0.01, compile=False)
+    rk, rk_ref = tda.RK4(chain, 0.01), tda.RK4(chain, 0.01, compile=False)
     g = torch.Generator().manual_seed(3)
     for shape in ((4, 2), (1, 2), (2,)):
         q, v, tau = (torch.randn(*shape, generator=g, dtype=torch.float64) for _ in range(3))
@@ -271,6 +272,15 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
         ga = torch.autograd.grad(ref.step(qg, p, tau)[1].sum(), qg)[0]
         gb = torch.autograd.grad(fast.step(qg, p, tau)[1].sum(), qg)[0]
         torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
+        # RK4's plan: the same machinery, accepting finite results
+        a, first = rk_ref.step(q, v, tau), rk.step(q, v, tau)  # the full path keeps the plan
+        assert len(rk._plans) > 0
+        for out in (first, rk.step(q, v, tau)):
+            for x, y in zip(out, a, strict=True):
+                assert x.shape == y.shape
+                torch.testing.assert_close(x, y, atol=1e-12, rtol=1e-12)
+        with pytest.raises(ValueError, match="qd must be finite"):
+            rk.step(q, torch.full_like(v, float("inf")), tau)
     with pytest.raises(ValueError, match="tau"):  # a known shape's sibling with a wrong tau
         fast.step(q, p, torch.zeros(3))
     again = pickle.loads(pickle.dumps(fast))  # plans are not pickled; the copy plans anew

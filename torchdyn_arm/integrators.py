@@ -6,6 +6,7 @@ Both share one interface: ``step`` advances a batch by one step of ``dt`` with c
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -226,6 +227,76 @@ class _Stepper:
     def __init__(self, chain, dt):
         self.chain = chain
         self.dt = _check_dt(dt)
+        self._plans: dict = {}  # step signature -> its memoized kernel call (see _plan_key)
+
+    # -- the planned step: a signature's validated dispatch, memoized -----------------------------------------
+
+    _MAX_PLANS = 8
+
+    def __getstate__(self):  # plans are closures over loaded packages: rebuilt after unpickling, not pickled
+        return {**self.__dict__, "_plans": {}}
+
+    def _plan_key(self, q, x, tau):
+        """The signature of a no-gradient step on plain tensors (None when a gradient, a forward-mode level or
+        a tensor subclass rules the plan out): everything the validation and the dispatch of ``step`` depend
+        on — the inputs' types, shapes, dtypes and devices and the integrator's settings — so that a step with
+        a known key can skip them (values are checked by the plan's acceptance test instead)."""
+        if type(q) is not torch.Tensor or type(x) is not torch.Tensor or not (tau is None or type(tau) is torch.Tensor):
+            return None
+        if fwAD._current_level >= 0 or (torch.is_grad_enabled() and (
+                q.requires_grad or x.requires_grad or (tau is not None and tau.requires_grad)
+                or module_requires_grad(self.chain))):
+            return None
+        tk = None if tau is None else (tau.shape, tau.dtype, tau.device)
+        settings = tuple(getattr(self, k, None) for k in ("dt", "compile", "fast_iters", "tol"))
+        return (q.shape, q.dtype, q.device, x.shape, x.dtype, x.device, tk, settings)
+
+    def _planned(self, key, q, x, tau):
+        """The step from the plan of ``key``, or None (no plan, or the plan hands this call to the full path)."""
+        plan = None if key is None else self._plans.get(key)
+        return None if plan is None else plan(q, x, tau)
+
+    def _remember_plan(self, key, q, x, tau, kernel, label, static: tuple, accept):
+        """After a full step of signature ``key`` on a compiled fused kernel ``kernel(st, dt, *static, P, q, x,
+        tau, wv)`` (column layout; outputs ``q'``, ``x'``, ...): keep its kernel call, so that the next step of
+        that signature is the kernel parameters' cache check, the runner and ``accept(outputs, B)`` (at batch 1
+        the validation and dispatch around the runner took ~75 % of the step). A step whose outputs fail
+        ``accept`` (a sample missing the tolerance, a non-finite value) goes to the full path, which solves,
+        reports or raises as always. Inputs whose batch shapes differ (a broadcast) keep the full path."""
+        if x.shape[:-1] != q.shape[:-1] or (tau is not None and tau.shape[:-1] != q.shape[:-1]):
+            return
+        chain = self.chain
+        nq, nv, B = chain.nq, chain.nv, math.prod(q.shape[:-1])
+        cols = lambda t, k: None if t is None else t.reshape(B, k).t().contiguous()
+        st, P = fused.structure_of(chain, (), tau), fused.kernel_params(chain, q)
+        run = aot.compiled(kernel, (label, st, q.dtype), st, self.dt, *static, P, cols(q, nq), cols(x, nv),
+                           cols(tau, nv), (), batch=B)
+        if run is None:
+            return
+        dt = torch.tensor(self.dt, dtype=torch.float64, device=q.device)  # as aot.call passes a Python float
+        shapes = [t.shape for t in P]
+        qs, xs = tuple(q.shape), tuple(x.shape)  # ints: reshape(torch.Size) costs twice reshape(*ints)
+        # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
+        check_q = None if isinstance(chain, SerialChain) else chain._check_config
+
+        def plan(q, x, tau):
+            nonlocal P
+            P_now = fused.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
+            if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
+                return None  # compiling was turned off, or the parameters changed shape: the full path
+            P = P_now
+            if check_q is not None:
+                check_q(q, "q", finite=False)
+            if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
+                col = lambda t, k: t.reshape(k, 1).contiguous()
+                out = run([dt, *P, col(q, nq), col(x, nv)] + ([] if tau is None else [col(tau, nv)]))
+                return (out[0].reshape(*qs), out[1].reshape(*xs)) if accept(out, B) else None
+            out = run([dt, *P, cols(q, nq), cols(x, nv)] + ([] if tau is None else [cols(tau, nv)]))
+            return (out[0].t().reshape(*qs), out[1].t().reshape(*xs)) if accept(out, B) else None
+
+        if len(self._plans) >= self._MAX_PLANS:
+            self._plans.clear()
+        self._plans[key] = plan
 
     @property
     def n(self) -> int:
@@ -358,7 +429,6 @@ class VariationalIntegrator(_Stepper):
         self.compile = compile
         # a floating base carrying an arm keeps the general fixed-iteration step (compiled on request)
         self._fusable = fusable
-        self._plans: dict = {}  # step signature -> its memoized kernel call (see _plan_key)
         self.fast_iters = fast_iters
         self._fast = None
         if not fusable and not fixed_base and fast_iters is not None:
@@ -444,11 +514,9 @@ class VariationalIntegrator(_Stepper):
         the full path).
         """
         key = None if wrenches or return_info else self._plan_key(q, p, tau)
-        if key is not None:
-            plan = self._plans.get(key)
-            out = None if plan is None else plan(q, p, tau)
-            if out is not None:
-                return out
+        out = self._planned(key, q, p, tau)
+        if out is not None:
+            return out
         states = [("q", q, "config"), ("p", p, "state"), ("tau", tau, "force")]
         # finiteness is checked lazily, when a sample fails (a non-finite input always does): no host sync here
         (q, p, tau), ws = self.chain._validate(states, wrenches, finite=False)
@@ -460,77 +528,10 @@ class VariationalIntegrator(_Stepper):
         with trusted():
             out = self._step(q, p, tau, ws, return_info, on_failure=recheck)
         if key is not None and key not in self._plans and self._fused_mode() == "compiled":
-            self._remember_plan(key, q, p, tau)
+            tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+            self._remember_plan(key, q, p, tau, fused.step_kernel, "del_step", (self.fast_iters or 3,),
+                                lambda out, B: float(out[2]) <= tol if B == 1 else bool((out[2] <= tol).all()))
         return out
-
-    # -- the planned step: a signature's validated dispatch, memoized -----------------------------------------
-
-    _MAX_PLANS = 8
-
-    def __getstate__(self):  # plans are closures over loaded packages: rebuilt after unpickling, not pickled
-        return {**self.__dict__, "_plans": {}}
-
-    def _plan_key(self, q, p, tau):
-        """The signature of a no-gradient step on plain tensors (None when a gradient, a forward-mode level or
-        a tensor subclass rules the plan out): everything the validation and the dispatch of :meth:`step`
-        depend on — the inputs' types, shapes, dtypes and devices and the integrator's settings — so a step
-        with a known key can skip them (the values' finiteness is checked lazily, as in the full path)."""
-        if type(q) is not torch.Tensor or type(p) is not torch.Tensor or not (tau is None or type(tau) is torch.Tensor):
-            return None
-        if fwAD._current_level >= 0 or (torch.is_grad_enabled() and (
-                q.requires_grad or p.requires_grad or (tau is not None and tau.requires_grad)
-                or module_requires_grad(self.chain))):
-            return None
-        tk = None if tau is None else (tau.shape, tau.dtype, tau.device)
-        return (q.shape, q.dtype, q.device, p.shape, p.dtype, p.device, tk, self.dt, self.fast_iters, self.tol,
-                self.compile)
-
-    def _remember_plan(self, key, q, p, tau):
-        """After a full step of signature ``key`` on the compiled fused path: keep its kernel call, so that the
-        next step of that signature is the runner call, the layout and the convergence check (at batch 1 the
-        validation and dispatch around the runner took ~75 of ~100 µs). Inputs whose batch shapes differ (a
-        broadcast) keep the full path."""
-        if q.shape[:-1] != p.shape[:-1] or (tau is not None and tau.shape[:-1] != q.shape[:-1]):
-            return
-        nq, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or 3
-        st, P, q0c, p0c, tauc, wv = self._kernel_args(q, p, tau, (), q.shape[:-1])
-        B = q0c.shape[-1]
-        run = aot.compiled(fused.step_kernel, ("del_step", st, q.dtype), st, self.dt, iters, P, q0c, p0c, tauc, wv,
-                           batch=B)
-        if run is None:
-            return
-        dt = torch.tensor(self.dt, dtype=torch.float64, device=q.device)  # as aot.call passes a Python float
-        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
-        chain, shapes = self.chain, [t.shape for t in P]
-        # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
-        check_q = None if isinstance(chain, SerialChain) else chain._check_config
-        qs, ps = tuple(q.shape), tuple(p.shape)  # ints: reshape(torch.Size) costs twice reshape(*ints)
-
-        def plan(q, p, tau):
-            nonlocal P
-            P_now = fused.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
-            if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
-                return None  # compiling was turned off, or the parameters changed shape: the full path
-            P = P_now
-            if check_q is not None:
-                check_q(q, "q", finite=False)
-            if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
-                col = lambda x, k: x.reshape(k, 1).contiguous()
-                args = [dt, *P, col(q, nq), col(p, nv)] + ([] if tau is None else [col(tau, nv)])
-                q1c, p1c, err = run(args)
-                if not float(err) <= tol:  # NaN compares False: the full path re-solves or raises
-                    return None
-                return q1c.reshape(*qs), p1c.reshape(*ps)
-            cols = lambda x, k: x.reshape(B, k).t().contiguous()
-            args = [dt, *P, cols(q, nq), cols(p, nv)] + ([] if tau is None else [cols(tau, nv)])
-            q1c, p1c, err = run(args)
-            if not bool((err <= tol).all()):
-                return None
-            return q1c.t().reshape(*qs), p1c.t().reshape(*ps)
-
-        if len(self._plans) >= self._MAX_PLANS:
-            self._plans.clear()
-        self._plans[key] = plan
 
     def _warm_start(self, q0, p0, tau, wrenches):
         """Second-order explicit guess ``q + h q̇ + h²/2 q̈`` (on the group: retracted): close enough to stay in the
@@ -850,15 +851,26 @@ class RK4(_Stepper):
                 and not VariationalIntegrator._needs_grad(self, tensors, wrenches))
 
     def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
-        """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``."""
+        """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``.
+
+        A repeated signature (no gradient, no wrench) on the compiled kernel reuses its kernel call, as
+        :meth:`VariationalIntegrator.step` does (a non-finite result goes to the full path, which names a
+        non-finite input)."""
+        key = None if wrenches else self._plan_key(q, qd, tau)
+        out = self._planned(key, q, qd, tau)
+        if out is not None:
+            return out
         (q, qd, tau), wrenches = self.chain._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
                                                       wrenches)
-        if self._fused((q, qd, tau), wrenches):
-            batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
-            out = self._fused_steps(q, qd, [tau], wrenches, batch)
-            return out[0][..., -1, :], out[1][..., -1, :]
-        with trusted():
-            return self._step(q, qd, tau, wrenches)
+        if not self._fused((q, qd, tau), wrenches):
+            with trusted():
+                return self._step(q, qd, tau, wrenches)
+        batch = _broadcast(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
+        out = self._fused_steps(q, qd, [tau], wrenches, batch)
+        if key is not None and key not in self._plans and fused.compile_enabled():
+            finite = lambda out, B: bool(torch.isfinite(out[0]).all() & torch.isfinite(out[1]).all())
+            self._remember_plan(key, q, qd, tau, fused.rk4_kernel, "rk4", (), finite)
+        return out[0][..., -1, :], out[1][..., -1, :]
 
     def _fused_steps(self, q, qd, controls, wrenches, batch):
         """Steps on the fused RK4 kernel in column layout: ``(Q, V)`` each ``(*batch, T + 1, n)``."""
