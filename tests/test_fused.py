@@ -244,7 +244,7 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
         q, v, tau = (torch.randn(*shape, generator=g, dtype=torch.float64) for _ in range(3))
         p = ref.momentum(q, v)
         first = fast.step(q, p, tau)  # the full path, which keeps the plan
-        assert len(fast._plans) > 0
+        assert fast._plans.get(fast._plan_key(q, p, tau)) is not None
         for _ in range(2):  # the plan, twice: equal to the oracle and to the full path
             b = fast.step(q, p, tau)
             a = ref.step(q, p, tau)
@@ -274,7 +274,7 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
         torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
         # RK4's plan: the same machinery, accepting finite results
         a, first = rk_ref.step(q, v, tau), rk.step(q, v, tau)  # the full path keeps the plan
-        assert len(rk._plans) > 0
+        assert rk._plans.get(rk._plan_key(q, v, tau)) is not None
         for out in (first, rk.step(q, v, tau)):
             for x, y in zip(out, a, strict=True):
                 assert x.shape == y.shape
@@ -283,6 +283,11 @@ def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):
             rk.step(q, torch.full_like(v, float("inf")), tau)
     with pytest.raises(ValueError, match="tau"):  # a known shape's sibling with a wrong tau
         fast.step(q, p, torch.zeros(3))
+    qb, pb = torch.randn(4, 2, dtype=torch.float64), torch.zeros(4, 2, dtype=torch.float64)
+    tb = torch.ones(2, dtype=torch.float64)  # broadcast against the batch: no plan, the full path each time
+    for _ in range(2):
+        torch.testing.assert_close(fast.step(qb, pb, tb)[0], ref.step(qb, pb, tb)[0], atol=1e-12, rtol=0)
+    assert fast._plans[fast._plan_key(qb, pb, tb)] is None
     again = pickle.loads(pickle.dumps(fast))  # plans are not pickled; the copy plans anew
     assert again._plans == {} and len(fast._plans) > 0
     torch.testing.assert_close(again.step(q, p, tau)[0], fast.step(q, p, tau)[0], atol=0, rtol=0)
@@ -387,7 +392,7 @@ def test_rigid_body_compiled_step_equals_the_general_code(monkeypatch):
         b = fast.step(q, p, tau)
         torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
-    assert len(fast._plans) == 1
+    assert fast._plans.get(fast._plan_key(q, p, tau)) is not None
     with pytest.raises(ValueError, match="unit quaternion"):  # a value the plan checks too
         fast.step(torch.cat([q[:, :3], 2 * q[:, 3:]], -1), p, tau)
     assert not aot._BROKEN, aot._BROKEN

@@ -262,7 +262,11 @@ class _Stepper:
         that signature is the kernel parameters' cache check, the runner and ``accept(outputs, B)`` (at batch 1
         the validation and dispatch around the runner took ~75 % of the step). A step whose outputs fail
         ``accept`` (a sample missing the tolerance, a non-finite value) goes to the full path, which solves,
-        reports or raises as always. Inputs whose batch shapes differ (a broadcast) keep the full path."""
+        reports or raises as always. Inputs whose batch shapes differ (a broadcast) keep the full path (their
+        key maps to None, so that it is not tried again)."""
+        if len(self._plans) >= self._MAX_PLANS:
+            self._plans.clear()
+        self._plans[key] = None
         if x.shape[:-1] != q.shape[:-1] or (tau is not None and tau.shape[:-1] != q.shape[:-1]):
             return
         chain = self.chain
@@ -294,8 +298,6 @@ class _Stepper:
             out = run([dt, *P, cols(q, nq), cols(x, nv)] + ([] if tau is None else [cols(tau, nv)]))
             return (out[0].t().reshape(*qs), out[1].t().reshape(*xs)) if accept(out, B) else None
 
-        if len(self._plans) >= self._MAX_PLANS:
-            self._plans.clear()
         self._plans[key] = plan
 
     @property
