@@ -237,24 +237,26 @@ class PendulumCore:
 
     def reset(self, idx: np.ndarray, rngs: list) -> None:
         """Reset environments ``idx`` with their generators ``rngs`` (one per index, same order)."""
-        q0 = np.zeros((len(idx), 2))
-        qd0 = np.zeros((len(idx), 2))
+        n, K = len(idx), self.K
         T = self.max_episode_steps * self.dt
-        starts = np.full((len(idx), self.K), np.inf)
-        forces = np.zeros((len(idx), self.K, 2))
+        pushes = self.push_rate > 0 and self.push_magnitude > 0
+        # Each env draws from its own generator (a vector env's env i equals the single env of its seed), in
+        # the order the per-env draws always had: uniform(a, b, m) is a + (b - a) * random(m) in numpy, so the
+        # start state's 4 uniforms and the pushes' 2K are one call each, and the rest is done for all at once.
+        u0, gaps, u1 = np.zeros((n, 4)), np.full((n, K), np.inf), np.zeros((n, 2 * K))
         for k, rng in enumerate(rngs):
-            if self.task == "swingup":
-                q0[k] = rng.uniform(-0.1, 0.1, 2)
-                qd0[k] = rng.uniform(-0.1, 0.1, 2)
-            else:
-                q0[k] = np.array([math.pi, 0.0]) + rng.uniform(-0.05, 0.05, 2)
-                qd0[k] = rng.uniform(-0.05, 0.05, 2)
-            if self.push_rate > 0 and self.push_magnitude > 0:
-                gaps = rng.exponential(1.0 / self.push_rate, self.K)
-                starts[k] = np.cumsum(gaps)
-                angle = rng.uniform(0, 2 * math.pi, self.K)
-                mag = self.push_magnitude * rng.uniform(0.5, 1.0, self.K)
-                forces[k] = np.stack([mag * np.cos(angle), mag * np.sin(angle)], -1)
+            u0[k] = rng.random(4)
+            if pushes:
+                gaps[k] = rng.exponential(1.0 / self.push_rate, K)
+                u1[k] = rng.random(2 * K)
+        w = 0.1 if self.task == "swingup" else 0.05
+        x = -w + (w - -w) * u0  # as rng.uniform(-w, w, 4) computes it
+        q0 = x[:, :2] + (0.0 if self.task == "swingup" else np.array([math.pi, 0.0]))
+        qd0 = x[:, 2:]
+        starts = np.cumsum(gaps, -1)
+        angle = 0.0 + (2 * math.pi - 0.0) * u1[:, :K]
+        mag = self.push_magnitude * (0.5 + (1.0 - 0.5) * u1[:, K:])
+        forces = np.stack([mag * np.cos(angle), mag * np.sin(angle)], -1) if pushes else np.zeros((n, K, 2))
         starts[starts > T] = np.inf
         ti = torch.as_tensor(idx, device=self.device)
         tt = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
