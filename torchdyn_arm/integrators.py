@@ -263,7 +263,9 @@ class _Stepper:
         the validation and dispatch around the runner took ~75 % of the step). A step whose outputs fail
         ``accept`` (a sample missing the tolerance, a non-finite value) goes to the full path, which solves,
         reports or raises as always. Inputs whose batch shapes differ (a broadcast) keep the full path (their
-        key maps to None, so that it is not tried again)."""
+        key maps to None, so that it is not tried again; with compiling off nothing is kept)."""
+        if not aot.compile_enabled():
+            return
         if len(self._plans) >= self._MAX_PLANS:
             self._plans.clear()
         self._plans[key] = None
@@ -283,6 +285,11 @@ class _Stepper:
         # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
         check_q = None if isinstance(chain, SerialChain) else chain._check_config
 
+        if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
+            into, back = (lambda t, k: t.reshape(k, 1).contiguous()), (lambda y, s: y.reshape(*s))
+        else:
+            into, back = cols, (lambda y, s: y.t().reshape(*s))
+
         def plan(q, x, tau):
             nonlocal P
             P_now = fused.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
@@ -291,12 +298,8 @@ class _Stepper:
             P = P_now
             if check_q is not None:
                 check_q(q, "q", finite=False)
-            if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
-                col = lambda t, k: t.reshape(k, 1).contiguous()
-                out = run([dt, *P, col(q, nq), col(x, nv)] + ([] if tau is None else [col(tau, nv)]))
-                return (out[0].reshape(*qs), out[1].reshape(*xs)) if accept(out, B) else None
-            out = run([dt, *P, cols(q, nq), cols(x, nv)] + ([] if tau is None else [cols(tau, nv)]))
-            return (out[0].t().reshape(*qs), out[1].t().reshape(*xs)) if accept(out, B) else None
+            out = run([dt, *P, into(q, nq), into(x, nv)] + ([] if tau is None else [into(tau, nv)]))
+            return (back(out[0], qs), back(out[1], xs)) if accept(out, B) else None
 
         self._plans[key] = plan
 
@@ -530,7 +533,7 @@ class VariationalIntegrator(_Stepper):
         with trusted():
             out = self._step(q, p, tau, ws, return_info, on_failure=recheck)
         if key is not None and key not in self._plans and self._fused_mode() == "compiled":
-            tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+            tol = self._tolerance(q.dtype)
             self._remember_plan(key, q, p, tau, fused.step_kernel, "del_step", (self.fast_iters or 3,),
                                 lambda out, B: float(out[2]) <= tol if B == 1 else bool((out[2] <= tol).all()))
         return out
@@ -565,13 +568,17 @@ class VariationalIntegrator(_Stepper):
             self._fast = self._fixed_step
             return self._fast(q0, p0, tau, wrenches)
 
+    def _tolerance(self, dtype) -> float:
+        """The convergence threshold: ``tol``, default ``1000 · eps`` of the state's dtype."""
+        return self.tol if self.tol is not None else 1e3 * torch.finfo(dtype).eps
+
     def _needs_grad(self, tensors, wrenches) -> bool:
         return fused_core.needs_grad(self.chain, tensors, wrenches)
 
     def _step(self, q, p, tau, wrenches, return_info=False, on_failure=None, general=False):
         batch = _broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
         q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
-        tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q.dtype).eps
+        tol = self._tolerance(q.dtype)
         needs_grad = self._needs_grad((q, p, tau), wrenches)
         mode = None if general else self._fused_mode(wrenches)
         adjoint = needs_grad and mode is not None and self._adjoint_serves(wrenches)
@@ -794,7 +801,7 @@ class VariationalIntegrator(_Stepper):
                                                                        for t in controls))
         with torch.no_grad():
             q0, p0 = q0.expand(*batch, n), p0.expand(*batch, nv)
-            tol = self.tol if self.tol is not None else 1e3 * torch.finfo(q0.dtype).eps
+            tol = self._tolerance(q0.dtype)
             wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
             st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
             st = st._replace(has_tau=controls[0] is not None)
@@ -869,7 +876,7 @@ class RK4(_Stepper):
                 return self._step(q, qd, tau, wrenches)
         batch = _broadcast(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
         out = self._fused_steps(q, qd, [tau], wrenches, batch)
-        if key is not None and key not in self._plans and fused.compile_enabled():
+        if key is not None and key not in self._plans:
             finite = lambda out, B: bool(torch.isfinite(out[0]).all() & torch.isfinite(out[1]).all())
             self._remember_plan(key, q, qd, tau, fused.rk4_kernel, "rk4", (), finite)
         return out[0][..., -1, :], out[1][..., -1, :]
