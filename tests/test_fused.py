@@ -76,6 +76,17 @@ def test_del_step_and_exact_jacobian(kind, n):
     J = fused.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
     ref = torch.autograd.functional.jacobian(lambda x: del_residual(chain, q, p, x, h, tau, wrenches)[0].sum(0), q1)
     torch.testing.assert_close(J, ref.movedim(1, 0), atol=1e-10, rtol=1e-12)
+    # the split step's kernels (mass matrix, warm start, Newton iterations with the one-tangent Jacobian, last
+    # residual; run eagerly) give the same step and Jacobian as the one-kernel formulation
+    args = (st, h, P, cols(q), cols(p), cols(tau), wv)
+    tol = 1e3 * torch.finfo(torch.float64).eps
+    zs, ps, es, its = fused.split_step(*args[:2], 3, *args[2:], tol, compile=False)
+    assert float(es.max()) < tol and 3 <= its <= 3 * fused.CHORD_FACTOR
+    torch.testing.assert_close(zs, z, atol=1e-12, rtol=0)
+    torch.testing.assert_close(ps, pz, atol=1e-12, rtol=1e-12)
+    Js = fused.dense_jacobian_kernel(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv)
+    torch.testing.assert_close(Js, J, atol=1e-12, rtol=1e-12)
+    assert fused.split(st) == (kind == "spatial" and n > 1 or n > 3)
 
 
 def test_quadratic_convergence_of_the_fused_newton():
@@ -132,11 +143,12 @@ def adjoint_case(integ, q, p, tau, wrenches, steps=3):
     return torch.autograd.grad(loss, (q, p, tau))
 
 
-@pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 3)])
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 1), ("spatial", 3)])
 def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
     """The fused reverse mode (adjoint kernel, run eagerly here) = the general path's implicit gradients for the
     start state and the torques (batch dims, torques broadcast over them) and for every parameter of the chain;
-    a second derivative raises instead of being wrong."""
+    a second derivative raises instead of being wrong. A split structure (spatial, 3 links) gets its gradients
+    from the fused step's exact Jacobian and the general residual's graph instead: the same numbers."""
     chain, q, v, tau, wrenches = make_case(kind, n, B=6)
     ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
     fast = tda.VariationalIntegrator(chain, 0.01, compile=False, fast_iters=3)
@@ -170,6 +182,8 @@ def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
             tangent = lambda g, t=t: g - (g * t).sum(-1, keepdim=True) * t.detach()
             a, b = tangent(a), tangent(b)
         torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9, msg=lambda m, name=name: f"{name}: {m}")
+    if fused.split(fused.structure_of(chain)):
+        return
     qg = q.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(fast.step(qg, p, tau, wrenches)[0].sum(), qg, create_graph=True)
     with pytest.raises(RuntimeError):
@@ -228,6 +242,32 @@ def test_compiled_kernels_equal_the_general_code(monkeypatch):
         chain.mass.requires_grad_(False)
     torch.testing.assert_close(g[1], g[0], atol=1e-10, rtol=1e-9)
     assert not aot._BROKEN, aot._BROKEN  # compiled, not the eager fallback
+
+
+@pytest.mark.slow
+def test_compiled_split_step_equals_the_general_code(monkeypatch):
+    """A spatial chain's DEL step runs split into small compiled kernels by default (mass matrix, warm start,
+    Newton, chord iterations): the general code's step, rollout and implicit gradients (with the split exact
+    Jacobian) to ~1e-12, at two batch sizes on one set of packages."""
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    chain, q, v, tau, _ = make_case("spatial", 2, B=7)
+    st = fused.structure_of(chain, (), tau)
+    assert fused.split(st) and fused.worth_compiling(st, None, fused.step_size)
+    ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(chain, 0.01)
+    for B in (7, 5):
+        p = ref.momentum(q[:B], v[:B])
+        a, b = ref.step(q[:B], p, tau[:B]), fast.step(q[:B], p, tau[:B], return_info=True)
+        assert bool(b[2].converged.all()) and b[2].iterations >= 3
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+        for ga, gb in zip(adjoint_case(ref, q[:B], p, tau[:B], ()), adjoint_case(fast, q[:B], p, tau[:B], ()),
+                          strict=True):
+            torch.testing.assert_close(gb, ga, atol=1e-10, rtol=1e-9)
+    ra, rb = ref.rollout(q, v, tau, steps=10), fast.rollout(q, v, tau, steps=10)
+    for x, y in ((ra.q, rb.q), (ra.qd, rb.qd), (ra.p, rb.p)):
+        torch.testing.assert_close(y, x, atol=1e-11, rtol=1e-11)
+    assert not aot._BROKEN, aot._BROKEN
 
 
 def test_a_repeated_step_runs_its_plan_and_keeps_every_promise(monkeypatch):

@@ -43,7 +43,9 @@ __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values"
            "inverse_dynamics", "forward_dynamics", "solve", "del_step", "del_jacobian", "del_adjoint",
            "energy_and_tip", "velocity", "rk4_step",
            "step_kernel", "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "call",
-           "compile_enabled", "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench"]
+           "compile_enabled", "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench", "split",
+           "step_size", "warm_kernel", "newton_kernel", "chord_kernel", "dense_jacobian_kernel",
+           "del_step_call", "split_step", "CHORD_FACTOR", "del_jacobian_call"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -231,13 +233,29 @@ def structure_of(chain, wrenches=(), tau=None) -> Structure:
 
 
 def trace_size(st: Structure) -> int:
-    """A rough count of the scalar ops one traced DEL step holds (six passes over the chain, each carrying up
-    to n tangents): compile time grows with it. Measured on 2 cores, cold cache: the double pendulum step
-    (~1.4k) compiles in 20-50 s; one Newton iteration of a 3-link spatial chain (~9k) in 177 s."""
+    """A rough count of the scalar ops one traced one-kernel DEL step holds (six passes over the chain, each
+    carrying up to n tangents): compile time grows with it. Measured on 2 cores, cold cache: the double
+    pendulum step (~1.4k) compiles in 20-50 s; one Newton iteration of a 3-link spatial chain (~9k) in 177 s."""
     if st.kind == "rigid":  # three attitude unknowns: a few hundred ops per iteration
         return 1000 + 200 * len(st.wrenches)
     per_link = 40 if st.kind == "planar" else 250
     return 6 * st.n * (st.n + 1) * per_link + 200 * len(st.wrenches)
+
+
+def split(st: Structure) -> bool:
+    """Whether the DEL step of ``st`` runs as several kernels (:func:`del_step_call`): chains whose one-kernel
+    step, without wrenches, exceeds :data:`DEFAULT_TRACE_BUDGET` (spatial chains from 2 links, planar from 4;
+    a property of the chain, so that adding a wrench does not change the path)."""
+    return st.kind != "rigid" and trace_size(st._replace(wrenches=())) > DEFAULT_TRACE_BUDGET
+
+
+def step_size(st: Structure) -> int:
+    """:func:`trace_size` of the largest kernel of the DEL step as it runs: the one kernel, or for a split
+    structure the Newton iteration (one residual pass with one tangent, ~3 value passes). Measured cold: 3-link
+    spatial (~2.3k) 44 s, 7-link (~5.3k) 132 s."""
+    if not split(st):
+        return trace_size(st)
+    return 3 * st.n * (40 if st.kind == "planar" else 250) + 200 * len(st.wrenches)
 
 
 # above this, ``compile=None`` keeps the general code (a compile would take minutes); ``compile=True`` forces it
@@ -704,6 +722,11 @@ def del_step(st: Structure, P, q0, p0, tau, wv, h: float, iters: int, stack: boo
         r, _ = _residual(st, P, Q0, Pk, _seed(z, n), tau, wv, h)
         dz = solve([[r[i].tangent(j) for j in range(n)] for i in range(n)], [x.v for x in r])
         z = [z[i] - dz[i] for i in range(n)]
+    return _finish(st, P, Q0, Pk, z, tau, wv, h, stack)
+
+
+def _finish(st, P, Q0, Pk, z, tau, wv, h, stack: bool = True):
+    """``(q1, p1, scaled residual)`` of the step at ``q1 = z`` (n tensors): the last pass of a DEL step."""
     r, p1 = _residual(st, P, Q0, Pk, [Dual(x) for x in z], tau, wv, h)
     err = _amax([x.v.abs() for x in r]) / (1.0 + _amax([x.v.abs() for x in Pk]))
     p1 = [x.v for x in p1]
@@ -723,6 +746,114 @@ def del_jacobian(st: Structure, P, q0, p0, q1, tau, wv, h: float) -> torch.Tenso
     n = st.n
     r, _ = _residual(st, P, _entries(q0, n), _entries(p0, n), _seed(list(q1.unbind(0)), n), tau, wv, h)
     return torch.stack([torch.stack([x.tangent(j) for j in range(n)], -1) for x in r], -2)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the split DEL step: where one kernel would not compile (spatial chains, planar ones beyond 3 links), the step
+# of :func:`del_step` runs as a few small kernels, called in turn: the mass matrix, the warm start, one Newton
+# iteration (the same package each iteration) and the final residual. Same algorithm, same numbers to rounding.
+
+
+def _dense_residual(st, P, q0, p0, z, tau, wv, h):
+    """The DEL residual at ``q1 = z`` and its exact Jacobian ``∂r/∂q1``: ``(r (n tensors (B,)), J (rows))``.
+
+    One dual pass with a single tangent whose seed is a runtime one-hot ``(n, 1)`` per joint, so that a tangent
+    is ``(n, B)`` and its row j the derivative along joint j: the trace is one residual with one tangent, n times
+    smaller than the ``n`` separate tangents of :func:`del_jacobian` (a 7-link spatial Newton iteration compiles
+    in ~2 min; the one-kernel step of 3 links did not compile in 9). Values stay ``(B,)`` (computed once), only
+    tangents carry the joint dimension."""
+    n = st.n
+    eye = torch.eye(n, dtype=z.dtype, device=z.device)
+    Z = [Dual(z[i], (eye[i].unsqueeze(-1),)) for i in range(n)]
+    r, _ = _residual(st, P, _entries(q0, n), _entries(p0, n), Z, tau, wv, h)
+    return [x.v for x in r], [[r[i].tangent(0)[j] for j in range(n)] for i in range(n)]
+
+
+def warm_kernel(st: Structure, h: float, P, q0, p0, M, tau, wv):
+    """The warm start ``q0 + h q̇ + h²/2 q̈`` ``(n, B)`` of :func:`del_step` from the mass matrix ``M (B, n, n)``
+    (:func:`torchdyn_arm.fused_core.mass_kernel`): ``q̇ = M⁻¹ p0``, ``q̈ = M⁻¹ (τ - b)`` with ``b`` the recursive
+    Newton–Euler bias (damping and wrenches included)."""
+    n = st.n
+    Mr = [[M[:, i, j] for j in range(n)] for i in range(n)]
+    v0 = solve(Mr, list(p0.unbind(0)))
+    b = inverse_dynamics(st, P, _entries(q0, n), v0, None, wv)
+    acc = solve(Mr, [-b[i] if tau is None else tau[i] - b[i] for i in range(n)])
+    return torch.stack([q0[i] + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(n)])
+
+
+def newton_kernel(st: Structure, h: float, P, q0, p0, z, tau, wv):
+    """One Newton iteration of the DEL step with the exact Jacobian (:func:`_dense_residual`) at ``z``:
+    ``(z - J⁻¹ r(z) (n, B), J (n, n, B))``."""
+    r, J = _dense_residual(st, P, q0, p0, z, tau, wv, h)
+    dz = solve(J, r)
+    return torch.stack([z[i] - dz[i] for i in range(st.n)]), torch.stack([torch.stack(row) for row in J])
+
+
+def chord_kernel(st: Structure, h: float, P, q0, p0, z, J, tau, wv):
+    """A simplified-Newton (chord) iteration with the Jacobian ``J (n, n, B)`` of the first iteration, and the
+    step's outputs at ``z``: ``(z - J⁻¹ r(z), p1(z), scaled residual at z)``. One value pass, no tangent (a
+    tenth of a Newton iteration's work for 7 links)."""
+    n = st.n
+    Q0, Pk = _entries(q0, n), _entries(p0, n)
+    r, p1 = _residual(st, P, Q0, Pk, _entries(z, n), tau, wv, h)
+    dz = solve([[J[i, j] for j in range(n)] for i in range(n)], [x.v for x in r])
+    err = _amax([x.v.abs() for x in r]) / (1.0 + _amax([x.v.abs() for x in Pk]))
+    return torch.stack([z[i] - dz[i] for i in range(n)]), torch.stack([x.v for x in p1]), err
+
+
+def dense_jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
+    """:func:`del_jacobian` of a split structure: ``(B, n, n)``."""
+    _, J = _dense_residual(st, P, q0, p0, q1, tau, wv, h)
+    return torch.stack([torch.stack(row, -1) for row in J], -2)
+
+
+#: the most chord iterations of a split step, per Newton iteration asked for (``iters``)
+CHORD_FACTOR = 3
+
+
+def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
+                  batch: int = 2):
+    """One DEL step ``(q1, p1, err, iterations)`` in column layout (:func:`del_step`'s outputs and the number of
+    iterations) on compiled (``compile``) or eager kernels: one kernel (:func:`step_kernel`, ``iters`` Newton
+    iterations), or for a :func:`split` structure :func:`split_step`."""
+    if not split(st):
+        out = call(step_kernel, ("step_kernel", st, q0.dtype), st, h, iters, P, q0, p0, tau, wv, compile=compile,
+                   batch=batch)
+        return (*out, iters)
+    return split_step(st, h, iters, P, q0, p0, tau, wv, tol, compile, batch)
+
+
+def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
+               batch: int = 2):
+    """The DEL step of a split structure as small kernels called in turn: the mass matrix
+    (:func:`~torchdyn_arm.fused_core.mass_kernel`, the package ``mass_matrix`` uses), the warm start
+    (:func:`warm_kernel`), one Newton iteration with the exact Jacobian (:func:`newton_kernel`), then chord
+    iterations with that Jacobian (:func:`chord_kernel`) until every sample is within ``tol`` — checked (one
+    host sync each) from the ``iters``-th iteration on, at most ``CHORD_FACTOR · iters`` of them. Returns
+    ``(q1, p1, err, iterations)``; samples still above ``tol`` are the caller's to re-solve.
+
+    Why chord iterations: a Newton iteration costs n dual passes' worth of tangent work (the Jacobian), a chord
+    iteration one value pass; from the O(h³) warm start the first Newton iteration leaves an error whose chord
+    contraction per iteration is of the same order. Measured (7-link spatial chain, 2000 random states, |q̇| ~
+    3 rad/s, h = 0.01): 3 Newton iterations 0 % above tol, Newton + 2 chord 2.4 %, Newton + 4 chord 0 %."""
+    from .fused_core import mass_kernel
+
+    run = lambda fn, *a: call(fn, (fn.__name__, st, q0.dtype), *a, compile=compile, batch=batch)
+    M = run(mass_kernel, st._replace(wrenches=(), has_tau=False), P, (q0,), ())
+    z = run(warm_kernel, st, h, P, q0, p0, M, tau, wv)
+    z, J = run(newton_kernel, st, h, P, q0, p0, z, tau, wv)
+    last = CHORD_FACTOR * iters
+    for k in range(1, last + 1):  # z is the k-th iterate
+        nxt, p1, err = run(chord_kernel, st, h, P, q0, p0, z, J, tau, wv)
+        if k == last or (k >= iters and bool((err <= tol).all())):
+            return z, p1, err, k
+        z = nxt
+
+
+def del_jacobian_call(st: Structure, h: float, P, q0, p0, q1, tau, wv, compile: bool = True, batch: int = 2):
+    """Exact ``∂r/∂q1`` ``(B, n, n)`` at ``q1`` (column layout) on the kernel that serves ``st``."""
+    fn = dense_jacobian_kernel if split(st) else jacobian_kernel
+    return call(fn, (fn.__name__, st, q0.dtype), st, h, P, q0, p0, q1, tau, wv, compile=compile, batch=batch)
 
 
 def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1, params: bool = False):
@@ -846,9 +977,10 @@ def velocity_kernel(st: Structure, P, q, p):
 # compilation: ahead of time, once per signature (torchdyn_arm/aot.py)
 
 
-def worth_compiling(st: Structure, compile) -> bool:
+def worth_compiling(st: Structure, compile, size=trace_size) -> bool:
     """Whether the fused compiled path serves a call: ``compile=True`` always (when enabled), ``None`` (the
-    default) for structures within :data:`DEFAULT_TRACE_BUDGET`, ``False`` never."""
+    default) for structures whose kernel (``size``: :func:`trace_size` of one-kernel steps, :func:`step_size`
+    of the DEL step as it runs) is within :data:`DEFAULT_TRACE_BUDGET`, ``False`` never."""
     if compile is False or not compile_enabled():
         return False
-    return compile is True or trace_size(st) <= DEFAULT_TRACE_BUDGET
+    return compile is True or size(st) <= DEFAULT_TRACE_BUDGET

@@ -366,18 +366,26 @@ class VariationalIntegrator(_Stepper):
             kernel's dual numbers on the fused path, reverse-mode autograd otherwise.
         fast_iters: Newton iterations of the fused fast path (fixed count, no data-dependent control flow);
             default 3 (quadratic convergence from the O(h³) warm start meets ``tol`` at the step sizes of
-            rollouts and environments). Samples that miss ``tol`` after them are re-solved, alone, by the
-            adaptive solver above, so the answer and the convergence flag are the same.
+            rollouts and environments). A split step (spatial chains, planar ones beyond 3 links; see
+            ``compile``) does one Newton iteration and then chord iterations with its Jacobian until the batch
+            meets ``tol``, at least ``fast_iters`` and at most ``3 · fast_iters`` iterations in all. Samples that
+            miss ``tol`` after them are re-solved, alone, by the adaptive solver above, so the answer and the
+            convergence flag are the same.
         compile: the fast path for :class:`~torchdyn_arm.PlanarChain` and :class:`~torchdyn_arm.SpatialChain`
             without constraints is a fused kernel generated from the chain's structure
             (:mod:`torchdyn_arm.fused`: kinematics, exact dual-number Newton Jacobian and unrolled solves in
             one elementwise graph), compiled ahead of time by AOTInductor (:mod:`torchdyn_arm.aot`) once per
             structure, dtype and device, for every batch size > 1 (batch 1 gets its own) and every ``dt``.
-            ``None`` (default): use it for structures small enough to compile in about a minute
-            (:func:`torchdyn_arm.fused.trace_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 3
-            links, e.g. the double pendulum), the general code otherwise; ``True``: use it for any chain
-            (a 3-link spatial chain takes minutes to compile); ``False``: the general eager code, or the
-            fused kernel run eagerly if ``fast_iters`` is given (for debugging and tests). The environment
+            Where one kernel would not compile in reasonable time (spatial chains from 2 links, planar ones
+            from 4: :func:`torchdyn_arm.fused.split`), the step runs as a few small kernels called in turn
+            (:func:`torchdyn_arm.fused.split_step`: mass matrix, warm start, one Newton iteration with the exact
+            Jacobian from a one-tangent dual pass, chord iterations).
+            ``None`` (default): use it for structures whose largest kernel compiles in about a minute
+            (:func:`torchdyn_arm.fused.step_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 7
+            links and more, spatial chains up to 4 links), the general code otherwise; ``True``: use it for
+            any chain (a 7-link spatial chain's kernels take ~10 minutes to compile cold); ``False``: the
+            general eager code, or the fused kernels run eagerly if ``fast_iters`` is given (for debugging and
+            tests). The environment
             variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call of a new
             signature compiles (announced on stderr; times in the README) and stores the package in
             :func:`torchdyn_arm.aot.cache_dir`, from which any later process loads it in milliseconds; if
@@ -390,7 +398,8 @@ class VariationalIntegrator(_Stepper):
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
     step in the backward pass), never through the Newton iterations. On the fused path (unless the wrenches need
-    gradients) each step's backward is one call of the fused adjoint kernel
+    gradients, or the step is split: then the split exact Jacobian and the general residual's graph serve it)
+    each step's backward is one call of the fused adjoint kernel
     (:func:`torchdyn_arm.fused.del_adjoint`: the exact Jacobian and the partials along ``q_k`` and, when the
     chain's parameters need gradients, along each of them, from one dual pass; the transposed solve unrolled);
     it is first order only (a second derivative raises). Gradients w.r.t. a spatial chain's unit axes and joint
@@ -443,7 +452,7 @@ class VariationalIntegrator(_Stepper):
         """How this call steps: ``"compiled"`` / ``"eager"`` fused kernel, or None (the general code)."""
         if not self._fusable:
             return None
-        if fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile):
+        if fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile, fused.step_size):
             return "compiled"
         return "eager" if self.compile is False and self.fast_iters is not None else None
 
@@ -532,7 +541,8 @@ class VariationalIntegrator(_Stepper):
 
         with trusted():
             out = self._step(q, p, tau, ws, return_info, on_failure=recheck)
-        if key is not None and key not in self._plans and self._fused_mode() == "compiled":
+        if (key is not None and key not in self._plans and self._fused_mode() == "compiled"
+                and not fused.split(fused.structure_of(self.chain))):
             tol = self._tolerance(q.dtype)
             self._remember_plan(key, q, p, tau, fused.step_kernel, "del_step", (self.fast_iters or 3,),
                                 lambda out, B: float(out[2]) <= tol if B == 1 else bool((out[2] <= tol).all()))
@@ -634,12 +644,11 @@ class VariationalIntegrator(_Stepper):
         """The fused fixed-iteration step; samples that miss ``tol`` are re-solved alone by the general solver."""
         n, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or 3
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-        q1c, p1c, err = fused.call(fused.step_kernel, ("del_step", st, q0.dtype), st, self.dt, iters, P, q0c, p0c,
-                                   tauc, wv, compile=mode == "compiled", batch=q0c.shape[-1])
+        q1c, p1c, err, it = fused.del_step_call(st, self.dt, iters, P, q0c, p0c, tauc, wv, tol,
+                                                compile=mode == "compiled", batch=q0c.shape[-1])
         z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, nv)
         err = err.reshape(batch)
         converged = err <= tol  # NaN compares False
-        it = iters
         if not bool(converged.all()):
             bad = (~converged).reshape(-1).nonzero().squeeze(-1)
             flat = lambda x: x.reshape(-1, x.shape[-1])[bad]
@@ -652,13 +661,14 @@ class VariationalIntegrator(_Stepper):
             err, converged = err.reshape(-1).clone(), converged.reshape(-1).clone()
             err[bad], converged[bad] = eb, cb
             err, converged = err.reshape(batch), converged.reshape(batch)
-            it = max(iters, it_b)
+            it = max(it, it_b)
         return z, p1, converged, err, it
 
     def _adjoint_serves(self, wrenches) -> bool:
         """Whether the fused adjoint kernel can carry a fused step's gradients: a fixed-base chain (not a rigid
         body), no wrench needing a gradient, outside a forward-mode level."""
         return (isinstance(self.chain, SerialChain) and fwAD._current_level < 0
+                and not fused.split(fused.structure_of(self.chain, wrenches))
                 and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
                             for w in wrenches for f in ("force", "torque", "point")))
 
@@ -686,8 +696,8 @@ class VariationalIntegrator(_Stepper):
         n, nv = self.chain.nq, self.chain.nv
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c = q1.reshape(-1, n).t()
-        J = fused.call(fused.jacobian_kernel, ("del_jacobian", st, q0.dtype), st, self.dt, P, q0c, p0c, q1c, tauc,
-                       wv, compile=mode == "compiled", batch=q1c.shape[-1])
+        J = fused.del_jacobian_call(st, self.dt, P, q0c, p0c, q1c, tauc, wv, compile=mode == "compiled",
+                                    batch=q1c.shape[-1])
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
         return J.reshape(*batch, nv, nv).clone()
 
@@ -806,11 +816,11 @@ class VariationalIntegrator(_Stepper):
             st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
             st = st._replace(has_tau=controls[0] is not None)
             cols = lambda t: None if t is None else t.expand(*batch, nv).reshape(-1, nv).t().contiguous()
-            key, iters = ("del_step", st, q0.dtype), self.fast_iters or 3
+            iters = self.fast_iters or 3
             qs, ps, errs = [q], [p], []
             for tau in controls:
-                q, p, err = fused.call(fused.step_kernel, key, st, self.dt, iters, P, q, p, cols(tau), wv,
-                                       compile=mode == "compiled", batch=q.shape[-1])
+                q, p, err, _ = fused.del_step_call(st, self.dt, iters, P, q, p, cols(tau), wv, tol,
+                                                   compile=mode == "compiled", batch=q.shape[-1])
                 qs.append(q)
                 ps.append(p)
                 errs.append(err)
