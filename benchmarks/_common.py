@@ -8,7 +8,7 @@ import time
 
 import torch
 
-__all__ = ["setup_threads", "median_time", "peak_memory", "table"]
+__all__ = ["setup_threads", "median_time", "peak_memory", "table", "mujoco_step_time"]
 
 
 def setup_threads(n: int = 2) -> None:
@@ -59,3 +59,26 @@ def table(rows: list[list], header: list[str]) -> str:
     widths = [max(len(r[i]) for r in cols) for i in range(len(header))]
     fmt = lambda r: "  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True))
     return "\n".join([fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in cols[1:]])
+
+
+def mujoco_step_time(chain, q0, v0, dt: float, T: int) -> float:
+    """Seconds per step of ``mujoco.rollout`` (RK4, 2 threads) of the chain exported to MJCF, from the batch of
+    states ``q0``, ``v0`` over ``T`` steps (median of 3)."""
+    import mujoco
+    import numpy as np
+    from mujoco import rollout
+
+    from torchdyn_arm.export import to_mjcf
+
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=dt, integrator="RK4"))
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    B = q0.shape[0]
+    x0 = np.zeros((B, mujoco.mj_stateSize(m, spec)))
+    d = mujoco.MjData(m)
+    for i in range(B):
+        d.qpos[:], d.qvel[:] = q0[i].numpy(), v0[i].numpy()
+        mujoco.mj_getState(m, d, x0[i], spec)
+    ctrl = np.zeros((B, T, m.nu))
+    datas = [mujoco.MjData(m) for _ in range(2)]
+    with rollout.Rollout(nthread=2) as r:
+        return median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / T

@@ -3,9 +3,9 @@
 the same systems.
 
 float64, 2 threads, both measured in the same run; MuJoCo uses RK4 at the same dt (its explicit integrator, no
-contacts). "default" is what a user gets: the rigid body on its fused compiled kernel (compiled once per
-machine, excluded from the timing), the floating base + arm on the general solver; "general" is the eager
-code (``compile=False``). Run: ``python benchmarks/bench_floating.py [--quick]``.
+contacts). "default" is what a user gets: the rigid body on its fused compiled kernel, the floating base +
+arm on its compiled split step (fused_floating.py; both compiled once per machine, excluded from the timing);
+"general" is the eager code (``compile=False``). Run: ``python benchmarks/bench_floating.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -14,15 +14,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import median_time, setup_threads, table  # noqa: E402
+from _common import median_time, mujoco_step_time, setup_threads, table  # noqa: E402
 
 import torchdyn_arm as tda  # noqa: E402
 from torchdyn_arm import quaternion as quat  # noqa: E402
-from torchdyn_arm.export import to_mjcf  # noqa: E402
 
 
 def systems():
@@ -37,9 +35,6 @@ def systems():
 
 
 def measure(system, B: int, dt: float, steps: int, general_too: bool):
-    import mujoco
-    from mujoco import rollout
-
     default = tda.VariationalIntegrator(system, dt)
     general = tda.VariationalIntegrator(system, dt, compile=False)
     g = torch.Generator().manual_seed(B)
@@ -58,17 +53,7 @@ def measure(system, B: int, dt: float, steps: int, general_too: bool):
     run(default)  # compiles or loads the package
     t_def = median_time(lambda: run(default), repeats=3, min_time=0.0) / steps
     t_gen = median_time(lambda: run(general), repeats=3, min_time=0.0) / steps if general_too else float("nan")
-    m = mujoco.MjModel.from_xml_string(to_mjcf(system, timestep=dt, integrator="RK4"))
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    x0 = np.zeros((B, mujoco.mj_stateSize(m, spec)))
-    d = mujoco.MjData(m)
-    for i in range(B):
-        d.qpos[:], d.qvel[:] = q0[i].numpy(), v0[i].numpy()
-        mujoco.mj_getState(m, d, x0[i], spec)
-    ctrl = np.zeros((B, steps, m.nu))
-    with rollout.Rollout(nthread=2) as ro:
-        datas = [mujoco.MjData(m) for _ in range(2)]
-        t_mj = median_time(lambda: ro.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / steps
+    t_mj = mujoco_step_time(system, q0, v0, dt, steps)
     return t_def, t_gen, t_mj
 
 

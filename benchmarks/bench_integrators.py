@@ -16,11 +16,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import median_time, peak_memory, setup_threads, table  # noqa: E402
+from _common import median_time, mujoco_step_time, peak_memory, setup_threads, table  # noqa: E402
 
 import torchdyn_arm as tda  # noqa: E402
 from torchdyn_arm.discrete import del_residual  # noqa: E402
-from torchdyn_arm.export import to_mjcf  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out"
 
@@ -29,48 +28,67 @@ def acrobot_chain():
     return tda.double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)
 
 
+def step_times(integrators, q0, v0, steps: int, general_steps: int = 5) -> list[float]:
+    """Seconds per step of chained ``step`` calls from ``(q0, M q̇0)`` for each integrator (the last one is the
+    general code: ``general_steps`` steps per repeat)."""
+    p0 = integrators[-1].momentum(q0, v0)
+
+    def run(vi, k):
+        q, p = q0, p0
+        for _ in range(k):
+            q, p = vi.step(q, p)
+
+    out = []
+    for i, vi in enumerate(integrators):
+        k = general_steps if i == len(integrators) - 1 else steps
+        run(vi, 1)  # compiles or loads the packages
+        out.append(median_time(lambda vi=vi, k=k: run(vi, k), repeats=5 if k > 5 else 3, min_time=0.0) / k)
+    return out
+
+
 def throughput(quick):
     """Steps per second of the default (fused, compiled) DEL step, the general eager code (``compile=False``:
     the library before the fused kernels) and MuJoCo's 2-thread rollout; the first compile is excluded (it is
     measured by bench_compile.py)."""
-    import mujoco
-    from mujoco import rollout
-
     chain = tda.double_pendulum()
     dt, T = 0.01, 20
     fast, general = tda.VariationalIntegrator(chain, dt), tda.VariationalIntegrator(chain, dt, compile=False)
-    m = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=dt, integrator="RK4"))
-    datas = [mujoco.MjData(m) for _ in range(2)]
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    ns = mujoco.mj_stateSize(m, spec)
     rows = []
     for B in [1, 64, 4096] + ([] if quick else [65536]):
         g = torch.Generator().manual_seed(B)
         q0 = 0.5 * torch.randn(B, 2, generator=g)
-        p0 = fast.momentum(q0, torch.zeros_like(q0))
-
-        def run(vi, steps):
-            q, p = q0, p0
-            for _ in range(steps):
-                q, p = vi.step(q, p)
-
         steps = 2000 if B == 1 else T  # batch 1: long enough to average out scheduling noise (µs per call)
-        t_fast = median_time(lambda: run(fast, steps), repeats=5, min_time=0.0) / steps
-        t_gen = median_time(lambda: run(general, 5), repeats=3, min_time=0.0) / 5
-        x0 = np.zeros((B, ns))
-        d = mujoco.MjData(m)
-        for i in range(B):
-            d.qpos[:] = q0[i].numpy()
-            mujoco.mj_getState(m, d, x0[i], spec)
-        ctrl = np.zeros((B, T, m.nu))
-        with rollout.Rollout(nthread=2) as r:
-            t_mj = median_time(lambda: r.rollout(m, datas, x0, ctrl), repeats=3, min_time=0.0) / T
+        t_fast, t_gen = step_times([fast, general], q0, torch.zeros_like(q0), steps)
+        t_mj = mujoco_step_time(chain, q0, torch.zeros_like(q0), dt, T)
         rows.append([B, f"{B / t_fast:,.0f}", f"{B / t_gen:,.0f}", f"{B / t_mj:,.0f}", f"{t_mj / t_fast:.1f}x",
                      f"{t_gen / t_fast:.0f}x", f"{1e6 * t_fast:.1f}"])
     print("double pendulum (dt 0.01 s), steps per second (batch x steps / wall time); ratios: MuJoCo / fused "
           "time and general / fused time")
     print(table(rows, ["batch", "DEL fused (default)", "DEL general (compile=False)", "mujoco.rollout RK4 (2 thr)",
                        "fused vs MuJoCo", "fused vs general", "µs per step call"]))
+
+
+def spatial_throughput(quick):
+    """The split DEL step of random spatial chains (3 links: the default path; 7 links: ``compile=True``, as
+    the default keeps the general code for chains whose kernels compile for minutes) against the general code
+    and MuJoCo; the first compile is excluded."""
+    dt, T = 0.01, 10
+    rows = []
+    for n in (3, 7):
+        chain = tda.testing.random_spatial_chain(n, seed=0)
+        fast = tda.VariationalIntegrator(chain, dt, compile=None if n <= 4 else True)
+        general = tda.VariationalIntegrator(chain, dt, compile=False)
+        for B in [1, 64, 4096] if not quick else [64]:
+            g = torch.Generator().manual_seed(B)
+            q0, v0 = 0.5 * torch.randn(B, n, generator=g), torch.randn(B, n, generator=g)
+            t_fast, t_gen = step_times([fast, general], q0, v0, 200 if B == 1 else T, 3)
+            t_mj = mujoco_step_time(chain, q0, v0, dt, T)
+            rows.append([n, B, f"{B / t_fast:,.0f}", f"{B / t_gen:,.0f}", f"{B / t_mj:,.0f}",
+                         f"{t_mj / t_fast:.2f}x", f"{t_gen / t_fast:.0f}x"])
+            print(f"  spatial {n} links, batch {B} done", file=sys.stderr, flush=True)
+    print("\nrandom spatial chains (dt 0.01 s, |q̇| ~ 1 rad/s), split fused DEL step, steps per second")
+    print(table(rows, ["links", "batch", "DEL fused", "DEL general", "mujoco.rollout RK4 (2 thr)", "fused vs MuJoCo",
+                       "fused vs general"]))
 
 
 def readme_rollout():
@@ -211,6 +229,7 @@ def main(quick=False):
     setup_threads(2)
     torch.set_default_dtype(torch.float64)
     throughput(quick)
+    spatial_throughput(quick)
     readme_rollout()
     single_step()
     energy(quick)

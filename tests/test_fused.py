@@ -135,7 +135,7 @@ def test_integrator_fused_path_equals_general_code(kind, n):
 def adjoint_case(integ, q, p, tau, wrenches, steps=3):
     """Gradients of a loss on (q, p) after a few steps w.r.t. the start state and the torques."""
     q, p, tau = (x.clone().requires_grad_(True) for x in (q, p, tau))
-    w1, w2 = torch.linspace(-1, 1, q.shape[-1]), torch.linspace(2, 0.5, q.shape[-1])
+    w1, w2 = torch.linspace(-1, 1, q.shape[-1]), torch.linspace(2, 0.5, p.shape[-1])
     qk, pk = q, p
     for _ in range(steps):
         qk, pk = integ.step(qk, pk, tau, wrenches)
@@ -435,4 +435,80 @@ def test_rigid_body_compiled_step_equals_the_general_code(monkeypatch):
     assert fast._plans.get(fast._plan_key(q, p, tau)) is not None
     with pytest.raises(ValueError, match="unit quaternion"):  # a value the plan checks too
         fast.step(torch.cat([q[:, :3], 2 * q[:, 3:]], -1), p, tau)
+    assert not aot._BROKEN, aot._BROKEN
+
+
+def floating_case(n=2, B=5, seed=0):
+    """A free base with full inertia carrying a damped random n-link arm, generalized forces on base and joints,
+    and wrenches: on the base (batched force at a point, pure torque), on the last link (force at a point)."""
+    arm = tda.testing.random_spatial_chain(n, seed=3, damping=True)
+    system = tda.FloatingBaseChain(tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]]), arm)
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.randn(*s, generator=g)
+    q = torch.cat([r(B, 3), tda.quaternion.normalize(r(B, 4)), r(B, n)], -1)
+    v = torch.cat([r(B, 3), 3 * r(B, 3), r(B, n)], -1)
+    wrenches = [tda.Wrench(0, r(B, 3), torque=r(3), point=r(3)), tda.Wrench(n, r(3), point=r(B, 3))]
+    return system, q, v, r(B, 6 + n), wrenches
+
+
+@pytest.mark.parametrize("n", [1, 2, 4])
+def test_floating_base_split_step_equals_the_general_code(n):
+    """The floating base's fused kernels (fused_floating, run eagerly): the momentum's inverse, the DEL residual
+    and its momentum off the root, the exact Jacobian along the retraction (autograd of the general residual),
+    and through the integrator its step, rollout and implicit gradients, all equal to the general code."""
+    from torchdyn_arm import fused_floating
+
+    system, q, v, tau, w = floating_case(n)
+    h = 0.01
+    ref = tda.VariationalIntegrator(system, h, compile=False)
+    fast = tda.VariationalIntegrator(system, h, compile=False, fast_iters=3)
+    p = ref.momentum(q, v)
+    st, P = fused.structure_of(system, w, tau), fused.kernel_params(system, q)
+    assert st.kind == "floating" and fused.split(st)
+    assert (fused.step_size(st._replace(wrenches=())) <= fused.DEFAULT_TRACE_BUDGET) == (n <= 2)
+    cols = lambda x: x.t().contiguous()
+    wv = fused.wrench_values(w, (5,), q)
+    torch.testing.assert_close(fused_floating.velocity(st, P, cols(q), cols(p)).t(), v, atol=1e-12, rtol=1e-12)
+    q1 = system.retract(ref.step(q, p, tau, w)[0],
+                        0.01 * torch.randn(5, 6 + n, generator=torch.Generator().manual_seed(1), dtype=q.dtype))
+    r_ref, p_ref = del_residual(system, q, p, q1, h, tau, w)
+    r, p1, _ = fused_floating._dense(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
+    torch.testing.assert_close(torch.stack(r, -1), r_ref, atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(torch.stack(p1, -1), p_ref, atol=1e-12, rtol=1e-12)
+    J = fused.del_jacobian_call(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv, compile=False)
+    J_ref = torch.autograd.functional.jacobian(
+        lambda d: del_residual(system, q, p, system.retract(q1, d), h, tau, w)[0].sum(0), torch.zeros(5, 6 + n))
+    torch.testing.assert_close(J, J_ref.movedim(1, 0), atol=1e-10, rtol=1e-12)
+    for ws in (w, ()):
+        a, b = ref.step(q, p, tau, ws), fast.step(q, p, tau, ws, return_info=True)
+        assert bool(b[2].converged.all()) and b[2].iterations >= 3
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    ra, rb = ref.rollout(q, v, tau, steps=8, wrenches=w), fast.rollout(q, v, tau, steps=8, wrenches=w)
+    for x, y in ((ra.q, rb.q), (ra.qd, rb.qd), (ra.p, rb.p)):
+        torch.testing.assert_close(y, x, atol=1e-11, rtol=1e-11)
+    for ga, gb in zip(adjoint_case(ref, q, p, tau, w), adjoint_case(fast, q, p, tau, w), strict=True):
+        torch.testing.assert_close(gb, ga, atol=1e-9, rtol=1e-9)
+    with pytest.raises(ValueError, match="unit quaternion"):  # validated before the kernels
+        fast.step(torch.cat([q[:, :3], 2 * q[:, 3:]], -1), p, tau)
+
+
+@pytest.mark.slow
+def test_floating_base_compiled_step_equals_the_general_code(monkeypatch):
+    """The floating base + 2-link arm steps on its compiled split kernels by default: the general code's step
+    and rollout to ~1e-12, two batch sizes on one set of packages."""
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    system, q, v, tau, _ = floating_case(2, B=7)
+    ref = tda.VariationalIntegrator(system, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(system, 0.01)
+    assert fast._fused_mode() == "compiled"
+    for B in (7, 5):
+        p = ref.momentum(q[:B], v[:B])
+        a, b = ref.step(q[:B], p, tau[:B]), fast.step(q[:B], p, tau[:B], return_info=True)
+        assert bool(b[2].converged.all())
+        torch.testing.assert_close(b[0], a[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(b[1], a[1], atol=1e-12, rtol=1e-12)
+    ra, rb = ref.rollout(q, v, tau, steps=10), fast.rollout(q, v, tau, steps=10)
+    for x, y in ((ra.q, rb.q), (ra.qd, rb.qd), (ra.p, rb.p)):
+        torch.testing.assert_close(y, x, atol=1e-11, rtol=1e-11)
     assert not aot._BROKEN, aot._BROKEN

@@ -145,6 +145,17 @@ def unrolled_step(chain, q, p, h, tau, iters=8):
     return z, del_residual(chain, q, p, z, h, tau)[1]
 
 
+def test_a_second_derivative_through_a_step_raises():
+    """The implicit gradient is first order (its Jacobian has no graph): differentiating it again raises
+    instead of returning a Hessian without ∂J/∂θ (it was 60 % off before)."""
+    vi = tda.VariationalIntegrator(tda.double_pendulum(), 0.05, compile=False)
+    tau = torch.tensor([0.5, -0.4], requires_grad=True)
+    q1, p1 = vi.step(torch.tensor([0.3, -0.2]), torch.tensor([0.1, 0.2]), tau)
+    (g,) = torch.autograd.grad(torch.sin(q1).sum() + (p1 ** 2).sum(), tau, create_graph=True)
+    with pytest.raises(RuntimeError, match="once_differentiable|twice"):
+        g.sum().backward()
+
+
 def test_implicit_gradients_match_unrolled_autograd_and_finite_differences():
     q0, qd0 = torch.tensor([0.7, -0.3]), torch.tensor([0.2, 0.5])
     tau = torch.tensor([[0.3, -0.1]]).repeat(15, 1)
@@ -306,9 +317,6 @@ def test_bad_input_raises_value_error():
         tda.VariationalIntegrator(chain, 0.05, on_failure="ignore")
     with pytest.raises(ValueError, match="fast_iters"):
         tda.VariationalIntegrator(chain, 0.05, fast_iters=0)
-    with pytest.raises(ValueError, match="needs fast_iters"):
-        tda.VariationalIntegrator(tda.FloatingBaseChain(tda.RigidBody(1.0, [1.0, 1.0, 1.0]),
-                                                        tda.testing.random_spatial_chain(1)), 0.05, compile=True)
     with pytest.raises(ValueError, match="compile"):
         tda.VariationalIntegrator(chain, 0.05, compile="yes")
 

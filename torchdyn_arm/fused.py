@@ -45,7 +45,7 @@ __all__ = ["Dual", "Structure", "structure_of", "kernel_params", "wrench_values"
            "step_kernel", "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "call",
            "compile_enabled", "trace_size", "DEFAULT_TRACE_BUDGET", "worth_compiling", "flat_wrench", "split",
            "step_size", "warm_kernel", "newton_kernel", "chord_kernel", "dense_jacobian_kernel",
-           "del_step_call", "split_step", "CHORD_FACTOR", "del_jacobian_call"]
+           "del_step_call", "split_step", "CHORD_FACTOR", "NEWTON", "warm_start", "del_jacobian_call"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -227,6 +227,9 @@ class Structure(NamedTuple):
 def structure_of(chain, wrenches=(), tau=None) -> Structure:
     """The static structure of a fixed-base chain (kind "planar" / "spatial", n joints) or of a free rigid body
     (kind "rigid", n = 6 velocity coordinates; :mod:`torchdyn_arm.fused_rigid`) with its forcing."""
+    if hasattr(chain, "arm"):  # a floating base carrying a chain: n counts the chain's joints
+        return Structure("floating", chain.num_joints, tuple((w.link, w.torque is not None, w.point is not None)
+                                                             for w in wrenches), tau is not None)
     kind = "rigid" if not hasattr(chain, "a") else "planar" if chain.dim == 2 else "spatial"
     return Structure(kind, chain.num_dof, tuple((w.link, w.torque is not None, w.point is not None)
                                                   for w in wrenches), tau is not None)
@@ -239,7 +242,8 @@ def trace_size(st: Structure) -> int:
     if st.kind == "rigid":  # three attitude unknowns: a few hundred ops per iteration
         return 1000 + 200 * len(st.wrenches)
     per_link = 40 if st.kind == "planar" else 250
-    return 6 * st.n * (st.n + 1) * per_link + 200 * len(st.wrenches)
+    n = st.n + 6 if st.kind == "floating" else st.n
+    return 6 * n * (n + 1) * per_link + 200 * len(st.wrenches)
 
 
 def split(st: Structure) -> bool:
@@ -255,7 +259,8 @@ def step_size(st: Structure) -> int:
     spatial (~2.3k) 44 s, 7-link (~5.3k) 132 s."""
     if not split(st):
         return trace_size(st)
-    return 3 * st.n * (40 if st.kind == "planar" else 250) + 200 * len(st.wrenches)
+    base = 400 if st.kind == "floating" else 0  # the base's attitude, momenta and pullback
+    return 3 * (st.n * (40 if st.kind == "planar" else 250) + base) + 200 * len(st.wrenches)
 
 
 # above this, ``compile=None`` keeps the general code (a compile would take minutes); ``compile=True`` forces it
@@ -274,18 +279,26 @@ def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
     the chain's tensors are unchanged (same storage, same in-place version): at batch 1 rebuilding them was a
     fifth of a step's time."""
     if build is None:
+        from .fused_floating import floating_params
         from .fused_rigid import rigid_params
 
-        build = _kernel_params if hasattr(chain, "a") else rigid_params
-    names = (_RIGID_NAMES if not hasattr(chain, "a") else _CHAIN_NAMES[chain.dim])
-    own = chain._parameters, chain._buffers  # direct: nn.Module.__getattr__ was ~5 µs of a batch-1 step
-    tensors = [own[0][k] if k in own[0] else own[1][k] if k in own[1] else getattr(chain, k) for k in names]
+        build = _kernel_params if hasattr(chain, "a") else floating_params if hasattr(chain, "arm") else rigid_params
+    tensors = _source_tensors(chain)
     key = (like.dtype, like.device, [(t.data_ptr(), t._version) for t in tensors])
     hit = _PARAMS_CACHE.get((id(chain), build))
     if hit is None or hit[0]() is not chain or hit[1] != key:  # the weakref: ids are reused after a chain dies
         hit = (weakref.ref(chain), key, build(chain, like))
         _PARAMS_CACHE[(id(chain), build)] = hit
     return hit[2]
+
+
+def _source_tensors(chain) -> list:
+    """The tensors a system's kernel parameters derive from (a floating base: its base's, then its arm's)."""
+    if hasattr(chain, "arm"):
+        return _source_tensors(chain.base) + _source_tensors(chain.arm)
+    names = (_RIGID_NAMES if not hasattr(chain, "a") else _CHAIN_NAMES[chain.dim])
+    own = chain._parameters, chain._buffers  # direct: nn.Module.__getattr__ was ~5 µs of a batch-1 step
+    return [own[0][k] if k in own[0] else own[1][k] if k in own[1] else getattr(chain, k) for k in names]
 
 
 def _kernel_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
@@ -344,7 +357,10 @@ def wrench_values(wrenches, batch: tuple, like: torch.Tensor) -> tuple:
 
 
 def _entries(x, d: int):
-    """A column-layout ``(d, *batch)`` tensor as a tuple of its ``d`` rows, each a tangent-free :class:`Dual`."""
+    """A column-layout ``(d, *batch)`` tensor as a tuple of its ``d`` rows, each a tangent-free :class:`Dual`
+    (a tuple of Duals passes through: values already computed in the kernel, e.g. rotated wrench forces)."""
+    if isinstance(x, tuple):
+        return x
     return tuple(Dual(x[i]) for i in range(d))
 
 
@@ -481,15 +497,18 @@ def _loads(st: Structure, K: _Params, kin: _Kin, wv, gravity: bool = True) -> li
 
 
 def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False, gravity: bool = True,
-                   damping: bool = True):
+                   damping: bool = True, kin=None, totals: bool = False):
     """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext - D q̇``) and ``B = ∂L/∂q̇ = M q̇``, lists of n
     :class:`Dual`. ``P``: :func:`kernel_params`; ``q``, ``v``: sequences of n Duals; ``tau``: ``(..., n)``
     tensor or None; ``wv``: :func:`wrench_values`. ``momentum_only`` computes B alone (A is None);
     ``gravity=False`` / ``damping=False`` leave those terms out of A; ``v`` None: a body at rest, A is the
-    generalized force alone (no velocity terms; B is None)."""
+    generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to use instead of
+    :func:`_kinematics` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
+    chain's whole linear momentum and its angular momentum about the first joint, ``(A, B, P, Λ)``."""
     n, planar = st.n, st.kind == "planar"
     K = _unpack(st, P)
-    kin = _kinematics(st, K, q, v)
+    if kin is None:
+        kin = _kinematics(st, K, q, v)
     still = v is None  # no velocity: A holds the generalized forces alone, B is None
     if still:
         mom = ang = None
@@ -537,7 +556,8 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
         if tau is not None:
             a = _add_any(a, Dual(tau[j]))
         A[j] = Dual(torch.zeros_like(kin.r[j][0].v)) if a is None else a
-    return (None if momentum_only else A), (None if still else B)
+    out = (None if momentum_only else A), (None if still else B)
+    return (*out, Psum, Lam) if totals else out
 
 
 def _add_any(x, y):
@@ -836,23 +856,35 @@ def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: flo
     iteration one value pass; from the O(h³) warm start the first Newton iteration leaves an error whose chord
     contraction per iteration is of the same order. Measured (7-link spatial chain, 2000 random states, |q̇| ~
     3 rad/s, h = 0.01): 3 Newton iterations 0 % above tol, Newton + 2 chord 2.4 %, Newton + 4 chord 0 %."""
-    from .fused_core import mass_kernel
-
+    phys = _physics(st)
     run = lambda fn, *a: call(fn, (fn.__name__, st, q0.dtype), *a, compile=compile, batch=batch)
-    M = run(mass_kernel, st._replace(wrenches=(), has_tau=False), P, (q0,), ())
-    z = run(warm_kernel, st, h, P, q0, p0, M, tau, wv)
-    z, J = run(newton_kernel, st, h, P, q0, p0, z, tau, wv)
-    last = CHORD_FACTOR * iters
-    for k in range(1, last + 1):  # z is the k-th iterate
-        nxt, p1, err = run(chord_kernel, st, h, P, q0, p0, z, J, tau, wv)
+    z = phys.warm_start(run, st, h, P, q0, p0, tau, wv)
+    for _ in range(phys.NEWTON):
+        z, J = run(phys.newton_kernel, st, h, P, q0, p0, z, tau, wv)
+    last = max(CHORD_FACTOR * iters, phys.NEWTON + 1)
+    for k in range(phys.NEWTON, last + 1):  # z is the k-th iterate
+        nxt, p1, err = run(phys.chord_kernel, st, h, P, q0, p0, z, J, tau, wv)
         if k == last or (k >= iters and bool((err <= tol).all())):
             return z, p1, err, k
         z = nxt
 
 
+#: Newton iterations of a chain's split step before its chord iterations (its warm start is O(h³) off)
+NEWTON = 1
+
+
+def warm_start(run, st, h, P, q0, p0, tau, wv):
+    """A chain's split-step warm start: the mass matrix (the package ``mass_matrix`` uses), then
+    :func:`warm_kernel` (``run(kernel, *args)`` calls a kernel)."""
+    from .fused_core import mass_kernel
+
+    M = run(mass_kernel, st._replace(wrenches=(), has_tau=False), P, (q0,), ())
+    return run(warm_kernel, st, h, P, q0, p0, M, tau, wv)
+
+
 def del_jacobian_call(st: Structure, h: float, P, q0, p0, q1, tau, wv, compile: bool = True, batch: int = 2):
     """Exact ``∂r/∂q1`` ``(B, n, n)`` at ``q1`` (column layout) on the kernel that serves ``st``."""
-    fn = dense_jacobian_kernel if split(st) else jacobian_kernel
+    fn = _physics(st).dense_jacobian_kernel if split(st) else jacobian_kernel
     return call(fn, (fn.__name__, st, q0.dtype), st, h, P, q0, p0, q1, tau, wv, compile=compile, batch=batch)
 
 
@@ -945,6 +977,10 @@ def _physics(st: Structure):
         from . import fused_rigid
 
         return fused_rigid
+    if st.kind == "floating":
+        from . import fused_floating
+
+        return fused_floating
     return sys.modules[__name__]
 
 

@@ -18,7 +18,7 @@ from . import aot, fused, fused_core
 from ._batch import check_number, module_requires_grad, spd_solve, trusted
 from .chain import SerialChain
 from .discrete import del_residual
-from .floating import RigidBody
+from .floating import FloatingBaseChain, RigidBody
 from .wrench import Wrench
 
 __all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
@@ -57,7 +57,9 @@ class _ImplicitStep(torch.autograd.Function):
 
     Forward returns zeros (the residual at the root is zero to tolerance); backward maps the gradient ``g`` of
     the root to ``-J⁻ᵀ g`` on the residual, whose graph then carries it to everything the residual depends on:
-    ``dz/dθ = -J⁻¹ ∂r/∂θ``. One linear solve per step; no Newton iterate is kept.
+    ``dz/dθ = -J⁻¹ ∂r/∂θ``. One linear solve per step; no Newton iterate is kept. First order only: ``J``
+    carries no graph, so a second derivative would miss ``∂J/∂θ`` (measured: a Hessian entry off by 60 %
+    against differences of gradients); it raises instead (``once_differentiable``).
     """
 
     @staticmethod
@@ -73,6 +75,7 @@ class _ImplicitStep(torch.autograd.Function):
         return -torch.linalg.solve(J, residual_tangent.unsqueeze(-1)).squeeze(-1)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):
         (J,) = ctx.saved_tensors
         return -torch.linalg.solve(J.transpose(-1, -2), grad.unsqueeze(-1)).squeeze(-1), None
@@ -392,8 +395,8 @@ class VariationalIntegrator(_Stepper):
             compilation fails, a warning and the eager code.
             A free :class:`~torchdyn_arm.RigidBody` has a fused kernel of its own
             (:mod:`torchdyn_arm.fused_rigid`: Newton on the attitude with the exact Jacobian along the
-            retraction) on the same terms; a :class:`~torchdyn_arm.FloatingBaseChain` keeps the previous fast
-            path: ``fast_iters`` with ``compile=True`` compiles the general fixed-iteration step.
+            retraction) on the same terms, and so does a :class:`~torchdyn_arm.FloatingBaseChain`
+            (:mod:`torchdyn_arm.fused_floating`: a split step on the group, ``6 + n`` unknowns).
 
     Gradients: with autograd enabled, ``step`` and ``rollout`` are differentiable w.r.t. the state, the controls
     and the chain's parameters by the implicit function theorem (one linear solve with the DEL Jacobian per
@@ -432,21 +435,13 @@ class VariationalIntegrator(_Stepper):
             raise ValueError(f"fast_iters must be a positive int or None, got {fast_iters!r}")
         if compile not in (None, True, False):
             raise ValueError(f"compile must be None, True or False, got {compile!r}")
-        fixed_base = isinstance(chain, SerialChain)
-        # fused kernels: fixed-base chains (fused.py) and free rigid bodies (fused_rigid.py), unconstrained
-        fusable = (fixed_base or isinstance(chain, RigidBody)) and constraints is None
-        if not fusable and not fixed_base and compile and fast_iters is None:
-            raise ValueError("compile=True needs fast_iters for a floating system (the fixed-iteration step is "
-                             "what gets compiled)")
         if fast_iters is not None and constraints is not None:
             raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
         self.compile = compile
-        # a floating base carrying an arm keeps the general fixed-iteration step (compiled on request)
-        self._fusable = fusable
+        # fused kernels, unconstrained: fixed-base chains (fused.py), free rigid bodies (fused_rigid.py), floating
+        # bases carrying a chain (fused_floating.py)
+        self._fusable = isinstance(chain, (SerialChain, RigidBody, FloatingBaseChain)) and constraints is None
         self.fast_iters = fast_iters
-        self._fast = None
-        if not fusable and not fixed_base and fast_iters is not None:
-            self._fast = torch.compile(self._fixed_step, dynamic=False) if compile else self._fixed_step
 
     def _fused_mode(self, wrenches=()) -> str | None:
         """How this call steps: ``"compiled"`` / ``"eager"`` fused kernel, or None (the general code)."""
@@ -554,29 +549,6 @@ class VariationalIntegrator(_Stepper):
         h = self.dt
         v0 = self.velocity(q0, p0)
         return self.chain.retract(q0, h * v0 + 0.5 * h**2 * self.chain.forward_dynamics(q0, v0, tau, wrenches))
-
-    def _fixed_step(self, q0, p0, tau, wrenches):
-        """``fast_iters`` Newton iterations from the warm start, with no host syncs: ``(q1, p1, scaled error)``."""
-        z = self._warm_start(q0, p0, tau, wrenches)
-        R = self._system(q0, p0, tau, wrenches, None)
-        for _ in range(self.fast_iters):
-            (r, _), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
-            z = self._retract(z, -torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1))
-        r, p1 = R(z)
-        return z, p1, r.abs().amax(-1) / (1.0 + p0.abs().amax(-1))
-
-    def _try_fast(self, q0, p0, tau, wrenches):
-        try:
-            return self._fast(q0, p0, tau, wrenches)
-        except Exception as exc:  # noqa: BLE001 — a missing compiler toolchain must not break stepping
-            if self._fast is self._fixed_step:
-                raise
-            import warnings
-
-            warnings.warn(f"torch.compile of the fixed-iteration DEL step failed ({type(exc).__name__}: {exc}); "
-                          "using the eager version", RuntimeWarning, stacklevel=3)
-            self._fast = self._fixed_step
-            return self._fast(q0, p0, tau, wrenches)
 
     def _tolerance(self, dtype) -> float:
         """The convergence threshold: ``tol``, default ``1000 · eps`` of the state's dtype."""
@@ -705,11 +677,6 @@ class VariationalIntegrator(_Stepper):
 
     def _general_solve(self, q0d, p0d, taud, wd, batch, tol, needs_grad):
         """Adaptive Newton on the whole (detached) batch: ``(z, p1, converged, err, iterations, J or None)``."""
-        if self._fast is not None and not needs_grad:
-            q1, p1, err = self._try_fast(q0d, p0d, taud, wd)
-            converged = err <= tol
-            if bool(converged.all()):
-                return q1, p1, converged, err, self.fast_iters, None
         dc0 = None
         z = self._warm_start(q0d, p0d, taud, wd)
         if self.constraints is not None:

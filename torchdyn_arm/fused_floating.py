@@ -1,0 +1,247 @@
+"""The fused DEL step of a free base carrying a spatial chain (:class:`~torchdyn_arm.FloatingBaseChain`): the
+group step of :mod:`torchdyn_arm.floating` as straight-line elementwise code, split into small kernels like the
+spatial chains' step (:func:`torchdyn_arm.fused.split_step`).
+
+The physics is the general code's (``discrete.del_residual`` with the hooks of ``floating.py``; tests hold them
+equal to ~1e-12). ``q = [r, Q, θ]``, ``ν = [v (world), ω (base), θ̇]``, ``p = [p_r (world), p_ω (base), p_θ]``;
+the midpoint rule on the group: ``r̄, θ̄`` the midpoints, ``Q̄ = Q_k ⊗ m`` the geodesic midpoint attitude
+(``Δ = Q_k† Q_{k+1} = [s; u]``, ``m = (1 + Δ)/|1 + Δ|``), ``ω = (2/h) u``. The Lagrangian's gradient is the
+analytic one of ``FloatingBaseChain.lagrangian_gradient``, built on the chain kernels' recursion
+(:func:`torchdyn_arm.fused.dynamics_terms`) in the base frame with the base's motion added to every link:
+``Ω_i = ω + Ω_i⁰``, ``ṙ_i = v_b + ω × c_i + ṙ_i⁰``, ``ṗ_j = v_b + ω × p_j + ṗ_j⁰``, ``ż_j = ω × z_j + ż_j⁰``
+(``v_b = Rᵀ v``; ⁰: the chain's own rates with the base held), gravity ``g_b = Rᵀ g``. Then
+
+- ``∂̃L/∂δr = M_total g``, ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b`` (``h = Σ m_i c_i``), ``∂L/∂θ`` the chain's;
+- ``p = [m_b v + R P⁰, J_b ω + Λ⁰ + p_1 × P⁰, p_θ]`` (``P⁰``, ``Λ⁰``: the chain's momentum and its angular
+  momentum about its first joint ``p_1``).
+
+Newton runs on tangent increments ``[δr, δφ, δθ]`` (``Q_{k+1} ← Q_{k+1} ⊗ exp(δφ)``) with the exact Jacobian
+from one dual pass whose tangent is seeded along all ``6 + n`` increments at once (a runtime one-hot, as in
+:func:`torchdyn_arm.fused._dense_residual`). The warm start is first order, ``retract(q_k, h ν_k)`` with
+``ν_k = M(q_k)⁻¹ p_k`` (``M``'s columns are the tangents of the momentum seeded along ν: no Hamel
+accelerations, which would need ``Ṁ ν``); two Newton iterations then recover the O(h³) start's accuracy
+before the chord iterations. Joint torques and base forces (``τ``, 6 + n) are supported; wrenches take the
+general code.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .fused import (
+    Dual,
+    Structure,
+    _add,
+    _amax,
+    _cross,
+    _entries,
+    _kernel_params,
+    _kinematics,
+    _link_point,
+    _matvec,
+    _qmul,
+    _scale,
+    _sub,
+    _tree,
+    _unpack,
+    dynamics_terms,
+    solve,
+)
+from .fused_rigid import _conj, _exp, _recip, _rotate, _sqrt
+
+__all__ = ["floating_params", "warm_start", "warm_kernel", "newton_kernel", "chord_kernel",
+           "dense_jacobian_kernel", "velocity", "NEWTON"]
+
+#: Newton iterations (exact Jacobian) of a step before its chord iterations: the warm start is first order
+NEWTON = 2
+
+
+def floating_params(system, like: torch.Tensor) -> tuple:
+    """``(base mass (), base inertia (3, 3), gravity (3,), *the arm's kernel parameters)`` in ``like``'s
+    dtype/device (:func:`torchdyn_arm.fused._kernel_params` of the arm, whose geometry is in the base frame)."""
+    c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
+    b = system.base
+    return (c(b.mass), c(b.inertia), c(b.gravity), *_kernel_params(system.arm, like))
+
+
+def _arm(st: Structure, wrenches=()) -> Structure:
+    return Structure("spatial", st.n, wrenches, st.has_tau)
+
+
+def _wrenches(st, wv, back):
+    """The wrenches in the base frame: ``(world forces, [(link, base-frame force, torque or None, point or None)])``
+    (``back``: the conjugate base attitude; links 0 = base … n; points in the link frame, from its COM)."""
+    out, k, total = [], 0, None
+    for link, has_torque, has_point in st.wrenches:
+        f = _entries(wv[k], 3)
+        k += 1
+        t = pt = None
+        if has_torque:
+            t = _rotate(back, _entries(wv[k], 3))
+            k += 1
+        if has_point:
+            pt = _entries(wv[k], 3)
+            k += 1
+        total = f if total is None else _add(total, f)
+        out.append((link, _rotate(back, f), t, pt))
+    return total, out
+
+
+def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
+    """``(A, B)`` (6 + n Duals each; A None with ``momentum_only``): ``A = ∂̃L/∂q + τ + Σ Yᵀ F - D ν``,
+    ``B = ∂L/∂ν`` at the attitude ``Qm`` (4 Duals), joint angles ``th``, and velocity ``v`` (world), ``w``
+    (base), ``thd``; ``wv``: the wrenches' values (:func:`torchdyn_arm.fused.wrench_values`)."""
+    mb, Jb, g = Dual(P[0]), _tree(P[1], 2), _tree(P[2], 1)
+    back = _conj(Qm)
+    f_world, loads = _wrenches(st, wv, back) if st.wrenches and not momentum_only else (None, [])
+    on_arm = [x for x in loads if x[0] > 0]  # the arm's kernels see them in the base frame, links from 0
+    arm = _arm(st, tuple((link - 1, t is not None, pt is not None) for link, _, t, pt in on_arm))
+    arm_wv = [x for _, f, t, pt in on_arm for x in (f, t, pt) if x is not None]
+    K = _unpack(arm, P[3:])
+    gb, vb = _rotate(back, g), _rotate(back, v)
+    kin = _kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
+    plus = lambda x, y: x if y is None else _add(x, y)
+    kin = kin._replace(
+        w=[_add(w, x) for x in kin.w],
+        rd=[plus(_add(vb, _cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
+        pd=[plus(_add(vb, _cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
+        zd=[plus(_cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
+    tau_th = None if tau is None else tau[6:]
+    A_th, B_th, P0, L1 = dynamics_terms(arm, K._replace(gravity=gb), th, thd, tau_th, arm_wv, momentum_only,
+                                        kin=kin, totals=True)
+    p_r = _add(_scale(mb, v), _rotate(Qm, P0))
+    p_w = _add(_add(_matvec(Jb, w), L1), _cross(K.base, P0))  # about the base COM
+    B = [*p_r, *p_w, *B_th]
+    if momentum_only:
+        return None, B
+    total = mb
+    hs = None
+    for i in range(st.n):
+        total = total + K.mass[i]
+        mc = _scale(K.mass[i], kin.r[i])
+        hs = mc if hs is None else _add(hs, mc)
+    d_r = _scale(total, g)
+    d_phi = _add(_rotate(back, _cross(p_r, v)), _cross(hs, gb))
+    if tau is not None:
+        d_r = _add(d_r, _entries(tau[:3], 3))
+        d_phi = _add(d_phi, _entries(tau[3:6], 3))
+    if loads:  # on the base: the world force, and the moment about the base COM (base frame)
+        d_r = _add(d_r, f_world)
+        for link, f, t, pt in loads:
+            x = _link_point(arm, kin, link - 1, pt) if link > 0 else pt  # from the base COM (None: at it)
+            if x is not None:
+                d_phi = _add(d_phi, _cross(x, f))
+            if t is not None:
+                d_phi = _add(d_phi, t)
+    return [*d_r, *d_phi, *A_th], B
+
+
+def _pullback(D, inv, m, a, b, h):
+    """The attitude's covectors ``(c0, c1)`` of ``a`` (of the midpoint attitude's body perturbation) and ``b`` (of
+    ω), as ``floating.attitude_midpoint``'s pullback."""
+    s, u = D[0], D[1:]
+    ub = _cross(u, b)
+    ma = _qmul(m, (0.0, *a))
+    Dc = _conj(D)
+    c0 = _sub(_sub(_rotate(m, a), _scale(inv, _qmul(ma, Dc)[1:])), _scale(1.0 / h, _add(_scale(s, b), ub)))
+    c1 = _add(_scale(inv, _qmul(Dc, ma)[1:]), _scale(1.0 / h, _sub(_scale(s, b), ub)))
+    return c0, c1
+
+
+def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
+    """``(r, p1)`` (6 + n Duals each) of the step from ``q0`` (7 + n tensors) with momentum ``p0`` to
+    ``[r1, Q0 ⊗ D, th1]`` (Duals: their tangents give the Jacobian)."""
+    n = st.n
+    r0, Q0, th0 = q0[:3], tuple(Dual(x) for x in q0[3:7]), q0[7:]
+    s, u = D[0], D[1:]
+    inv = _recip(_sqrt(2.0 * (1.0 + s)))
+    m = ((1.0 + s) * inv, *(x * inv for x in u))
+    v = [(r1[i] - r0[i]) / h for i in range(3)]
+    w = _scale(2.0 / h, u)
+    thm = [0.5 * (th1[i] + th0[i]) for i in range(n)]
+    thd = [(th1[i] - th0[i]) / h for i in range(n)]
+    A, B = _terms(st, P, _qmul(Q0, m), thm, v, w, thd, tau, wv)
+    half = [(0.5 * h) * x for x in A]
+    c0, c1 = _pullback(D, inv, m, _scale(h, A[3:6]), _scale(h, B[3:6]), h)
+    lin = lambda k: (half[k] - B[k] + p0[k], half[k] + B[k])  # (a Dual on the left: see fused.Dual)
+    rows = [lin(k) for k in range(3)] + list(zip((c0[k] + p0[3 + k] for k in range(3)), c1, strict=True)) \
+        + [lin(6 + k) for k in range(n)]
+    return [x for x, _ in rows], [y for _, y in rows]
+
+
+def _relative(q0, q1):
+    """``Δ = Q0† ⊗ Q1`` (4 tensors) of column-layout configurations."""
+    return _qmul(_conj(tuple(q0[3:7].unbind(0))), tuple(q1[3:7].unbind(0)))
+
+
+def _dense(st, P, q0, p0, q1, tau, wv, h):
+    """The residual (6 + n tensors), its momentum ``p1`` and the exact Jacobian along ``[δr, δφ, δθ]`` (rows of
+    ``(B,)`` tensors) at ``q1``: one dual pass with a single ``(6 + n, B)`` tangent."""
+    n, N = st.n, st.n + 6
+    E = torch.eye(N, dtype=q1.dtype, device=q1.device)
+    e = lambda k: E[k].unsqueeze(-1)  # the seed of increment k, (N, 1)
+    r1 = [Dual(q1[i], (e(i),)) for i in range(3)]
+    Dw, Dx, Dy, Dz = D = _relative(q0, q1)
+    cols = ((-Dx, Dw, Dz, -Dy), (-Dy, -Dz, Dw, Dx), (-Dz, Dy, -Dx, Dw))  # D ⊗ [0; e_j]: ∂D/∂δφ_j = ½ of it
+    Dd = tuple(Dual(D[c], (sum(0.5 * cols[j][c] * e(3 + j) for j in range(3)),)) for c in range(4))
+    th1 = [Dual(q1[7 + i], (e(6 + i),)) for i in range(n)]
+    r, p1 = _residual(st, P, list(q0.unbind(0)), list(p0.unbind(0)), r1, Dd, th1, tau, wv, h)
+    return [x.v for x in r], [x.v for x in p1], [[x.tangent(0)[j] for j in range(N)] for x in r]
+
+
+def _retract(q, d):
+    """``[r + δr, Q ⊗ exp(δφ), θ + δθ]`` (column layout in, stacked ``(7 + n, B)`` out)."""
+    Q = _qmul(tuple(q[3:7].unbind(0)), _exp(list(d[3:6])))
+    return torch.stack([q[0] + d[0], q[1] + d[1], q[2] + d[2], *Q, *(q[7 + i] + d[6 + i] for i in range(len(d) - 6))])
+
+
+def _momentum_matrix(st, P, q):
+    """``M(q)`` (rows of ``(B,)`` tensors): the tangents of the momentum seeded along ν (its value is zero)."""
+    n, N = st.n, st.n + 6
+    E = torch.eye(N, dtype=q.dtype, device=q.device)
+    zero = torch.zeros_like(q[0])
+    nu = [Dual(zero, (E[k].unsqueeze(-1),)) for k in range(N)]
+    _, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), _entries(q[7:], n), nu[:3], nu[3:6], nu[6:],
+                  None, momentum_only=True)
+    return [[x.tangent(0)[j] for j in range(N)] for x in B]
+
+
+def velocity(st: Structure, P, q, p, stack: bool = True):
+    """``ν = M(q)⁻¹ p`` in column layout: ``(6 + n, B)``."""
+    v = solve(_momentum_matrix(st, P, q), list(p.unbind(0)))
+    return torch.stack(v) if stack else v
+
+
+def warm_kernel(st: Structure, h: float, P, q0, p0, tau, wv):
+    """The first-order warm start ``retract(q0, h M(q0)⁻¹ p0)`` ``(7 + n, B)``."""
+    return _retract(q0, [h * x for x in velocity(st, P, q0, p0, stack=False)])
+
+
+def warm_start(run, st, h, P, q0, p0, tau, wv):
+    """The split step's warm start (``run(kernel, *args)`` calls a kernel)."""
+    return run(warm_kernel, st, h, P, q0, p0, tau, wv)
+
+
+def newton_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
+    """One Newton iteration ``(q1 ⊞ -J⁻¹ r (7 + n, B), J (6 + n, 6 + n, B))``."""
+    r, _, J = _dense(st, P, q0, p0, q1, tau, wv, h)
+    d = solve(J, r)
+    return _retract(q1, [-x for x in d]), torch.stack([torch.stack(row) for row in J])
+
+
+def chord_kernel(st: Structure, h: float, P, q0, p0, q1, J, tau, wv):
+    """A chord iteration with ``J`` and the step's outputs at ``q1``: ``(q1 ⊞ -J⁻¹ r, p1, scaled residual)``."""
+    N = st.n + 6
+    Dd = tuple(Dual(x) for x in _relative(q0, q1))
+    r, p1 = _residual(st, P, list(q0.unbind(0)), list(p0.unbind(0)), _entries(q1[:3], 3), Dd,
+                      _entries(q1[7:], st.n), tau, wv, h)
+    r = [x.v for x in r]
+    d = solve([[J[i, j] for j in range(N)] for i in range(N)], r)
+    err = _amax([x.abs() for x in r]) / (1.0 + _amax([x.abs() for x in p0.unbind(0)]))
+    return _retract(q1, [-x for x in d]), torch.stack([x.v for x in p1]), err
+
+
+def dense_jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
+    """Exact ``∂r/∂δ`` at ``q1`` for ``q1 ← retract(q1, δ)``: ``(B, 6 + n, 6 + n)``."""
+    _, _, J = _dense(st, P, q0, p0, q1, tau, wv, h)
+    return torch.stack([torch.stack(row, -1) for row in J], -2)
