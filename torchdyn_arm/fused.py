@@ -769,9 +769,9 @@ def del_jacobian(st: Structure, P, q0, p0, q1, tau, wv, h: float) -> torch.Tenso
 
 
 # --------------------------------------------------------------------------------------------------------------
-# the split DEL step: where one kernel would not compile (spatial chains, planar ones beyond 3 links), the step
-# of :func:`del_step` runs as a few small kernels, called in turn: the mass matrix, the warm start, one Newton
-# iteration (the same package each iteration) and the final residual. Same algorithm, same numbers to rounding.
+# the split DEL step: where one kernel would not compile (spatial chains, planar ones beyond 3 links, a floating
+# base with an arm: fused_floating.py), the step runs as a few small kernels called in turn: the warm start, a
+# Newton iteration with the exact Jacobian, chord iterations with it. The same root to the tolerance.
 
 
 def _dense_residual(st, P, q0, p0, z, tau, wv, h):
@@ -845,12 +845,13 @@ def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: 
 
 def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
                batch: int = 2):
-    """The DEL step of a split structure as small kernels called in turn: the mass matrix
-    (:func:`~torchdyn_arm.fused_core.mass_kernel`, the package ``mass_matrix`` uses), the warm start
-    (:func:`warm_kernel`), one Newton iteration with the exact Jacobian (:func:`newton_kernel`), then chord
-    iterations with that Jacobian (:func:`chord_kernel`) until every sample is within ``tol`` — checked (one
-    host sync each) from the ``iters``-th iteration on, at most ``CHORD_FACTOR · iters`` of them. Returns
-    ``(q1, p1, err, iterations)``; samples still above ``tol`` are the caller's to re-solve.
+    """The DEL step of a split structure as small kernels called in turn (those of :func:`_physics`: this module
+    for chains, :mod:`torchdyn_arm.fused_floating` for a floating base): the warm start (:func:`warm_start`: the
+    mass matrix, the package ``mass_matrix`` uses, then :func:`warm_kernel`), ``NEWTON`` Newton iterations with
+    the exact Jacobian (:func:`newton_kernel`; 1 for chains, 2 after the floating base's first-order warm start),
+    then chord iterations with the last Jacobian (:func:`chord_kernel`) until every sample is within ``tol`` —
+    checked (one host sync each) from the ``iters``-th iteration on, at most ``CHORD_FACTOR · iters`` in all.
+    Returns ``(q1, p1, err, iterations)``; samples still above ``tol`` are the caller's to re-solve.
 
     Why chord iterations: a Newton iteration costs n dual passes' worth of tangent work (the Jacobian), a chord
     iteration one value pass; from the O(h³) warm start the first Newton iteration leaves an error whose chord
