@@ -858,7 +858,7 @@ def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: flo
     contraction per iteration is of the same order. Measured (7-link spatial chain, 2000 random states, |q̇| ~
     3 rad/s, h = 0.01): 3 Newton iterations 0 % above tol, Newton + 2 chord 2.4 %, Newton + 4 chord 0 %."""
     phys = _physics(st)
-    run = lambda fn, *a: call(fn, (fn.__name__, st, q0.dtype), *a, compile=compile, batch=batch)
+    run = lambda fn, *a: call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=compile, batch=batch)  # a[0]: its st
     z = phys.warm_start(run, st, h, P, q0, p0, tau, wv)
     for _ in range(phys.NEWTON):
         z, J = run(phys.newton_kernel, st, h, P, q0, p0, z, tau, wv)
