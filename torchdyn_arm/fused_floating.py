@@ -41,13 +41,12 @@ from .fused import (
     _matvec,
     _qmul,
     _scale,
-    _sub,
     _tree,
     _unpack,
     dynamics_terms,
     solve,
 )
-from .fused_rigid import _conj, _exp, _recip, _rotate, _sqrt
+from .fused_rigid import _conj, _exp, _midpoint, _pullback, _rotate
 
 __all__ = ["floating_params", "warm_start", "warm_kernel", "newton_kernel", "chord_kernel",
            "dense_jacobian_kernel", "velocity", "NEWTON"]
@@ -136,28 +135,14 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
     return [*d_r, *d_phi, *A_th], B
 
 
-def _pullback(D, inv, m, a, b, h):
-    """The attitude's covectors ``(c0, c1)`` of ``a`` (of the midpoint attitude's body perturbation) and ``b`` (of
-    ω), as ``floating.attitude_midpoint``'s pullback."""
-    s, u = D[0], D[1:]
-    ub = _cross(u, b)
-    ma = _qmul(m, (0.0, *a))
-    Dc = _conj(D)
-    c0 = _sub(_sub(_rotate(m, a), _scale(inv, _qmul(ma, Dc)[1:])), _scale(1.0 / h, _add(_scale(s, b), ub)))
-    c1 = _add(_scale(inv, _qmul(Dc, ma)[1:]), _scale(1.0 / h, _sub(_scale(s, b), ub)))
-    return c0, c1
-
-
 def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
     """``(r, p1)`` (6 + n Duals each) of the step from ``q0`` (7 + n tensors) with momentum ``p0`` to
     ``[r1, Q0 ⊗ D, th1]`` (Duals: their tangents give the Jacobian)."""
     n = st.n
     r0, Q0, th0 = q0[:3], tuple(Dual(x) for x in q0[3:7]), q0[7:]
-    s, u = D[0], D[1:]
-    inv = _recip(_sqrt(2.0 * (1.0 + s)))
-    m = ((1.0 + s) * inv, *(x * inv for x in u))
+    inv, m = _midpoint(D)
     v = [(r1[i] - r0[i]) / h for i in range(3)]
-    w = _scale(2.0 / h, u)
+    w = _scale(2.0 / h, D[1:])
     thm = [0.5 * (th1[i] + th0[i]) for i in range(n)]
     thd = [(th1[i] - th0[i]) / h for i in range(n)]
     A, B = _terms(st, P, _qmul(Q0, m), thm, v, w, thd, tau, wv)

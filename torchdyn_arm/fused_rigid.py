@@ -82,26 +82,39 @@ def _body_torque(st, wv, Q):
     return tb
 
 
-def _attitude(st, P, Q0, pw0, D, tau, wv, h):
-    """``(r_ω, p1_ω)`` (3-tuples of Duals) of the relative rotation ``D`` (a 4-tuple of Duals)."""
-    _, J, _, _ = P
+def _midpoint(D):
+    """``(1/|1 + Δ|, m = (1 + Δ)/|1 + Δ|)`` of the relative rotation ``Δ = [s; u]`` (4 Duals): ``Q_k ⊗ m`` is the
+    geodesic midpoint attitude (``floating.attitude_midpoint``)."""
     s, u = D[0], D[1:]
-    norm = _sqrt(2.0 * (1.0 + s))
-    inv = _recip(norm)
-    m = ((1.0 + s) * inv, u[0] * inv, u[1] * inv, u[2] * inv)
-    torque = None if tau is None else tuple(Dual(tau[3 + i]) for i in range(3))
-    if st.wrenches:
-        torque = _add_any(torque, _body_torque(st, wv, _qmul(Q0, m)))
-    b = _scale(2.0, _matvec(J, u))  # h J ω with ω = (2/h) u
+    inv = _recip(_sqrt(2.0 * (1.0 + s)))
+    return inv, ((1.0 + s) * inv, u[0] * inv, u[1] * inv, u[2] * inv)
+
+
+def _pullback(D, inv, m, a, b, h):
+    """``(c0, c1)``: covectors ``a`` (of the midpoint attitude's body perturbation; None: zero) and ``b`` (of ω)
+    mapped to those of body rotation vectors applied to ``Q_k`` and ``Q_{k+1}``, as
+    ``floating.attitude_midpoint``'s pullback (``inv``, ``m``: :func:`_midpoint`)."""
+    s, u = D[0], D[1:]
     ub = _cross(u, b)
     c0 = _scale(-1.0 / h, _add(_scale(s, b), ub))
     c1 = _scale(1.0 / h, _sub(_scale(s, b), ub))
-    if torque is not None:
-        a = _scale(h, torque)
+    if a is not None:
         ma = _qmul(m, (0.0, *a))
         Dc = _conj(D)
         c0 = _add(c0, _sub(_rotate(m, a), _scale(inv, _qmul(ma, Dc)[1:])))
         c1 = _add(c1, _scale(inv, _qmul(Dc, ma)[1:]))
+    return c0, c1
+
+
+def _attitude(st, P, Q0, pw0, D, tau, wv, h):
+    """``(r_ω, p1_ω)`` (3-tuples of Duals) of the relative rotation ``D`` (a 4-tuple of Duals)."""
+    _, J, _, _ = P
+    inv, m = _midpoint(D)
+    torque = None if tau is None else tuple(Dual(tau[3 + i]) for i in range(3))
+    if st.wrenches:
+        torque = _add_any(torque, _body_torque(st, wv, _qmul(Q0, m)))
+    b = _scale(2.0, _matvec(J, D[1:]))  # h J ω with ω = (2/h) u
+    c0, c1 = _pullback(D, inv, m, None if torque is None else _scale(h, torque), b, h)
     return _add(pw0, c0), c1
 
 
