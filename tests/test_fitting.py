@@ -133,14 +133,15 @@ def test_levenberg_marquardt_rejects_steps_that_cannot_be_simulated():
             raise ValueError("overflow")
         return theta**2 - 2.0
 
-    theta, loss = F._levenberg_marquardt(torch.tensor([0.01]), residual, lambda t: 2 * t[:, None], iters=100,
-                                         lam=1e-12)
+    theta, loss = F._levenberg_marquardt(torch.tensor([0.01]), residual,
+                                         lambda t, r: F._DenseNormal(2 * t[:, None], r), iters=100, lam=1e-12)
     assert abs(float(theta) - 2**0.5) < 1e-8 and loss < 1e-15
 
 
 def test_levenberg_marquardt_jacobian_matches_forward_mode_ad():
-    """The shooting Jacobian (central differences of fused rollouts) against exact forward-mode tangents through
-    the integrator's implicit steps (the general code), column by column."""
+    """The shooting Jacobian (central differences of the batched fused rollouts of all perturbed models) against
+    exact forward-mode tangents through the integrator's implicit steps (the general code), column by column;
+    the block elimination of its normal equations against the dense solve."""
     import torch.autograd.forward_ad as fwAD
 
     from torchdyn_arm.identification import PhysicalParameters
@@ -150,16 +151,23 @@ def test_levenberg_marquardt_jacobian_matches_forward_mode_ad():
     physics = F._Physics(template, PhysicalParameters(template))
     q, tau = torch.as_tensor(m.q), torch.as_tensor(m.tau)
     seg = torch.arange(0, 30, 15)[:, None] + torch.arange(16)
-    shoot = F._Shooting(physics, functools.partial(F.held_rollout, dt=m.dt), q[seg], tau[seg[:, :-1]])
+    rollout = functools.partial(F.held_rollout, dt=m.dt)
+    shoot = F._Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], F._KernelRollout(template, m.dt, 2, False))
+    general = F._Shooting(physics, rollout, q[seg], tau[seg[:, :-1]])
     theta = torch.cat([physics.vector(), torch.linspace(-1, 1, 4, dtype=torch.float64), q[seg[:, 0]].reshape(-1)])
     with torch.no_grad():
         J = shoot.jacobian(theta)
+        r = shoot.residual(theta)
+        torch.testing.assert_close(r, general.residual(theta), atol=1e-11, rtol=0)
+        for lam in (1e-3, 1.0):
+            torch.testing.assert_close(shoot.normal(theta, r).solve(lam), F._DenseNormal(J, r).solve(lam),
+                                       atol=1e-9, rtol=1e-7)
     assert J.shape == (2 * 16 * 2, theta.numel())
     for j in [0, 3, 7, 12, physics.vector().numel() + 1, theta.numel() - 2]:
         with fwAD.dual_level():
             e = torch.zeros_like(theta)
             e[j] = 1.0
-            exact = fwAD.unpack_dual(shoot.residual(fwAD.make_dual(theta, e))).tangent
+            exact = fwAD.unpack_dual(general.residual(fwAD.make_dual(theta, e))).tangent
         torch.testing.assert_close(J[:, j], exact, atol=1e-7 * (1 + exact.abs().max()), rtol=1e-6)
         assert exact.abs().max() > 1e-6, j
 
@@ -198,3 +206,20 @@ def test_fits_a_spatial_arm_tracking_a_designed_excitation():
     # over [-π, π]³ M 1.53 %, G 2.12 % (target 5 %); the nominal guess was M 6.6 %, G 35 % off
     assert data["mass_matrix"] < 0.025 and data["gravity"] < 0.025, data
     assert whole["mass_matrix"] < 0.05 and whole["gravity"] < 0.05, whole
+
+
+def test_kernel_rollout_simulates_many_models_in_one_batch():
+    """K spatial arms of one kinematics (a split DEL step) × W windows in one batch of the fused kernels, each
+    against its own rollout on the general code."""
+    c = tda.testing.random_spatial_chain(2, seed=0, damping=True)
+    chains = [tda.SpatialChain(c.axes, c.a * (1 + k), c.a + c.b - c.a * (1 + k), c.mass * (1 + 0.5 * k),
+                               c.inertia * (1 - 0.3 * k), rotations=c.rotations, base=c.base, gravity=c.gravity,
+                               damping=c.damping * k) for k in range(3)]
+    g = torch.Generator().manual_seed(0)
+    q0, qd0 = torch.randn(2, 3, 2, 2, generator=g, dtype=torch.float64)  # (K, W, n)
+    tau = torch.randn(2, 4, 2, generator=g, dtype=torch.float64)  # (W, L, n)
+    Q, _ = F._KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau)
+    assert Q.shape == (3, 2, 5, 2)
+    for k, chain in enumerate(chains):
+        ref = F.held_rollout(chain, q0[k], qd0[k], tau, dt=0.01, compile=False)[0]
+        torch.testing.assert_close(Q[k], ref, atol=1e-12, rtol=0)

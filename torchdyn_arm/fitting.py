@@ -12,8 +12,10 @@ Levenberg–Marquardt, start angle) to the recorded angles. No velocity or accel
 angles for the fit, so neither angle noise nor held-torque steps bias it (they bias the classical
 inverse-dynamics least squares badly at 100 Hz: README, Model fitting). The stages (``windows``) go from short
 windows, whose loss is nearly quadratic in the parameters and forgives a poor initial guess, to long ones, which
-see the parameters better. Each stage is solved by Levenberg–Marquardt (Jacobian by differences of fused
-rollouts, milliseconds each) where the chain's rollouts are compiled, else by L-BFGS with implicit gradients.
+see the parameters better. Each stage is solved by Levenberg–Marquardt where the chain's DEL step is compiled:
+its Jacobian by central differences of the rollouts of every perturbed model, all simulated in one batch of the
+fused kernels (the kernels take one parameter set per sample), and its normal equations solved with the windows'
+start states eliminated (their blocks are independent). Elsewhere, L-BFGS with implicit gradients.
 
 Identifiability: joint-space data determine the dynamics only through the *base parameters*
 (:func:`~torchdyn_arm.identification.base_parameters`): for the double pendulum with known link lengths
@@ -38,7 +40,7 @@ from torch.func import functional_call
 
 from . import fused, fused_core
 from . import identification as ident
-from ._batch import check_number
+from ._batch import check_number, spd_solve
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
 
@@ -173,7 +175,8 @@ class FitResult:
 
 
 def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int | None = None,
-              holdout: float = 1.0, substeps: int = 2, method: str | None = None, log=print) -> FitResult:
+              holdout: float = 1.0, substeps: int = 2, method: str | None = None, compile: bool | None = None,
+              log=print) -> FitResult:
     """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to ``motion``.
 
     Args:
@@ -186,11 +189,15 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         substeps: integrator steps per data sample: the midpoint rule's O(h²) error at the data's rate is a
             model error that would bias the parameters;
         method: the optimizer of each stage (module docstring): ``"lm"``, Levenberg–Marquardt over the
-            parameters and every window's start state, with a Jacobian by differences of rollouts; ``"lbfgs"``,
-            L-BFGS with implicit gradients, the start angles held at the recorded samples; ``None`` (default):
-            ``"lm"`` where the chain's rollouts run on the compiled fused kernel
-            (:func:`torchdyn_arm.fused.worth_compiling`: planar chains up to 3 links), ``"lbfgs"`` otherwise
-            (there a rollout is the general code's, ~200x slower, and the Jacobian needs 2 per parameter);
+            parameters and every window's start state, with a Jacobian by differences of rollouts of all the
+            perturbed models in one batch on the fused DEL kernels; ``"lbfgs"``, L-BFGS with implicit
+            gradients, the start angles held at the recorded samples; ``None`` (default): ``"lm"`` where the
+            chain's DEL step runs on compiled kernels (``compile``), ``"lbfgs"`` otherwise (there the kernels
+            would run eagerly, ~100x slower);
+        compile: whether the rollouts run on compiled fused kernels, as
+            :class:`~torchdyn_arm.VariationalIntegrator`'s ``compile``: ``None`` (default) where they compile in
+            about a minute (:func:`torchdyn_arm.fused.step_size`: planar chains, spatial ones up to 4 links),
+            ``True`` for any chain (a 7-link arm's kernels compile in ~5 minutes, once per machine);
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
     triangle inequalities, damping ≥ 0). The excitation warning
@@ -200,9 +207,12 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     """
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
+    if compile not in (None, True, False):
+        raise ValueError(f"compile must be None, True or False, got {compile!r}")
+    with_torques = fused.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
+    compiled = fused.worth_compiling(with_torques, compile, fused.step_size)
     if method is None:
-        with_torques = fused.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
-        method = "lm" if fused.worth_compiling(with_torques, None) else "lbfgs"
+        method = "lm" if compiled else "lbfgs"
     if method not in ("lm", "lbfgs"):
         raise ValueError(f"method must be 'lm', 'lbfgs' or None, got {method!r}")
     windows = windows if windows is not None else (10, 25, 50, 100) if method == "lm" else (10, 25, 50)
@@ -233,7 +243,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     qd_known = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt, half=3)[1])
     model = ident.PhysicalParameters(template)
 
-    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps)
+    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps, compile=compile)
+    kernels = _KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
     physics = _Physics(template, model)
     theta_m = physics.vector()
@@ -243,11 +254,11 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     for stage, length in enumerate(windows):
         idx = torch.arange(0, t_train - length, length)
         seg = idx[:, None] + torch.arange(length + 1)
-        shoot = _Shooting(physics, rollout, q[seg], tau[seg[:, :-1]])
+        shoot = _Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], kernels)
         if method == "lm":
             with torch.no_grad():
                 start = torch.cat([theta_m, qd_est[idx].reshape(-1), q_est[idx].reshape(-1)])
-                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.jacobian, iters)
+                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.normal, iters)
         else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: README)
             start = torch.cat([theta_m, qd_est[idx].reshape(-1), q[idx].reshape(-1)])
             theta, loss = _lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
@@ -257,7 +268,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         if stage == len(windows) - 1:
             break  # the hand-off rollout below only serves a next stage
         with torch.no_grad():
-            fitted_q, fitted_qd = rollout(physics(theta_m), q0, qd0, shoot.tau)
+            fitted_q, fitted_qd = shoot.states(theta_m, q0, qd0)
             qd_est, q_est = qd_known.clone(), q.clone()
             qd_est[: seg.numel() - len(idx)] = fitted_qd[:, :-1].reshape(-1, n)
             q_est[: seg.numel() - len(idx)] = fitted_q[:, :-1].reshape(-1, n)
@@ -302,14 +313,69 @@ class _Physics:
         return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
 
 
+#: the kernel parameters a fit changes (the last seven entries of every chain's layout are
+#: ``a, b, mass, inertia, gravity, base, damping``: :func:`torchdyn_arm.fused._kernel_params`)
+_FITTED = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in fused._CHAIN_NAMES[2])
+
+
+def _parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
+    """The fused kernels' parameters (:func:`torchdyn_arm.fused.kernel_params` layout) of ``K`` chains that share
+    their kinematics, for a batch of ``K · repeat`` samples in which sample ``k · repeat + w`` belongs to chain
+    ``k``: the inertial parameters and dampings get a trailing batch dim ``(..., K · repeat)`` (also for one
+    chain: one package signature serves every call), the kinematic ones stay shared. The kernels are
+    elementwise in every parameter entry, so an entry ``(B,)`` broadcasts like the state's rows: one rollout
+    simulates K models (tested against each chain's own rollout)."""
+    Ps = [fused._kernel_params(c, like) for c in chains]
+    batched = (False,) * (len(Ps[0]) - len(_FITTED)) + _FITTED
+    return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
+                 for k, b in enumerate(batched))
+
+
+class _KernelRollout:
+    """Rollouts of many models at once on the fused DEL kernels (compiled or eager): the Levenberg–Marquardt
+    fit's residuals and Jacobian columns, ``K`` models × ``W`` windows in one batch (:func:`_parameter_batch`).
+    Only angles come back; a sample that misses the step tolerance after the kernels' iterations keeps its
+    iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
+
+    def __init__(self, template: SerialChain, dt: float, substeps: int, compile: bool):
+        self.st = fused.structure_of(template, (), tau=True)
+        self.h, self.substeps, self.compile = dt / substeps, substeps, compile
+        self.tol = 1e3 * torch.finfo(torch.float64).eps  # VariationalIntegrator's default
+
+    def __call__(self, chains, q0, qd0, tau):
+        """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
+        under the held torques ``tau (W, L, n)``."""
+        K, W, n = q0.shape
+        B = K * W
+        P = _parameter_batch(chains, q0, W)
+        run = lambda fn, *a: fused.call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=self.compile, batch=B)
+        q = q0.reshape(B, n).t().contiguous()
+        sm = self.st._replace(has_tau=False)
+        M = run(fused_core.mass_kernel, sm, P, (q,), ())
+        p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
+        taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
+        qs, ps = [q], [p]
+        for k in range(tau.shape[1]):
+            tk = taus[:, k].contiguous()
+            for _ in range(self.substeps):
+                q, p, _, _ = fused.del_step_call(self.st, self.h, 3, P, q, p, tk, (), self.tol, compile=self.compile,
+                                                 batch=B)
+            qs.append(q)
+            ps.append(p)
+        back = lambda xs: torch.stack(xs, 1).reshape(n, -1, K, W).permute(2, 3, 1, 0)
+        return back(qs), back(ps)
+
+
 class _Shooting:
     """One multiple-shooting stage: ``W`` windows of recorded angles ``q_seg (W, L+1, n)`` under held torques
     ``tau (W, L, n)``, each simulated from its own start state. The unknowns
     ``θ = [θ_m, q̇_0 (W n), q_0 (W n)]``: the model's parameters and every window's start velocity and angle (the
-    start angles are fitted too: pinning them to noisy samples biased the parameters, README)."""
+    start angles are fitted too: pinning them to noisy samples biased the parameters, README). ``kernels``
+    (:class:`_KernelRollout`) simulates many models in one batch: the residuals and Jacobian of
+    Levenberg–Marquardt; without it (L-BFGS) ``rollout`` simulates one, with gradients."""
 
-    def __init__(self, physics: _Physics, rollout, q_seg, tau):
-        self.physics, self.rollout, self.q_seg, self.tau = physics, rollout, q_seg, tau
+    def __init__(self, physics: _Physics, rollout, q_seg, tau, kernels: _KernelRollout | None = None):
+        self.physics, self.rollout, self.q_seg, self.tau, self.kernels = physics, rollout, q_seg, tau, kernels
         self.W, self.n, self.pm = q_seg.shape[0], q_seg.shape[-1], sum(physics.sizes)
 
     def split(self, theta):
@@ -318,67 +384,135 @@ class _Shooting:
         return theta[:pm], theta[pm : pm + W * n].view(W, n), theta[pm + W * n :].view(W, n)
 
     def simulate(self, theta_m, q0, qd0):
-        """``(..., W, L+1, n)``: the windows' angles at the data's samples."""
+        """``(W, L+1, n)``: the windows' angles at the data's samples."""
+        if self.kernels is not None:
+            return self.kernels([self.physics(theta_m)], q0[None], qd0[None], self.tau)[0][0]
         return self.rollout(self.physics(theta_m), q0, qd0, self.tau)[0]
+
+    def states(self, theta_m, q0, qd0):
+        """``(q, q̇)`` ``(W, L+1, n)`` at the data's samples (the next stage's start states)."""
+        if self.kernels is None:
+            return self.rollout(self.physics(theta_m), q0, qd0, self.tau)
+        chain = self.physics(theta_m)
+        q, p = (x[0] for x in self.kernels([chain], q0[None], qd0[None], self.tau))
+        with fused_core.general_code():  # the chain's own mass-matrix package would be one more compile
+            return q, spd_solve(chain.mass_matrix(q), p)
 
     def residual(self, theta):
         """Simulated minus recorded angles, flat ``(W (L+1) n,)`` (rad)."""
         tm, qd0, q0 = self.split(theta)
         return (self.simulate(tm, q0, qd0) - self.q_seg).reshape(-1)
 
-    def jacobian(self, theta):
-        """``∂r/∂θ`` by central differences of rollouts: two per model parameter, and one batched rollout for
-        all start-state columns (component j of every window at once: a window depends only on its own start).
-        Differences, not the implicit gradient, because a rollout on the fused kernel costs milliseconds and
-        the Jacobian needs one column per unknown (tested against forward-mode AD through the integrator)."""
+    def blocks(self, theta):
+        """The Jacobian ``∂r/∂θ`` by window: ``(J_m (W, R, pm), J_s (W, R, 2n))`` with ``R = (L+1) n`` rows per
+        window, ``J_m`` along the model's parameters and ``J_s`` along the window's own start velocity and angle
+        (the rest of its row is zero: a window depends only on its own start). Central differences, all in one
+        batched rollout of ``2 pm + 4 n`` models (two per model parameter, four per start-state component:
+        component j of every window at once), because a batched fused rollout costs about what one does and
+        the Jacobian needs a column per unknown (tested against forward-mode AD through the integrator)."""
         tm, qd0, q0 = self.split(theta)
         pm, W, n = self.pm, self.W, self.n
         h = torch.finfo(theta.dtype).eps ** (1 / 3) * (1 + theta.abs())
-        cols = []
-        for j in range(pm):
-            e = torch.zeros_like(tm)
-            e[j] = h[j]
-            cols.append(((self.simulate(tm + e, q0, qd0) - self.simulate(tm - e, q0, qd0)) / (2 * h[j])).reshape(-1))
+        E = torch.diag(h[:pm])
+        thetas = [*(tm + E), *(tm - E)]
         hv, hq = h[pm : pm + W * n].view(W, n), h[pm + W * n :].view(W, n)
         I = torch.eye(n, dtype=theta.dtype)[:, None, :]
         Ev, Eq, Z = I * hv, I * hq, torch.zeros_like(I * hq)  # (n, W, n): row j perturbs component j
-        out = self.simulate(tm, q0 + torch.cat([Z, Z, Eq, -Eq]), qd0 + torch.cat([Ev, -Ev, Z, Z]))
-        blocks = [torch.stack(cols, -1)]
-        for k, hs in ((0, hv), (2 * n, hq)):
-            D = (out[k : k + n] - out[k + n : k + 2 * n]) / (2 * hs.t()[:, :, None, None])  # (j, W, L+1, n)
-            blocks.append(torch.einsum("jwtk,wv->wtkvj", D, torch.eye(W, dtype=theta.dtype)).reshape(-1, W * n))
-        return torch.cat(blocks, -1)
+        dq = torch.cat([torch.zeros(2 * pm, W, n, dtype=theta.dtype), Z, Z, Eq, -Eq])
+        dv = torch.cat([torch.zeros(2 * pm, W, n, dtype=theta.dtype), Ev, -Ev, Z, Z])
+        chains = [self.physics(t) for t in thetas] + [self.physics(tm)] * (4 * n)
+        out = self.kernels(chains, q0 + dq, qd0 + dv, self.tau)[0]
+        out = out.reshape(-1, W, self.q_seg[0].numel())  # (2 pm + 4 n, W, R)
+        Jm = ((out[:pm] - out[pm : 2 * pm]) / (2 * h[:pm, None, None])).permute(1, 2, 0)
+        s = out[2 * pm :]
+        Jv = (s[:n] - s[n : 2 * n]) / (2 * hv.t()[:, :, None])
+        Jq = (s[2 * n : 3 * n] - s[3 * n :]) / (2 * hq.t()[:, :, None])
+        return Jm, torch.cat([Jv, Jq]).permute(1, 2, 0)
+
+    def jacobian(self, theta):
+        """The dense ``∂r/∂θ`` ``(W R, pm + 2 W n)`` of :meth:`blocks` (for small problems and tests)."""
+        Jm, Js = self.blocks(theta)
+        W, R, n = self.W, Jm.shape[1], self.n
+        eye = torch.eye(W, dtype=theta.dtype)
+        dense = lambda X: torch.einsum("wrj,wv->wrvj", X, eye).reshape(W * R, W * n)
+        return torch.cat([Jm.reshape(W * R, -1), dense(Js[..., :n]), dense(Js[..., n:])], -1)
+
+    def normal(self, theta, r):
+        """The Gauss–Newton system at ``θ`` with residual ``r`` (:class:`_ShootingNormal`)."""
+        return _ShootingNormal(*self.blocks(theta), r.view(self.W, -1))
+
+
+class _DenseNormal:
+    """The Gauss–Newton normal equations ``JᵀJ δ = -Jᵀr`` of a dense Jacobian ``J (N, P)``, with Marquardt's
+    diagonal damping: :meth:`solve` gives the Levenberg–Marquardt step at ``λ``."""
+
+    def __init__(self, J, r):
+        self.A, self.g = J.t() @ J, J.t() @ r
+        d = torch.diagonal(self.A)
+        self.d = d.clamp_min(1e-12 * float(d.max()))
+
+    def solve(self, lam: float):
+        return torch.linalg.solve(self.A + lam * torch.diag(self.d), -self.g)
+
+
+class _ShootingNormal:
+    """The normal equations of a shooting stage, kept in their arrow structure: the model's block ``A_mm``
+    ``(pm, pm)``, each window's coupling ``A_ms (W, pm, 2n)`` and start-state block ``A_ss (W, 2n, 2n)``.
+    :meth:`solve` eliminates the start states (the Schur complement, as in bundle adjustment): O(W (pm² n))
+    instead of the dense system's O((pm + 2 W n)³), and nothing of size (W n)² is formed (a 7-link arm's 190
+    windows would make it 2700 × 2700)."""
+
+    def __init__(self, Jm, Js, r):
+        self.Amm = torch.einsum("wrp,wrq->pq", Jm, Jm)
+        self.Ams = torch.einsum("wrp,wrs->wps", Jm, Js)
+        self.Ass = torch.einsum("wrs,wrt->wst", Js, Js)
+        self.gm, self.gs = torch.einsum("wrp,wr->p", Jm, r), torch.einsum("wrs,wr->ws", Js, r)
+        dm, ds = torch.diagonal(self.Amm), torch.diagonal(self.Ass, dim1=-2, dim2=-1)
+        floor = 1e-12 * float(torch.maximum(dm.max(), ds.max()))
+        self.dm, self.ds = dm.clamp_min(floor), ds.clamp_min(floor)
+
+    def solve(self, lam: float):
+        """The step ``[δθ_m, δq̇_0 (W n), δq_0 (W n)]`` at damping ``λ``."""
+        pm, n = self.Amm.shape[0], self.Ass.shape[-1] // 2
+        S = self.Ass + lam * torch.diag_embed(self.ds)
+        X = torch.linalg.solve(S, torch.cat([self.Ams.transpose(1, 2), self.gs[..., None]], -1))  # (W, 2n, pm+1)
+        Sm = self.Amm + lam * torch.diag(self.dm) - torch.einsum("wps,wsq->pq", self.Ams, X[..., :pm])
+        dm = torch.linalg.solve(Sm, -self.gm + torch.einsum("wps,ws->p", self.Ams, X[..., pm]))
+        ds = -(X[..., pm] + torch.einsum("wsp,p->ws", X[..., :pm], dm))
+        return torch.cat([dm, ds[:, :n].reshape(-1), ds[:, n:].reshape(-1)])
+
+    def model_covariance(self):
+        """``[(JᵀJ)⁻¹]_mm``, the model block of the inverse: the inverse of the Schur complement (pseudo-inverse
+        in the diagonal scaling, so an unexcited direction gets no variance instead of overflowing)."""
+        X = torch.linalg.solve(self.Ass, self.Ams.transpose(1, 2))
+        Sm = self.Amm - torch.einsum("wps,wsq->pq", self.Ams, X)
+        d = torch.diagonal(Sm).clamp_min(1e-300).sqrt()
+        D = d[:, None] * d[None, :]
+        return torch.linalg.pinv(Sm / D, rtol=1e-10, hermitian=True) / D
 
 
 def _base_std(shoot: _Shooting, theta, base: ident.BaseParameters) -> torch.Tensor:
     """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance
-    ``σ̂² (JᵀJ)⁺`` (angle noise estimated from the residual), mapped through ``β(θ_m)`` to first order."""
+    ``σ̂² (JᵀJ)⁻¹`` (angle noise estimated from the residual), mapped through ``β(θ_m)`` to first order."""
     with torch.no_grad():
-        r, J = shoot.residual(theta), shoot.jacobian(theta)
-    N, P = J.shape
-    scale = J.norm(dim=0)
-    scale = torch.where(scale > 0, scale, torch.ones_like(scale))  # a column without influence keeps variance 0
-    Js = J / scale
-    cov = torch.linalg.pinv(Js.t() @ Js, rtol=1e-10, hermitian=True) / (scale[:, None] * scale[None, :])
-    cov = cov * float(r @ r) / max(N - P, 1)
-    pm = shoot.pm
+        r = shoot.residual(theta)
+        cov = shoot.normal(theta, r).model_covariance() * float(r @ r) / max(r.numel() - theta.numel(), 1)
     G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm))),
-                                           theta[:pm].clone())
-    return torch.sqrt(torch.diagonal(G @ cov[:pm, :pm] @ G.t()).clamp_min(0))
+                                           theta[: shoot.pm].clone())
+    return torch.sqrt(torch.diagonal(G @ cov @ G.t()).clamp_min(0))
 
 
-def _levenberg_marquardt(theta, residual, jacobian, iters: int, lam: float = 1e-3):
-    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); returns ``(θ, mean r²)``.
-    A trial step whose residual is not finite, or at which ``residual`` raises ``ValueError`` (parameters so
-    far out that they overflow: no chain to simulate), is rejected like one that raises the loss."""
+def _levenberg_marquardt(theta, residual, normal, iters: int, lam: float = 1e-3):
+    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); ``normal(θ, r)`` gives the
+    Gauss–Newton system (:class:`_DenseNormal`, :class:`_ShootingNormal`); returns ``(θ, mean r²)``. A trial
+    step whose residual is not finite, or at which ``residual`` raises ``ValueError`` (parameters so far out
+    that they overflow: no chain to simulate), is rejected like one that raises the loss."""
     r = residual(theta)
     loss = float(r @ r)
     for _ in range(iters):
-        J = jacobian(theta)
-        A, g = J.t() @ J, J.t() @ r
-        D = torch.diag(torch.diagonal(A).clamp_min(1e-12 * float(torch.diagonal(A).max())))
+        system = normal(theta, r)
         while lam < 1e12:
-            step = torch.linalg.solve(A + lam * D, -g)
+            step = system.solve(lam)
             try:
                 r_new = residual(theta + step)
                 new = float(r_new @ r_new)
