@@ -220,6 +220,15 @@ def test_kernel_rollout_simulates_many_models_in_one_batch():
     tau = torch.randn(2, 4, 2, generator=g, dtype=torch.float64)  # (W, L, n)
     Q, _ = F._KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau)
     assert Q.shape == (3, 2, 5, 2)
+    far = F._KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau, shared=True)[0]  # the split step's
+    torch.testing.assert_close(far, Q, atol=1e-12, rtol=0)  # fallback: models too far apart to share a Jacobian
     for k, chain in enumerate(chains):
         ref = F.held_rollout(chain, q0[k], qd0[k], tau, dt=0.01, compile=False)[0]
         torch.testing.assert_close(Q[k], ref, atol=1e-12, rtol=0)
+    # a Jacobian's models (perturbations of the first) share the first one's Newton Jacobian: the same roots
+    near = [tda.SpatialChain(c.axes, c.a, c.b, c.mass * (1 + 1e-5 * k), c.inertia, rotations=c.rotations, base=c.base,
+                             gravity=c.gravity, damping=c.damping + 1e-5 * k) for k in range(3)]
+    q0, qd0 = (x[:1] + 1e-5 * torch.arange(3.0)[:, None, None] for x in (q0, qd0))
+    roll = F._KernelRollout(c, 0.01, 2, False)
+    torch.testing.assert_close(roll(near, q0, qd0, tau, shared=True)[0], roll(near, q0, qd0, tau)[0], atol=1e-12,
+                               rtol=0)

@@ -258,7 +258,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         if method == "lm":
             with torch.no_grad():
                 start = torch.cat([theta_m, qd_est[idx].reshape(-1), q_est[idx].reshape(-1)])
-                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.normal, iters)
+                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.normal, iters, say=say)
         else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: README)
             start = torch.cat([theta_m, qd_est[idx].reshape(-1), q[idx].reshape(-1)])
             theta, loss = _lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
@@ -326,25 +326,34 @@ def _parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
     elementwise in every parameter entry, so an entry ``(B,)`` broadcasts like the state's rows: one rollout
     simulates K models (tested against each chain's own rollout)."""
     Ps = [fused._kernel_params(c, like) for c in chains]
-    batched = (False,) * (len(Ps[0]) - len(_FITTED)) + _FITTED
     return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
-                 for k, b in enumerate(batched))
+                 for k, b in enumerate(_batched(Ps[0])))
+
+
+def _batched(P) -> tuple:
+    """Which entries of a chain's kernel parameters :func:`_parameter_batch` batches."""
+    return (False,) * (len(P) - len(_FITTED)) + _FITTED
 
 
 class _KernelRollout:
     """Rollouts of many models at once on the fused DEL kernels (compiled or eager): the Levenberg–Marquardt
     fit's residuals and Jacobian columns, ``K`` models × ``W`` windows in one batch (:func:`_parameter_batch`).
-    Only angles come back; a sample that misses the step tolerance after the kernels' iterations keeps its
-    iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
+    Only angles and momenta come back; a sample that misses the step tolerance after the kernels' iterations
+    keeps its iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
+
+    #: the kernels' iteration setting (VariationalIntegrator's ``fast_iters`` default)
+    ITERS = 3
 
     def __init__(self, template: SerialChain, dt: float, substeps: int, compile: bool):
         self.st = fused.structure_of(template, (), tau=True)
         self.h, self.substeps, self.compile = dt / substeps, substeps, compile
         self.tol = 1e3 * torch.finfo(torch.float64).eps  # VariationalIntegrator's default
 
-    def __call__(self, chains, q0, qd0, tau):
+    def __call__(self, chains, q0, qd0, tau, shared: bool = False):
         """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
-        under the held torques ``tau (W, L, n)``."""
+        under the held torques ``tau (W, L, n)``. ``shared``: every model is a small perturbation of the first
+        (a Jacobian's columns), so a split step's Newton iteration runs on the first model's ``W`` samples only
+        and every sample iterates with their Jacobian (:meth:`_shared_step`)."""
         K, W, n = q0.shape
         B = K * W
         P = _parameter_batch(chains, q0, W)
@@ -354,16 +363,43 @@ class _KernelRollout:
         M = run(fused_core.mass_kernel, sm, P, (q,), ())
         p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
         taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
+        shared = shared and K > 1 and fused.split(self.st)
+        P0 = tuple(x[..., :W] if b else x for x, b in zip(P, _batched(P), strict=True)) if shared else None
         qs, ps = [q], [p]
         for k in range(tau.shape[1]):
             tk = taus[:, k].contiguous()
             for _ in range(self.substeps):
-                q, p, _, _ = fused.del_step_call(self.st, self.h, 3, P, q, p, tk, (), self.tol, compile=self.compile,
-                                                 batch=B)
+                if shared:
+                    q, p = self._shared_step(P, P0, q, p, tk, K, W)
+                else:
+                    q, p, _, _ = fused.del_step_call(self.st, self.h, self.ITERS, P, q, p, tk, (), self.tol,
+                                                     compile=self.compile, batch=B)
             qs.append(q)
             ps.append(p)
         back = lambda xs: torch.stack(xs, 1).reshape(n, -1, K, W).permute(2, 3, 1, 0)
         return back(qs), back(ps)
+
+    def _shared_step(self, P, P0, q, p, tau, K: int, W: int):
+        """A split DEL step (:func:`torchdyn_arm.fused.split_step`'s kernels) of ``K`` models that differ by
+        perturbations: the warm start for all, the exact Jacobian from one Newton kernel call on the first
+        model's ``W`` samples, then chord iterations of every sample with it (repeated ``K`` times) until the
+        batch meets the tolerance — at the perturbations' size (~1e-5) their own Jacobians differ by as much,
+        which only adds that factor to each chord contraction, and the Newton kernel (n tangents: most of a
+        7-joint step's time) runs on 1/K of the batch. ``(q1, p1)``."""
+        st, h, phys = self.st, self.h, fused._physics(self.st)
+        run = lambda fn, B, *a: fused.call(fn, (fn.__name__, a[0], q.dtype), *a, compile=self.compile, batch=B)
+        z = phys.warm_start(lambda fn, *a: run(fn, K * W, *a), st, h, P, q, p, tau, ())
+        _, J = run(phys.newton_kernel, W, st, h, P0, q[:, :W], p[:, :W], z[:, :W].contiguous(),
+                   tau[:, :W].contiguous(), ())
+        J = J.repeat(1, 1, K)
+        for k in range(fused.CHORD_FACTOR * self.ITERS + 1):  # z is the k-th iterate (the warm start: 0)
+            nxt, p1, err = run(phys.chord_kernel, K * W, st, h, P, q, p, z, J, tau, ())
+            if k >= self.ITERS and bool((err <= self.tol).all()):
+                return z, p1
+            z = nxt
+        # models too far apart to share a Jacobian: the batch's own split step (a Newton iteration for all)
+        return fused.del_step_call(st, h, self.ITERS, P, q, p, tau, (), self.tol, compile=self.compile,
+                                   batch=K * W)[:2]
 
 
 class _Shooting:
@@ -407,22 +443,25 @@ class _Shooting:
         """The Jacobian ``∂r/∂θ`` by window: ``(J_m (W, R, pm), J_s (W, R, 2n))`` with ``R = (L+1) n`` rows per
         window, ``J_m`` along the model's parameters and ``J_s`` along the window's own start velocity and angle
         (the rest of its row is zero: a window depends only on its own start). Central differences, all in one
-        batched rollout of ``2 pm + 4 n`` models (two per model parameter, four per start-state component:
-        component j of every window at once), because a batched fused rollout costs about what one does and
-        the Jacobian needs a column per unknown (tested against forward-mode AD through the integrator)."""
+        batched rollout of ``1 + 2 pm + 4 n`` models (the unperturbed one, two per model parameter, four per
+        start-state component: component j of every window at once; ``shared``: the perturbed ones iterate with
+        the unperturbed one's Newton Jacobian), because a batched fused rollout costs about what one does and
+        the Jacobian needs a column per unknown (tested against forward-mode AD through the integrator).
+        Forward differences would halve the batch; tried on the 7-joint arm, the fit stalled above the noise
+        floor."""
         tm, qd0, q0 = self.split(theta)
         pm, W, n = self.pm, self.W, self.n
         h = torch.finfo(theta.dtype).eps ** (1 / 3) * (1 + theta.abs())
         E = torch.diag(h[:pm])
-        thetas = [*(tm + E), *(tm - E)]
         hv, hq = h[pm : pm + W * n].view(W, n), h[pm + W * n :].view(W, n)
         I = torch.eye(n, dtype=theta.dtype)[:, None, :]
         Ev, Eq, Z = I * hv, I * hq, torch.zeros_like(I * hq)  # (n, W, n): row j perturbs component j
-        dq = torch.cat([torch.zeros(2 * pm, W, n, dtype=theta.dtype), Z, Z, Eq, -Eq])
-        dv = torch.cat([torch.zeros(2 * pm, W, n, dtype=theta.dtype), Ev, -Ev, Z, Z])
-        chains = [self.physics(t) for t in thetas] + [self.physics(tm)] * (4 * n)
-        out = self.kernels(chains, q0 + dq, qd0 + dv, self.tau)[0]
-        out = out.reshape(-1, W, self.q_seg[0].numel())  # (2 pm + 4 n, W, R)
+        # the unperturbed model first: its samples give the split step's Jacobian for all (shared)
+        none = torch.zeros(2 * pm + 1, W, n, dtype=theta.dtype)
+        chains = [self.physics(t) for t in (tm, *(tm + E), *(tm - E))] + [self.physics(tm)] * (4 * n)
+        out = self.kernels(chains, q0 + torch.cat([none, Z, Z, Eq, -Eq]), qd0 + torch.cat([none, Ev, -Ev, Z, Z]),
+                           self.tau, shared=True)[0]
+        out = out[1:].reshape(-1, W, self.q_seg[0].numel())  # (2 pm + 4 n, W, R)
         Jm = ((out[:pm] - out[pm : 2 * pm]) / (2 * h[:pm, None, None])).permute(1, 2, 0)
         s = out[2 * pm :]
         Jv = (s[:n] - s[n : 2 * n]) / (2 * hv.t()[:, :, None])
@@ -502,14 +541,16 @@ def _base_std(shoot: _Shooting, theta, base: ident.BaseParameters) -> torch.Tens
     return torch.sqrt(torch.diagonal(G @ cov @ G.t()).clamp_min(0))
 
 
-def _levenberg_marquardt(theta, residual, normal, iters: int, lam: float = 1e-3):
-    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling); ``normal(θ, r)`` gives the
+def _levenberg_marquardt(theta, residual, normal, iters: int, lam: float = 1e-3, say=None):
+    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling) for at most ``iters``
+    iterations; ``normal(θ, r)`` gives the
     Gauss–Newton system (:class:`_DenseNormal`, :class:`_ShootingNormal`); returns ``(θ, mean r²)``. A trial
     step whose residual is not finite, or at which ``residual`` raises ``ValueError`` (parameters so far out
-    that they overflow: no chain to simulate), is rejected like one that raises the loss."""
+    that they overflow: no chain to simulate), is rejected like one that raises the loss. ``say``: a progress
+    printer, called after every iteration."""
     r = residual(theta)
     loss = float(r @ r)
-    for _ in range(iters):
+    for it in range(iters):
         system = normal(theta, r)
         while lam < 1e12:
             step = system.solve(lam)
@@ -523,8 +564,12 @@ def _levenberg_marquardt(theta, residual, normal, iters: int, lam: float = 1e-3)
             lam *= 4.0
         else:
             break
+        # a looser test (the sum of squares falling by < 0.01 of the noise variance) stopped the 7-joint arm's
+        # first stage at a damped, slow stretch 2.5 % above its optimum: only a loss that stopped changing
         theta, r, done = theta + step, r_new, (loss - new) <= 1e-10 * loss
         loss, lam = new, max(lam / 3.0, 1e-12)
+        if say is not None:
+            say(f"    iteration {it + 1}: loss {loss / r.numel():.4e} rad², λ {lam:.1e}")
         if done:
             break
     return theta, loss / r.numel()
