@@ -9,7 +9,12 @@ barely moves in this recording: every method gets d1 wrong, and the fit warns ab
 Savitzky–Golay derivatives of half-width 3 and 8 samples (the filter a user would tune). The VI fit with both
 of its optimizers (``fit_chain(method=...)``); the first fit's time includes loading the compiled kernels.
 2 threads.
-Run: ``python benchmarks/bench_fitting.py [--quick]``.
+
+``--arm``: the 7-joint arm instead (``testing.seven_joint_arm``, 20 s of a designed excitation tracked in MuJoCo,
+1e-3 rad noise: ``testing.arm_recording``), errors over the recording's workspace and over [-π, π]⁷; least
+squares with half-widths 3, 8 and 15 beside the default Levenberg–Marquardt fit with ``compile=True`` (its
+kernels compile once per machine, ~6 minutes, before the fit: the wall time is the fit's).
+Run: ``python benchmarks/bench_fitting.py [--quick | --arm]``.
 """
 
 from __future__ import annotations
@@ -45,26 +50,63 @@ def errors(truth, pi, motion, base):
     return e
 
 
+def least_squares(truth, m, half, base):
+    """Inverse-dynamics least squares on Savitzky–Golay derivatives: ``(π with the base parameters, wall s)``."""
+    t0 = time.perf_counter()
+    q = torch.as_tensor(m.q)
+    _, qd, qdd = (torch.as_tensor(x) for x in F._derivatives(m.q, m.dt, half))
+    tau = torch.as_tensor(F._derivatives(m.tau, m.dt, half)[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ls = ident.least_squares(truth, q, qd, qdd, tau, base)
+    pi = torch.zeros(len(ident.parameter_names(truth)), dtype=torch.float64)
+    pi[base.independent] = ls.beta  # Y π = Y_b β: least squares need not give a physical body
+    return pi, time.perf_counter() - t0
+
+
+def arm(quick: bool):
+    """The 7-joint arm: least squares and the VI fit, M and G over the workspace and the whole space."""
+    truth, nominal = tda.testing.seven_joint_arm()
+    m = tda.testing.arm_recording(truth, nominal)
+    base = ident.base_parameters(truth)
+    qd_max = np.abs(np.diff(m.q, axis=0)).max(0) / m.dt
+    spaces = (tda.testing.workspace(m), tda.testing.whole_space(7, qd_max))
+
+    def errs(model):
+        e = [ident.dynamics_errors(truth, model, truth, *x) for x in spaces]
+        return [e[i][k] for i in (0, 1) for k in ("mass_matrix", "gravity")]
+
+    rows = [("nominal guess", *errs(nominal), 0.0, float("nan"))]
+    for half in (3, 8, 15):
+        pi, wall = least_squares(truth, m, half, base)
+        rows.append((f"least squares (SG ±{half})", *errs(pi), wall, float("nan")))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        F.fit_chain(m, nominal, compile=True, iters=1, windows=(10,), log=None)  # compiles the kernels, if needed
+        res = F.fit_chain(m, nominal, compile=True, log=None, **({"iters": 3} if quick else {}))
+    rows.append(("VI fit, Levenberg-Marquardt", *errs(res.chain), res.wall_time, res.holdout_rms))
+    head = ("method", "M (workspace)", "G (workspace)", "M (whole space)", "G (whole space)", "wall (s)",
+            "held-out 1 s RMS (rad)")
+    print(table([(r[0], *(f"{100 * v:.3g} %" for v in r[1:5]), f"{r[5]:.1f}", f"{r[6]:.3g}") for r in rows],
+                list(head)))
+    OUT.mkdir(exist_ok=True)
+    (OUT / "fitting_arm.json").write_text(json.dumps([dict(zip(head, r, strict=True)) for r in rows], indent=2))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="one noise level, fewer iterations (a smoke run)")
+    ap.add_argument("--arm", action="store_true", help="the 7-joint arm instead of the double pendulum")
     args = ap.parse_args(argv)
     setup_threads(2)
+    if args.arm:
+        return arm(args.quick)
     rows, out = [], {}
     for noise in ([1e-3] if args.quick else [0.0, 1e-3]):
         truth, m = tda.testing.pendulum_recording(noise=noise)
         base = ident.base_parameters(truth)
-        q = torch.as_tensor(m.q)
         for half in (3, 8):
-            t0 = time.perf_counter()
-            _, qd, qdd = (torch.as_tensor(x) for x in F._derivatives(m.q, m.dt, half))
-            tau = torch.as_tensor(F._derivatives(m.tau, m.dt, half)[0])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                ls = ident.least_squares(truth, q, qd, qdd, tau, base)
-            wall = time.perf_counter() - t0
-            pi = torch.zeros(len(ident.parameter_names(truth)), dtype=torch.float64)
-            pi[base.independent] = ls.beta  # Y π = Y_b β: least squares need not give a physical body
+            pi, wall = least_squares(truth, m, half, base)
             rows.append((f"{noise:g}", f"least squares (SG ±{half})", *errors(truth, pi, m, base).values(), wall))
         for method, label in (("lm", "VI fit, Levenberg-Marquardt (default)"), ("lbfgs", "VI fit, L-BFGS")):
             t0 = time.perf_counter()

@@ -180,32 +180,28 @@ def spatial_arm(mass, com, inertia, damping):
 
 
 @pytest.mark.slow
-def test_fits_a_spatial_arm_tracking_a_designed_excitation():
-    from torchdyn_arm.excitation import design_excitation
+def test_fits_a_spatial_arm_tracking_a_designed_excitation(monkeypatch):
     from torchdyn_arm.identification import dynamics_errors
 
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")  # the default path: Levenberg-Marquardt on compiled split kernels
     f64 = lambda x: torch.tensor(x, dtype=torch.float64)
     truth = spatial_arm(f64([2.0, 1.5, 0.8]), f64([[0.01, 0.0, 0.05], [0.02, 0.01, 0.22], [0.0, -0.01, 0.12]]),
                         0.2 * tda.testing.random_inertia(torch.Generator().manual_seed(3), 3), f64([0.1, 0.08, 0.05]))
     nominal = spatial_arm(f64([1.6, 1.8, 0.6]), f64([[0, 0, 0.05], [0, 0, 0.2], [0, 0, 0.15]]),
                           0.01 * torch.eye(3, dtype=torch.float64).expand(3, 3, 3), f64([0.05, 0.05, 0.05]))
-    ex = design_excitation(nominal, seconds=20.0, harmonics=5, qd_max=3.0, q_range=1.5, tau_max=20.0)
-    m = tda.testing.mujoco_motion(truth, tda.testing.tracking_controller(ex, nominal), steps=len(ex.t) - 1,
-                                  noise=1e-3, seed=1, q0=ex.q[0], qd0=ex.qd[0])
+    m = tda.testing.arm_recording(truth, nominal, harmonics=5, q_range=1.5, qd_max=3.0, tau_max=20.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # two off-diagonal inertia combinations are flagged as poorly excited
         res = F.fit_chain(m, nominal, log=None)
     qd_max = np.abs(np.diff(m.q, axis=0)).max(0) / m.dt
-    g = torch.Generator().manual_seed(0)
-    lo, hi = torch.as_tensor(m.q.min(0)), torch.as_tensor(m.q.max(0))
-    q_data = lo + (hi - lo) * torch.rand(20000, 3, generator=g, dtype=torch.float64)
-    qd = torch.as_tensor(qd_max) * (2 * torch.rand(20000, 3, generator=g, dtype=torch.float64) - 1)
-    data = dynamics_errors(truth, res.chain, truth, q_data, qd)
+    data = dynamics_errors(truth, res.chain, truth, *tda.testing.workspace(m))
     whole = dynamics_errors(truth, res.chain, truth, *tda.testing.whole_space(3, qd_max))
-    # measured (20 s at 100 Hz, 1e-3 rad noise, 278 s): over the data's workspace M 1.49 %, G 1.59 % (target 2 %);
-    # over [-π, π]³ M 1.53 %, G 2.12 % (target 5 %); the nominal guess was M 6.6 %, G 35 % off
-    assert data["mass_matrix"] < 0.025 and data["gravity"] < 0.025, data
-    assert whole["mass_matrix"] < 0.05 and whole["gravity"] < 0.05, whole
+    # measured (20 s at 100 Hz, 1e-3 rad noise; the fit ~15 s after ~150 s of compiling its kernels cold): M 0.021 %,
+    # G 0.009 % over the data's workspace (target 2 %), M 0.022 %, G 0.012 % over [-π, π]³ (target 5 %), held-out
+    # second 0.0026 rad RMS; the nominal guess was M 6.6 %, G 35 % off
+    assert data["mass_matrix"] < 0.005 and data["gravity"] < 0.005, data
+    assert whole["mass_matrix"] < 0.005 and whole["gravity"] < 0.005, whole
+    assert res.holdout_rms < 0.01
 
 
 def test_kernel_rollout_simulates_many_models_in_one_batch():

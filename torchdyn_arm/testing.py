@@ -9,7 +9,8 @@ from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
 __all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
-           "mujoco_motion", "pendulum_recording", "whole_space", "tracking_controller"]
+           "mujoco_motion", "pendulum_recording", "whole_space", "tracking_controller", "seven_joint_arm",
+           "arm_recording", "workspace"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -125,3 +126,50 @@ def tracking_controller(excitation, model, bandwidth: float = 10.0):
         return excitation.tau[k] + M @ (bandwidth**2 * e + 2 * bandwidth * ed)
 
     return tau
+
+
+def seven_joint_arm():
+    """``(truth, nominal)``: a damped 7-joint arm (axes z-y-z-y-z-y-z, links of 0.08-0.3 m along z, 0.4-3 kg,
+    COMs off the link axes, random inertias) and the guess a user would start from (masses 10-25 % off, COMs at
+    the link midpoints, small isotropic inertias, uniform damping): M 7 % and G 84 % off over the workspace of
+    :func:`arm_recording`."""
+    f64 = lambda x: torch.tensor(x, dtype=torch.float64)
+    z, y = [0, 0, 1], [0, 1, 0]
+    ends = f64([[0, 0, 0.1], [0, 0, 0.3], [0, 0, 0.1], [0, 0, 0.3], [0, 0, 0.1], [0, 0, 0.2], [0, 0, 0.08]])
+
+    def arm(mass, com, inertia, damping):
+        return SpatialChain(axes=[z, y, z, y, z, y, z], a=com, b=ends - com, mass=mass, inertia=inertia,
+                            damping=damping)
+
+    off = 0.01 * torch.randn(7, 3, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    truth = arm(f64([3.0, 2.5, 2.0, 1.6, 1.2, 0.8, 0.4]), ends * f64([0.5, 0.6, 0.4, 0.55, 0.5, 0.45, 0.5])[:, None]
+                + off, 0.05 * random_inertia(torch.Generator().manual_seed(3), 7),
+                f64([0.1, 0.1, 0.08, 0.08, 0.05, 0.05, 0.03]))
+    nominal = arm(f64([2.5, 2.8, 1.7, 1.8, 1.0, 0.9, 0.3]), ends * 0.5,
+                  0.01 * torch.eye(3, dtype=torch.float64).expand(7, 3, 3), f64([0.05] * 7))
+    return truth, nominal
+
+
+def arm_recording(truth, nominal, seconds: float = 20.0, harmonics: int = 8, q_range=2.0, qd_max=4.0,
+                  tau_max=40.0, noise: float = 1e-3, seed: int = 1):
+    """What a user records to identify an arm: an excitation designed on the ``nominal`` model
+    (:func:`~torchdyn_arm.excitation.design_excitation` with these limits) tracked by ``truth`` in MuJoCo
+    (:func:`tracking_controller`), angles at 100 Hz with ``noise`` rad. Returns a
+    :class:`~torchdyn_arm.fitting.Motion`."""
+    from .excitation import design_excitation
+
+    ex = design_excitation(nominal, seconds=seconds, harmonics=harmonics, qd_max=qd_max, q_range=q_range,
+                           tau_max=tau_max)
+    return mujoco_motion(truth, tracking_controller(ex, nominal), steps=len(ex.t) - 1, noise=noise, seed=seed,
+                         q0=ex.q[0], qd0=ex.qd[0])
+
+
+def workspace(motion, samples: int = 20000, seed: int = 0):
+    """States over a recording's workspace: ``q`` uniform in the box of the recorded angles, ``q̇`` uniform within
+    ± the largest recorded rates (finite differences). Returns ``(q, qd)``, each ``(samples, n)`` float64."""
+    g = torch.Generator().manual_seed(seed)
+    n = motion.q.shape[1]
+    lo, hi = torch.as_tensor(motion.q.min(0)), torch.as_tensor(motion.q.max(0))
+    qd_max = torch.as_tensor(np.abs(np.diff(motion.q, axis=0)).max(0) / motion.dt)
+    u = lambda: torch.rand(samples, n, generator=g, dtype=torch.float64)
+    return lo + (hi - lo) * u(), qd_max * (2 * u() - 1)
