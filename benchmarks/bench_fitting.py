@@ -12,7 +12,7 @@ of its optimizers (``fit_chain(method=...)``); the first fit's time includes loa
 
 ``--arm``: the 7-joint arm instead (``testing.seven_joint_arm``, 20 s of a designed excitation tracked in MuJoCo,
 1e-3 rad noise: ``testing.arm_recording``), errors over the recording's workspace and over [-π, π]⁷; least
-squares with half-widths 3, 8 and 15 beside the default Levenberg–Marquardt fit with ``compile=True`` (its
+squares with half-widths 3, 8 and 15 beside the default Levenberg–Marquardt fit (its
 kernels compile once per machine, ~6 minutes, before the fit: the wall time is the fit's).
 Run: ``python benchmarks/bench_fitting.py [--quick | --arm]``.
 """
@@ -82,8 +82,8 @@ def arm(quick: bool):
         rows.append((f"least squares (SG ±{half})", *errs(pi), wall, float("nan")))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        F.fit_chain(m, nominal, compile=True, iters=1, windows=(10,), log=None)  # compiles the kernels, if needed
-        res = F.fit_chain(m, nominal, compile=True, log=None, **({"iters": 3} if quick else {}))
+        F.fit_chain(m, nominal, iters=1, windows=(10,), log=None)  # compiles the kernels, if needed
+        res = F.fit_chain(m, nominal, log=None, **({"iters": 3} if quick else {}))
     rows.append(("VI fit, Levenberg-Marquardt", *errs(res.chain), res.wall_time, res.holdout_rms))
     head = ("method", "M (workspace)", "G (workspace)", "M (whole space)", "G (whole space)", "wall (s)",
             "held-out 1 s RMS (rad)")

@@ -100,6 +100,8 @@ def test_fit_rejects_a_mismatched_template():
         F.fit_chain(m, tda.testing.random_spatial_chain(3), log=None)
     with pytest.raises(ValueError, match="windows must be one or more increasing"):
         F.fit_chain(m, truth_chain(), windows=(20, 10), log=None)
+    with pytest.raises(ValueError, match="compile must be True or False, got 'yes'"):
+        F.fit_chain(m, truth_chain(), compile="yes", log=None)
     m.q[5, 1] = np.nan  # a Motion made by hand is checked like a file
     with pytest.raises(ValueError, match=r"q contains NaN or inf \(rows \[5\]\)"):
         F.fit_chain(m, truth_chain(), log=None)

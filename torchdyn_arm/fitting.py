@@ -175,7 +175,7 @@ class FitResult:
 
 
 def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int | None = None,
-              holdout: float = 1.0, substeps: int = 2, method: str | None = None, compile: bool | None = None,
+              holdout: float = 1.0, substeps: int = 2, method: str | None = None, compile: bool = True,
               log=print) -> FitResult:
     """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to ``motion``.
 
@@ -194,10 +194,10 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
             gradients, the start angles held at the recorded samples; ``None`` (default): ``"lm"`` where the
             chain's DEL step runs on compiled kernels (``compile``), ``"lbfgs"`` otherwise (there the kernels
             would run eagerly, ~100x slower);
-        compile: whether the rollouts run on compiled fused kernels, as
-            :class:`~torchdyn_arm.VariationalIntegrator`'s ``compile``: ``None`` (default) where they compile in
-            about a minute (:func:`torchdyn_arm.fused.step_size`: planar chains, spatial ones up to 4 links),
-            ``True`` for any chain (a 7-link arm's kernels compile in ~5 minutes, once per machine);
+        compile: whether Levenberg–Marquardt's rollouts run on compiled fused kernels, for any chain (default
+            True: a fit is a long job, and a 7-link arm's kernels compile in ~7 minutes once per machine, against
+            an L-BFGS fit that took 15 minutes and missed the targets, README); ``False``: L-BFGS on the general
+            code (no compiler needed). ``TORCHDYN_ARM_COMPILE=0`` turns compiling off as everywhere;
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
     triangle inequalities, damping ≥ 0). The excitation warning
@@ -207,8 +207,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     """
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
-    if compile not in (None, True, False):
-        raise ValueError(f"compile must be None, True or False, got {compile!r}")
+    if compile not in (True, False):
+        raise ValueError(f"compile must be True or False, got {compile!r}")
     with_torques = fused.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
     compiled = fused.worth_compiling(with_torques, compile, fused.step_size)
     if method is None:
@@ -243,7 +243,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     qd_known = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt, half=3)[1])
     model = ident.PhysicalParameters(template)
 
-    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps, compile=compile)
+    # L-BFGS's rollouts: VariationalIntegrator's default policy (its gradients are the integrator's)
+    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
     kernels = _KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
     physics = _Physics(template, model)

@@ -60,11 +60,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--iters", type=int, default=None, help="optimizer iterations per stage (default: 30 for lm, "
                     "60 for lbfgs)")
     ap.add_argument("--method", choices=["lm", "lbfgs"], default=None,
-                    help="Levenberg-Marquardt or L-BFGS (default: lm where the chain's DEL step is compiled: "
-                         "planar chains, spatial ones up to 4 links, any chain with --compile; see fit_chain)")
-    ap.add_argument("--compile", action="store_true",
-                    help="compile the fused DEL kernels for any chain (a 7-joint arm's take ~6 minutes, once per "
-                         "machine); by default only where they compile in about a minute")
+                    help="Levenberg-Marquardt or L-BFGS (default: lm on the compiled fused DEL kernels; lbfgs "
+                         "with --no-compile or no compiler; see fit_chain)")
+    ap.add_argument("--no-compile", action="store_true",
+                    help="do not compile the fused kernels (a 7-joint arm's take ~7 minutes, once per machine): "
+                         "L-BFGS on the general code")
     ap.add_argument("--substeps", type=int, default=2, help="integrator steps per data sample")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
@@ -92,7 +92,7 @@ def main(argv=None) -> dict:
         try:
             res = fitting.fit_chain(motion, template, windows=args.windows and tuple(args.windows),
                                     iters=args.iters, holdout=args.holdout, substeps=args.substeps,
-                                    method=args.method, compile=True if args.compile else None)
+                                    method=args.method, compile=not args.no_compile)
         except ValueError as e:
             sys.exit(f"error: {e}")
     for w in caught:
