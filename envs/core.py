@@ -13,9 +13,10 @@ import numpy as np
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import aot, fused
+from torchdyn_arm import aot, fused, kernels, structure
 from torchdyn_arm._batch import check_number
 from torchdyn_arm.fused_core import general_code
+from torchdyn_arm.solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
 
@@ -71,9 +72,6 @@ def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, 
     ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (16, N))`` with packed = [obs (6), reward, terminated,
     failed, is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
 
-    (An earlier version kept actions, pushes and the output row-major: in column layout g++ 12 crashed on the
-    vectorized function, in its loop-splitting pass, with inductor's vectorized loop tails; those are off now,
-    ``aot._OPTIONS``.)
     """
     a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
     tau = joint_torques(a, cfg.joints, cfg.torque_limit)
@@ -208,14 +206,14 @@ class PendulumCore:
         self.tip_point = self.chain.b[1].to(self.device)  # COM of link 2 -> tip, in link 2's frame
         self.success_steps = round(2.0 / self.dt)
         self._packed = z(16, num_envs)  # the last step's packed output (device, column layout)
-        self.st = fused.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
-        self.P = fused.kernel_params(self.chain, z2)
+        self.st = structure.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
+        self.P = kernels.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
-        self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, 3, task, self.joints, self.torque_limit,
+        self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, DEFAULT_ITERS, task, self.joints, self.torque_limit,
                              float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.hold_bonus,
                              self.length, self.success_steps)
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
-        self.fast_tol = torch.tensor(1e3 * torch.finfo(self.dtype).eps, dtype=self.dtype, device=self.device)
+        self.fast_tol = torch.tensor(default_tolerance(self.dtype), dtype=self.dtype, device=self.device)
         self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step
 
     @property
@@ -292,7 +290,10 @@ class PendulumCore:
     # -- dynamics ---------------------------------------------------------------------------------------------
 
     def check_action(self, action, shape) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be an array of real numbers of shape {shape}, got {action!r}") from None
         if a.shape != shape:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if not np.isfinite(a).all():
@@ -311,7 +312,7 @@ class PendulumCore:
         return list(q1.unbind(-1)), list(p1.unbind(-1)), info.converged
 
     def _compiled(self) -> bool:
-        return self.compile is not False and fused.compile_enabled()
+        return self.compile is not False and aot.compile_enabled()
 
     def step(self, a: np.ndarray):
         """Advance all envs by one control step with actions ``a (N, n_act)`` (validated by :meth:`check_action`;

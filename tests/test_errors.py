@@ -424,3 +424,55 @@ def test_env_never_emits_nan_under_extreme_actions_and_pushes():
     for bad in (np.array([math.nan, 0.0]), np.zeros(3)):
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
+
+
+def test_planar_torque_of_three_entries_is_refused():
+    """A planar torque is one number per sample; a 3-vector beside unbatched states is not a batch of three."""
+    chain = random_planar_chain(2)
+    q = torch.zeros(2)
+    with pytest.raises(ValueError, match=r"wrenches\[0\]\.torque of a planar chain"):
+        chain.generalized_force(q, [tda.Wrench(1, torch.zeros(2), torque=torch.ones(3))])
+    with pytest.raises(ValueError, match=r"wrenches\[0\]\.torque"):
+        tda.VariationalIntegrator(chain, 0.01).step(q, q, None, [tda.Wrench(1, torch.zeros(2), torch.ones(3))])
+    # one torque per sample of a batch of three still works, with a batched state or a batched force
+    for qb, f in ((torch.zeros(3, 2), torch.zeros(2)), (q, torch.zeros(3, 2))):
+        out = chain.generalized_force(qb, [tda.Wrench(1, f, torque=torch.tensor([1.0, 2.0, 3.0]))])
+        assert out.shape == (3, 2)
+
+
+def test_log_of_a_zero_quaternion_is_refused():
+    with pytest.raises(ValueError, match="zero quaternion"):
+        tda.quaternion.log(torch.tensor([[1.0, 0, 0, 0], [0.0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="q must be finite"):
+        tda.quaternion.log(torch.tensor([math.nan, 0, 0, 0]))
+
+
+def test_to_urdf_of_a_planar_chain_is_its_embedding():
+    """A planar chain exports as hinges about +z in the x-y plane; its re-import has the same dynamics in the
+    plane (the gravity is not part of URDF: the planar chain's, embedded, is passed back)."""
+    chain = random_planar_chain(3, seed=4)
+    spatial = tda.SpatialChain.from_urdf(tda.to_urdf(chain), end_link="tip")
+    spatial = tda.SpatialChain(spatial.axes, spatial.a, spatial.b, spatial.mass, spatial.inertia,
+                               gravity=(*chain.gravity.tolist(), 0.0), base=spatial.base,
+                               rotations=spatial.rotations, damping=spatial.damping)
+    g = torch.Generator().manual_seed(0)
+    q, qd = torch.randn(4, 3, generator=g), torch.randn(4, 3, generator=g)
+    torch.testing.assert_close(spatial.mass_matrix(q), chain.mass_matrix(q), atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(spatial.bias_forces(q, qd), chain.bias_forces(q, qd), atol=1e-12, rtol=1e-12)
+    with pytest.raises(ValueError, match="chain must be a PlanarChain or SpatialChain"):
+        tda.to_urdf(tda.RigidBody(1.0, (0.1, 0.2, 0.25)))
+
+
+def test_env_names_a_non_numeric_action():
+    env = gym.make(ENV_ID, compile=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be an array of real numbers"):
+        env.step("left")
+
+
+def test_npy_file_named_npz_is_named_as_such(tmp_path):
+    path = tmp_path / "motion.npz"
+    with open(path, "wb") as fh:
+        np.save(fh, np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="is not an .npz archive"):
+        tda.fitting.load_motion(path)

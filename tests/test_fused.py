@@ -11,8 +11,9 @@ import pytest
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import aot, fused
+from torchdyn_arm import algebra, aot, fused, kernels, structure
 from torchdyn_arm.discrete import del_residual, forcing
+from torchdyn_arm.solver import CHORD_FACTOR
 
 CASES = [("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 3, 7)]
 
@@ -36,17 +37,17 @@ def make_case(kind, n, B=5, seed=0):
 
 def kernel_inputs(chain, q, tau, wrenches):
     cols = lambda x: x.t().contiguous()
-    st = fused.structure_of(chain, wrenches, tau)
-    return st, fused.kernel_params(chain, q), cols, fused.wrench_values(wrenches, q.shape[:-1], q)
+    st = structure.structure_of(chain, wrenches, tau)
+    return st, kernels.kernel_params(chain, q), cols, structure.wrench_values(wrenches, q.shape[:-1], q)
 
 
 @pytest.mark.parametrize("kind,n", CASES)
 def test_dynamics_terms_mass_matrix_forward_dynamics_energy(kind, n):
     chain, q, v, tau, wrenches = make_case(kind, n)
     st, P, cols, wv = kernel_inputs(chain, q, tau, wrenches)
-    Q, V = fused._entries(cols(q), n), fused._entries(cols(v), n)
+    Q, V = algebra.entries(cols(q), n), algebra.entries(cols(v), n)
     A, B = fused.dynamics_terms(st, P, Q, V, cols(tau), wv)
-    stack = lambda xs: torch.stack([x.v if isinstance(x, fused.Dual) else x for x in xs], -1)
+    stack = lambda xs: torch.stack([x.v if isinstance(x, algebra.Dual) else x for x in xs], -1)
     dL_dq, dL_dv = chain.lagrangian_gradient(q, v)
     tol = dict(atol=1e-12, rtol=1e-12)
     torch.testing.assert_close(stack(A), dL_dq + forcing(chain, q, v, tau, wrenches), **tol)
@@ -80,13 +81,13 @@ def test_del_step_and_exact_jacobian(kind, n):
     # residual; run eagerly) give the same step and Jacobian as the one-kernel formulation
     args = (st, h, P, cols(q), cols(p), cols(tau), wv)
     tol = 1e3 * torch.finfo(torch.float64).eps
-    zs, ps, es, its = fused.split_step(*args[:2], 3, *args[2:], tol, compile=False)
-    assert float(es.max()) < tol and 3 <= its <= 3 * fused.CHORD_FACTOR
+    zs, ps, es, its = kernels.split_step(*args[:2], 3, *args[2:], tol, compile=False)
+    assert float(es.max()) < tol and 3 <= its <= 3 * CHORD_FACTOR
     torch.testing.assert_close(zs, z, atol=1e-12, rtol=0)
     torch.testing.assert_close(ps, pz, atol=1e-12, rtol=1e-12)
     Js = fused.dense_jacobian_kernel(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv)
     torch.testing.assert_close(Js, J, atol=1e-12, rtol=1e-12)
-    assert fused.split(st) == (kind == "spatial" and n > 1 or n > 3)
+    assert structure.split(st) == (kind == "spatial" and n > 1 or n > 3)
 
 
 def test_quadratic_convergence_of_the_fused_newton():
@@ -182,7 +183,7 @@ def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
             tangent = lambda g, t=t: g - (g * t).sum(-1, keepdim=True) * t.detach()
             a, b = tangent(a), tangent(b)
         torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9, msg=lambda m, name=name: f"{name}: {m}")
-    if fused.split(fused.structure_of(chain)):
+    if structure.split(structure.structure_of(chain)):
         return
     qg = q.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(fast.step(qg, p, tau, wrenches)[0].sum(), qg, create_graph=True)
@@ -251,8 +252,8 @@ def test_compiled_split_step_equals_the_general_code(monkeypatch):
     Jacobian) to ~1e-12, at two batch sizes on one set of packages."""
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     chain, q, v, tau, _ = make_case("spatial", 2, B=7)
-    st = fused.structure_of(chain, (), tau)
-    assert fused.split(st) and fused.worth_compiling(st, None, fused.step_size)
+    st = structure.structure_of(chain, (), tau)
+    assert structure.split(st) and structure.worth_compiling(st, None, structure.step_size)
     ref = tda.VariationalIntegrator(chain, 0.01, compile=False)
     fast = tda.VariationalIntegrator(chain, 0.01)
     for B in (7, 5):
@@ -365,7 +366,7 @@ def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
     monkeypatch.setattr(aot, "_build", broken)
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
         q1, _ = vi.step(q, p, tau, wrenches)
-    assert not fused.compile_enabled()
+    assert not aot.compile_enabled()
     torch.testing.assert_close(q1, tda.VariationalIntegrator(chain, 0.01, compile=False).step(q, p, tau, wrenches)[0],
                                atol=1e-12, rtol=0)
 
@@ -407,10 +408,10 @@ def test_rigid_body_jacobian_is_the_derivative_along_the_retraction():
     vi = tda.VariationalIntegrator(body, 0.01, compile=False)
     p = vi.momentum(q, v)
     q1, _ = vi.step(q, p, tau, wrenches)
-    st, P = fused.structure_of(body, wrenches, tau), fused.kernel_params(body, q)
+    st, P = structure.structure_of(body, wrenches, tau), kernels.kernel_params(body, q)
     cols = lambda x: x.t().contiguous()
     J = fused_rigid.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau),
-                                 fused.wrench_values(wrenches, (5,), q), 0.01)
+                                 structure.wrench_values(wrenches, (5,), q), 0.01)
     eps, fd = 1e-6, []
     for j in range(6):
         d = torch.zeros(5, 6)
@@ -463,11 +464,11 @@ def test_floating_base_split_step_equals_the_general_code(n):
     ref = tda.VariationalIntegrator(system, h, compile=False)
     fast = tda.VariationalIntegrator(system, h, compile=False, fast_iters=3)
     p = ref.momentum(q, v)
-    st, P = fused.structure_of(system, w, tau), fused.kernel_params(system, q)
-    assert st.kind == "floating" and fused.split(st)
-    assert (fused.step_size(st._replace(wrenches=())) <= fused.DEFAULT_TRACE_BUDGET) == (n <= 2)
+    st, P = structure.structure_of(system, w, tau), kernels.kernel_params(system, q)
+    assert st.kind == "floating" and structure.split(st)
+    assert (structure.step_size(st._replace(wrenches=())) <= structure.DEFAULT_TRACE_BUDGET) == (n <= 2)
     cols = lambda x: x.t().contiguous()
-    wv = fused.wrench_values(w, (5,), q)
+    wv = structure.wrench_values(w, (5,), q)
     torch.testing.assert_close(fused_floating.velocity(st, P, cols(q), cols(p)).t(), v, atol=1e-12, rtol=1e-12)
     q1 = system.retract(ref.step(q, p, tau, w)[0],
                         0.01 * torch.randn(5, 6 + n, generator=torch.Generator().manual_seed(1), dtype=q.dtype))
@@ -475,7 +476,7 @@ def test_floating_base_split_step_equals_the_general_code(n):
     r, p1, _ = fused_floating._dense(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
     torch.testing.assert_close(torch.stack(r, -1), r_ref, atol=1e-12, rtol=1e-12)
     torch.testing.assert_close(torch.stack(p1, -1), p_ref, atol=1e-12, rtol=1e-12)
-    J = fused.del_jacobian_call(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv, compile=False)
+    J = kernels.del_jacobian_call(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv, compile=False)
     J_ref = torch.autograd.functional.jacobian(
         lambda d: del_residual(system, q, p, system.retract(q1, d), h, tau, w)[0].sum(0), torch.zeros(5, 6 + n))
     torch.testing.assert_close(J, J_ref.movedim(1, 0), atol=1e-10, rtol=1e-12)

@@ -105,7 +105,7 @@ def check_compatible(*named) -> torch.Size:
         if t.device != t0.device:
             raise ValueError(f"{n} must be on the device of {n0} ({t0.device}), got {t.device}")
     shapes = [t.shape[: t.dim() - k] for _, t, k in given]
-    if all(s == shapes[0] for s in shapes[1:]):  # the common case, without torch.broadcast_shapes (~20 µs)
+    if all(s == shapes[0] for s in shapes[1:]):  # the common case, without torch.broadcast_shapes (slow)
         return shapes[0]
     try:
         return torch.broadcast_shapes(*shapes)

@@ -2,10 +2,9 @@
 a package on disk, and called through its C++ runner.
 
 Why not ``torch.compile`` at each call: its per-call machinery (dynamo's guards, the autograd wrappers, a
-Python wrapper that allocates every buffer) cost ~70-125 µs per call of the env step, whose kernel itself runs
-in ~3 µs at batch 1; the AOTInductor runner does the same work in C++ in ~15 µs. Its packages are also a
-persistent cache: a package loads in milliseconds (a fresh process's first call, import included, takes ~5 s,
-mostly importing inductor's runtime), where a warm ``torch.compile`` re-traced for 11-26 s.
+Python wrapper that allocates every buffer) costs many times the kernel itself at batch 1, where the
+AOTInductor runner does that work in C++. Its packages are also a persistent cache: a package loads in
+milliseconds, where a warm ``torch.compile`` re-traces (``benchmarks/bench_compile.py`` measures both).
 
 A *signature* is what a package is specialized on: the kernel, its static arguments (anything that is not a
 tensor, a Python float, a tuple/list of them or None: chain :class:`~torchdyn_arm.fused.Structure`, iteration
@@ -33,15 +32,15 @@ __all__ = ["call", "compiled", "compile_enabled", "cache_dir", "is_built"]
 
 _ENV_FLAG = "TORCHDYN_ARM_COMPILE"
 # inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
-# loop over the batch instead of several (with intermediates stored between them) was measured 1.5x faster
+# loop over the batch is faster than several that store their intermediates between them
 _OPTIONS = {"max_fusion_size": 100_000, "cpp.enable_loop_tail_vec": False}
 
 
 def _options(batch: int) -> dict:
     """Inductor settings of a package. A batched one gets ``cpp.dynamic_threads``: otherwise inductor decides
     whether to parallelize from the example's batch size, and a package first exported at batch 7 stayed
-    single-threaded for every later batch (2x slower at 65536 on 2 cores). A batch-1 package gets no OpenMP
-    region: its wake-up cost 5-8 µs of a 40 µs env step."""
+    single-threaded for every later batch. A batch-1 package gets no OpenMP region: waking the threads costs
+    more than the batch-1 kernel gains from them."""
     return {**_OPTIONS, "cpp.dynamic_threads": batch > 1}
 
 
@@ -139,11 +138,16 @@ class _Kernel(torch.nn.Module):
 _SOURCE_DIGESTS: dict = {}
 
 
+#: the modules every kernel's code may come from, besides the kernel's own module and the ``fused*.py`` ones
+KERNEL_SOURCES = ("algebra.py", "attitude.py", "kernels.py", "solver.py", "structure.py")
+
+
 def _source_digest(fn) -> str:
-    """Digest of the source files the kernel's code comes from (its own module and the ``fused*.py`` modules)."""
+    """Digest of the source files the kernel's code comes from (its own module, the ``fused*.py`` modules and
+    :data:`KERNEL_SOURCES`)."""
     here = os.path.dirname(__file__)
     files = {inspect.getsourcefile(fn), *(os.path.join(here, f) for f in os.listdir(here)
-                                          if f.startswith("fused") and f.endswith(".py"))}
+                                          if (f.startswith("fused") and f.endswith(".py")) or f in KERNEL_SOURCES)}
     h = hashlib.sha256()
     for f in sorted(files):
         if f not in _SOURCE_DIGESTS:
@@ -212,7 +216,7 @@ def compiled(fn, label, *args, batch: int = 2):
     """The compiled ``fn`` for calls shaped like ``fn(*args)``: a function of the flat list of the tensor
     arguments (in argument order, tuples flattened) returning what ``fn`` returns; None when compiling is off
     or fails (with :func:`call`'s warning). For a hot loop whose arguments keep their shapes (an env's step):
-    it skips :func:`call`'s per-call signature lookup (~10 µs)."""
+    it skips :func:`call`'s per-call signature lookup."""
     if not compile_enabled():
         return None
     tensors: list = []

@@ -1,7 +1,7 @@
 """Serial chains as ``nn.Module``s: parameters, validation, and the Lagrangian dynamics built on K(q).
 
 The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
-All dynamics are written once, in :class:`SerialChain`, from the kinematic Jacobian:
+The general (eager, autograd) dynamics of :class:`SerialChain` are built from the kinematic Jacobian:
 
 - ``M(q) = Kᵀ M̄ K`` with ``M̄ = blockdiag(m_1 I, J_1, …)``;
 - ``C(q, q̇) + G(q) = Kᵀ (M̄ K̇ q̇ + [0; ω × J ω] - W_gravity)`` (Newton–Euler per link, projected by Kᵀ);
@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parametrize
 
-from . import fused, fused_core
+from . import fused_core, kernels
 from . import quaternion as quat
 from ._batch import (
     as_tensor,
@@ -216,9 +216,25 @@ class SerialChain(nn.Module):
         checks = {"config": self._check_config, "state": self._check_state, "force": self._check_force}
         out = [None if x is None else checks[kind](x, name, finite=finite) for name, x, kind in states]
         ws = None if wrenches is None else self._check_wrenches(wrenches, like=out[0], finite=finite)
-        check_compatible(*((name, x, 1) for (name, _, _), x in zip(states, out, strict=True)),
-                         *wrench_fields(ws or (), self.dim))
+        named = [(name, x, 1) for (name, _, _), x in zip(states, out, strict=True)]
+        fields = wrench_fields(ws or (), self.dim)
+        check_compatible(*named, *fields)
+        if self.dim == 2 and ws:
+            self._check_planar_torques(named, fields)
         return out, ws
+
+    @staticmethod
+    def _check_planar_torques(named, fields) -> None:
+        """A planar torque is one number per sample: it may not add batch dims of its own (a ``(3,)`` torque
+        beside unbatched states and force is a 3-vector given to a planar chain, not a batch of three)."""
+        shapes = [t.shape[: t.dim() - k] for n, t, k in (*named, *fields)
+                  if isinstance(t, torch.Tensor) and not n.endswith(".torque")]
+        batch = torch.broadcast_shapes(*shapes)
+        for name, t, _ in fields:
+            if name.endswith(".torque") and torch.broadcast_shapes(batch, t.shape) != batch:
+                raise ValueError(f"{name} of a planar chain is one number per sample (about +z), of a shape "
+                                 f"within the batch shape {tuple(batch)} of the other inputs; got shape "
+                                 f"{tuple(t.shape)} (a 3-vector torque needs a SpatialChain)")
 
     # -- configuration space (a vector space here; floating systems override these hooks) ----------------------
 
@@ -248,7 +264,7 @@ class SerialChain(nn.Module):
     @staticmethod
     def midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
         """Midpoint ``q̄``, discrete velocity ``v`` and the pullback of the step ``q0 → q1`` (see
-        :func:`euclidean_midpoint`); the DEL residual is written once against this hook."""
+        :func:`euclidean_midpoint`); :func:`torchdyn_arm.discrete.del_residual` is written against this hook."""
         return euclidean_midpoint(q0, q1, h)
 
     def mbar(self, like: torch.Tensor) -> torch.Tensor:
@@ -449,7 +465,7 @@ class SerialChain(nn.Module):
         (cached per chain like the others); ``skip``: the general code, untimed."""
         if skip or not (self.fused and fused_core.use_fused(self, states, wrenches)):
             return fused_core.Dispatch(None, None)
-        extra = tuple(fused.kernel_params(self, states[0], b) for b in extra)
+        extra = tuple(kernels.kernel_params(self, states[0], b) for b in extra)
         return fused_core.run(self, kernel, states, wrenches, extra, tau, static)
 
     def extra_repr(self) -> str:
@@ -470,6 +486,7 @@ class PlanarChain(SerialChain):
     ``θ_i = Σ_{j≤i} q_j`` and ``R(θ)`` is counter-clockwise. Tensors keep their autograd graph.
     """
 
+    kind = "planar"
     dim = 2
     width = 3
 
@@ -522,6 +539,7 @@ class SpatialChain(SerialChain):
         damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
     """
 
+    kind = "spatial"
     dim = 3
     width = 6
 

@@ -1,7 +1,9 @@
 """Discrete mechanics: the midpoint discrete Lagrangian, its Legendre transforms and the DEL residual.
 
-This module is the one home of the discrete Euler–Lagrange (DEL) equations (DESIGN.md §2). For a time step h,
-controls held constant over the step, and ``q̄ = (q_k + q_{k+1})/2``, ``v = (q_{k+1} - q_k)/h``:
+This module holds the general form of the discrete Euler–Lagrange (DEL) equations (DESIGN.md §2), on any
+system's tensors and differentiated by autograd; the fused kernels (``fused.py``, ``fused_rigid.py``,
+``fused_floating.py``) write the same equations on :mod:`torchdyn_arm.algebra` and are tested equal to these.
+For a time step h, controls held constant over the step, and ``q̄ = (q_k + q_{k+1})/2``, ``v = (q_{k+1} - q_k)/h``:
 
 - ``L_d(q_k, q_{k+1}) = h L(q̄, v)``;
 - ``D₁L_d = (h/2) ∂L/∂q - ∂L/∂q̇``,  ``D₂L_d = (h/2) ∂L/∂q + ∂L/∂q̇``  (both at ``(q̄, v)``);

@@ -38,11 +38,12 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from . import fused, fused_core
+from . import aot, fused, fused_core, kernels, structure
 from . import identification as ident
 from ._batch import check_number, spd_solve
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
+from .solver import CHORD_FACTOR, DEFAULT_ITERS, default_tolerance
 
 __all__ = ["Motion", "load_motion", "fit_chain", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
            "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout"]
@@ -74,9 +75,14 @@ def load_motion(source) -> Motion:
         if not path.exists():
             raise ValueError(f"data file {str(path)!r} does not exist")
         try:
-            data = dict(np.load(path))
+            loaded = np.load(path)
         except Exception as e:  # noqa: BLE001 - report any unreadable file the same way
             raise ValueError(f"data file {str(path)!r} is not a readable .npz file: {e}") from e
+        if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy array (or a pickle) under any name
+            raise ValueError(f"data file {str(path)!r} is not an .npz archive (it holds a single "
+                             f"{type(loaded).__name__}); save it with np.savez(path, t=..., q=..., tau=...)")
+        with loaded:
+            data = dict(loaded)
     else:
         data = dict(source)
     for key in ("t", "q", "tau"):
@@ -209,8 +215,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
     if compile not in (True, False):
         raise ValueError(f"compile must be True or False, got {compile!r}")
-    with_torques = fused.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
-    compiled = fused.worth_compiling(with_torques, compile, fused.step_size)
+    with_torques = structure.structure_of(template, (), tau=True)  # the fit's rollouts: no wrenches, held torques
+    compiled = structure.worth_compiling(with_torques, compile, structure.step_size)
     if method is None:
         method = "lm" if compiled else "lbfgs"
     if method not in ("lm", "lbfgs"):
@@ -315,8 +321,8 @@ class _Physics:
 
 
 #: the kernel parameters a fit changes (the last seven entries of every chain's layout are
-#: ``a, b, mass, inertia, gravity, base, damping``: :func:`torchdyn_arm.fused._kernel_params`)
-_FITTED = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in fused._CHAIN_NAMES[2])
+#: ``a, b, mass, inertia, gravity, base, damping``: :func:`torchdyn_arm.fused.chain_params`)
+_FITTED = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in kernels.SYSTEMS["planar"][2])
 
 
 def _parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
@@ -326,7 +332,7 @@ def _parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
     chain: one package signature serves every call), the kinematic ones stay shared. The kernels are
     elementwise in every parameter entry, so an entry ``(B,)`` broadcasts like the state's rows: one rollout
     simulates K models (tested against each chain's own rollout)."""
-    Ps = [fused._kernel_params(c, like) for c in chains]
+    Ps = [fused.chain_params(c, like) for c in chains]
     return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
                  for k, b in enumerate(_batched(Ps[0])))
 
@@ -342,13 +348,12 @@ class _KernelRollout:
     Only angles and momenta come back; a sample that misses the step tolerance after the kernels' iterations
     keeps its iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
 
-    #: the kernels' iteration setting (VariationalIntegrator's ``fast_iters`` default)
-    ITERS = 3
+    ITERS = DEFAULT_ITERS
 
     def __init__(self, template: SerialChain, dt: float, substeps: int, compile: bool):
-        self.st = fused.structure_of(template, (), tau=True)
+        self.st = structure.structure_of(template, (), tau=True)
         self.h, self.substeps, self.compile = dt / substeps, substeps, compile
-        self.tol = 1e3 * torch.finfo(torch.float64).eps  # VariationalIntegrator's default
+        self.tol = default_tolerance(torch.float64)
 
     def __call__(self, chains, q0, qd0, tau, shared: bool = False):
         """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
@@ -358,13 +363,13 @@ class _KernelRollout:
         K, W, n = q0.shape
         B = K * W
         P = _parameter_batch(chains, q0, W)
-        run = lambda fn, *a: fused.call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=self.compile, batch=B)
+        run = lambda fn, *a: aot.call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=self.compile, batch=B)
         q = q0.reshape(B, n).t().contiguous()
         sm = self.st._replace(has_tau=False)
         M = run(fused_core.mass_kernel, sm, P, (q,), ())
         p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
         taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
-        shared = shared and K > 1 and fused.split(self.st)
+        shared = shared and K > 1 and structure.split(self.st)
         P0 = tuple(x[..., :W] if b else x for x, b in zip(P, _batched(P), strict=True)) if shared else None
         qs, ps = [q], [p]
         for k in range(tau.shape[1]):
@@ -373,7 +378,7 @@ class _KernelRollout:
                 if shared:
                     q, p = self._shared_step(P, P0, q, p, tk, K, W)
                 else:
-                    q, p, _, _ = fused.del_step_call(self.st, self.h, self.ITERS, P, q, p, tk, (), self.tol,
+                    q, p, _, _ = kernels.del_step_call(self.st, self.h, self.ITERS, P, q, p, tk, (), self.tol,
                                                      compile=self.compile, batch=B)
             qs.append(q)
             ps.append(p)
@@ -387,19 +392,19 @@ class _KernelRollout:
         batch meets the tolerance — at the perturbations' size (~1e-5) their own Jacobians differ by as much,
         which only adds that factor to each chord contraction, and the Newton kernel (n tangents: most of a
         7-joint step's time) runs on 1/K of the batch. ``(q1, p1)``."""
-        st, h, phys = self.st, self.h, fused._physics(self.st)
-        run = lambda fn, B, *a: fused.call(fn, (fn.__name__, a[0], q.dtype), *a, compile=self.compile, batch=B)
+        st, h, phys = self.st, self.h, kernels.physics(self.st)
+        run = lambda fn, B, *a: aot.call(fn, (fn.__name__, a[0], q.dtype), *a, compile=self.compile, batch=B)
         z = phys.warm_start(lambda fn, *a: run(fn, K * W, *a), st, h, P, q, p, tau, ())
         _, J = run(phys.newton_kernel, W, st, h, P0, q[:, :W], p[:, :W], z[:, :W].contiguous(),
                    tau[:, :W].contiguous(), ())
         J = J.repeat(1, 1, K)
-        for k in range(fused.CHORD_FACTOR * self.ITERS + 1):  # z is the k-th iterate (the warm start: 0)
+        for k in range(CHORD_FACTOR * self.ITERS + 1):  # z is the k-th iterate (the warm start: 0)
             nxt, p1, err = run(phys.chord_kernel, K * W, st, h, P, q, p, z, J, tau, ())
             if k >= self.ITERS and bool((err <= self.tol).all()):
                 return z, p1
             z = nxt
         # models too far apart to share a Jacobian: the batch's own split step (a Newton iteration for all)
-        return fused.del_step_call(st, h, self.ITERS, P, q, p, tau, (), self.tol, compile=self.compile,
+        return kernels.del_step_call(st, h, self.ITERS, P, q, p, tau, (), self.tol, compile=self.compile,
                                    batch=K * W)[:2]
 
 

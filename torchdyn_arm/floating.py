@@ -28,8 +28,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from . import attitude
 from . import quaternion as quat
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
+from .algebra import Dual
 from .chain import (
     SerialChain,
     SpatialChain,
@@ -51,30 +53,22 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def attitude_midpoint(Q0: torch.Tensor, Q1: torch.Tensor, h: float):
-    """Geodesic midpoint ``Q̄ = Q0 ⊗ m`` (``m = (1 + Δ)/|1 + Δ|``, ``Δ = Q0† ⊗ Q1 = [s; u]``), the discrete body
-    angular velocity ``ω = (2/h) Hᵀ Δ = (2/h) Hᵀ L(Q0)ᵀ Q1``, and ``pullback(a, b) -> (c0, c1)``: covectors ``a`` of
-    the body-frame perturbation of ``Q̄`` and ``b`` of ``ω`` mapped to those of body rotation vectors applied to
-    ``Q0`` and ``Q1``, i.e. ``c_i = A_iᵀ a + B_iᵀ b`` with the Jacobians
-
-        ``A1 = Hᵀ L(m)ᵀ L(Δ) H / |1 + Δ|``,  ``A0 = R(m)ᵀ - Hᵀ L(m)ᵀ R(Δ) H / |1 + Δ|``,
-        ``B1 = (s I + [u]×)/h``,  ``B0 = -(s I - [u]×)/h``,
-
-    applied as quaternion products instead of matrices (checked against autograd of L_d in the tests).
-    """
+    """The midpoint rule on the attitude of a step ``Q0 → Q1`` (``(..., 4)`` unit quaternions, time step ``h``):
+    ``(Q̄ (..., 4), ω (..., 3), pullback)`` with the geodesic midpoint ``Q̄``, the discrete body angular velocity
+    ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1`` and ``pullback(a, b) -> (c0, c1)`` mapping covectors ``a`` of the body-frame
+    perturbation of ``Q̄`` and ``b`` of ``ω`` (each ``(..., 3)``) to those of body rotation vectors applied to
+    ``Q0`` and ``Q1``. The formulas are :mod:`torchdyn_arm.attitude`'s (the kernels' own), run on tensors."""
     D = quat.multiply(quat.conjugate(Q0), Q1)
-    s, u = D[..., :1], D[..., 1:]
-    norm = torch.sqrt(2.0 * (1.0 + s))  # |1 + Δ| for a unit Δ
-    m = torch.cat([1.0 + s, u], dim=-1) / norm
-    Qm = quat.multiply(Q0, m)
+    Dd = tuple(Dual(x) for x in D.unbind(-1))
+    inv, m = attitude.midpoint(Dd)
+    m_t = torch.stack([x.v for x in m], -1)
 
     def pullback(a, b):
-        ma = quat.multiply(m, torch.cat([torch.zeros_like(a[..., :1]), a], dim=-1))  # L(m) H a
-        ub = _cross(u, b)
-        c1 = quat.multiply(quat.conjugate(D), ma)[..., 1:] / norm + (s * b - ub) / h
-        c0 = quat.rotate(m, a) - quat.multiply(ma, quat.conjugate(D))[..., 1:] / norm - (s * b + ub) / h
-        return c0, c1
+        duals = lambda x: tuple(Dual(c) for c in x.unbind(-1))
+        c0, c1 = attitude.pullback(Dd, inv, m, duals(a), duals(b), h)
+        return tuple(torch.stack(torch.broadcast_tensors(*(x.v for x in c)), -1) for c in (c0, c1))
 
-    return Qm, (2.0 / h) * u, pullback
+    return quat.multiply(Q0, m_t), (2.0 / h) * D[..., 1:], pullback
 
 
 def _cat(*xs: torch.Tensor) -> torch.Tensor:
@@ -270,6 +264,7 @@ class RigidBody(FloatingSystem):
     ``r`` is the COM. Forward dynamics are Newton–Euler; tensors keep their autograd graph.
     """
 
+    kind = "rigid"
     num_joints = 0
 
     def __init__(self, mass, inertia, gravity=(0.0, 0.0, -9.81)):
@@ -350,6 +345,8 @@ class FloatingBaseChain(FloatingSystem):
     notes' ``Ḡᵀ(q) K(q) q̇``; ``M(q) = Kᵀ M̄ K``. ``∂̃L/∂q`` (which the DEL step needs) is analytic
     (:meth:`lagrangian_gradient`); ``Ṁ ν`` of the continuous forward dynamics comes from autograd.
     """
+
+    kind = "floating"
 
     def __init__(self, base: RigidBody, arm: SpatialChain):
         super().__init__()
@@ -447,9 +444,8 @@ class FloatingBaseChain(FloatingSystem):
     def _bias_terms(self, q, qd):
         """``(∂̃L/∂q, ∂L/∂ν, Ṁ ν)`` from the analytic :meth:`lagrangian_gradient`; ``Ṁ ν`` (the momentum's rate
         along ``δ = ν``, ν held) by a double vjp of the analytic momentum instead of the generic third derivative
-        pass over L: measured 1.6x (batch 1) to 2x (batch 4096) faster, equal to 1e-14. (Forward mode would be
-        one pass, but ``torch.autograd.forward_ad`` and ``torch.func.jvp`` ran 2x slower than the generic code
-        here, at 0.2-0.7 ms per elementwise op in torch 2.13.)"""
+        pass over L (faster, and equal to rounding; forward mode would be one pass, but torch's forward-mode AD
+        was slower than both here)."""
         batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
         q, qd = q.expand(*batch, self.nq), qd.expand(*batch, self.nv)
         gq, p = self.lagrangian_gradient(q, qd)

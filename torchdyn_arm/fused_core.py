@@ -21,10 +21,11 @@ import time
 
 import torch
 
-from . import fused
+from . import fused, kernels, structure
 from ._batch import differentiated, fwAD, module_requires_grad
+from .algebra import Dual, cos, cross, entries, qmul, sin, solve, sub, tmatvec, tree
 from .aot import call, compile_enabled, is_built
-from .fused import Dual, _entries, _kinematics, _qmul, _unpack, dynamics_terms
+from .fused import _kinematics, _unpack, dynamics_terms
 
 __all__ = ["use_fused", "needs_grad", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel",
            "fk_kernel", "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
@@ -59,7 +60,7 @@ def _stack(rows):
 def joints_kernel(st, P, X, wv):
     """Joint positions and the tip, ``(B, n + 1, d)``; ``X = (q,)``."""
     (q,) = X
-    kin = _kinematics(st, _unpack(st, P), _entries(q, st.n))
+    kin = _kinematics(st, _unpack(st, P), entries(q, st.n))
     zero = torch.zeros_like(q[0])
     base = [zero + x.v for x in kin.p[0]]  # the base joint, broadcast to the batch
     return _stack([base, *kin.p[1:], kin.tip])
@@ -77,17 +78,17 @@ def fk_kernel(st, P, X, wv):
     ``(B, n, 4)`` by the recursion ``Q_i = Q_{i-1} (cos(q_i/2) F_i + sin(q_i/2) F_i [0; s_i])`` as in the
     general code. ``X = (q,)`` planar, ``(q, QF)`` spatial (``QF``: :func:`quaternion_factors`)."""
     n, q = st.n, X[0]
-    Q = _entries(q, n)
+    Q = entries(q, n)
     kin = _kinematics(st, _unpack(st, P), Q)
     com = _stack(kin.r)
     if st.kind == "planar":
         return com, _stack([x.v for x in _partial_sums(Q)])
-    Fq = fused._tree(X[1], 3)
+    Fq = tree(X[1], 3)
     Qi, out = None, []
     for i in range(n):
-        c, s = fused._cos(0.5 * Q[i]), fused._sin(0.5 * Q[i])
+        c, s = cos(0.5 * Q[i]), sin(0.5 * Q[i])
         local = tuple(c * Fq[i][0][k] + s * Fq[i][1][k] for k in range(4))
-        Qi = local if Qi is None else _qmul(Qi, local)
+        Qi = local if Qi is None else qmul(Qi, local)
         out.append(Qi)
     return com, _stack(out)
 
@@ -97,7 +98,7 @@ def jacobian_kernel(st, P, X, wv):
     ``[ṙ_i (world); ω_i (body)]`` (spatial): column j of link i is joint j's screw at the COM (zero for
     j > i). ``X = (q,)``."""
     n, (q,) = st.n, X
-    kin = _kinematics(st, _unpack(st, P), _entries(q, n))
+    kin = _kinematics(st, _unpack(st, P), entries(q, n))
     zero = torch.zeros_like(q[0])
     w = 3 if st.kind == "planar" else 6
     rows = []
@@ -107,19 +108,19 @@ def jacobian_kernel(st, P, X, wv):
             if j > i:
                 cols.append([zero] * w)
                 continue
-            arm = fused._sub(kin.r[i], kin.p[j])
+            arm = sub(kin.r[i], kin.p[j])
             if st.kind == "planar":  # e_z × (r_i - p_j), 1
                 cols.append([(-arm[1]).v, arm[0].v, zero + 1.0])
             else:  # z_j × (r_i - p_j), R_iᵀ z_j
                 z = kin.z[j]
-                cols.append([x.v for x in (*fused._cross(z, arm), *fused._tmatvec(kin.rot[i], z))])
+                cols.append([x.v for x in (*cross(z, arm), *tmatvec(kin.rot[i], z))])
         rows.extend([c[k] for c in cols] for k in range(w))
     return _stack(rows)
 
 
 def mass_kernel(st, P, X, wv):
     """``M(q)`` ``(B, n, n)``; ``X = (q,)``."""
-    return _stack(fused.mass_matrix(st, P, _entries(X[0], st.n)))
+    return _stack(fused.mass_matrix(st, P, entries(X[0], st.n)))
 
 
 def solve_kernel(st, P, X, wv):
@@ -129,7 +130,7 @@ def solve_kernel(st, P, X, wv):
     K = _unpack(st, P)
     n = st.n
     rhs = [-b[i] - K.damping[i].v * v[i] + (0.0 if tau is None else tau[i]) for i in range(n)]
-    return _stack(fused.solve([[M[:, i, j] for j in range(n)] for i in range(n)], rhs))
+    return _stack(solve([[M[:, i, j] for j in range(n)] for i in range(n)], rhs))
 
 
 def inverse_dynamics_kernel(st, P, X, wv, damping: bool = True):
@@ -138,14 +139,14 @@ def inverse_dynamics_kernel(st, P, X, wv, damping: bool = True):
     ``damping=False`` and no wrenches)."""
     q, v, a = X
     n = st.n
-    return _stack(fused.inverse_dynamics(st, P, _entries(q, n), list(v.unbind(0)),
+    return _stack(fused.inverse_dynamics(st, P, entries(q, n), list(v.unbind(0)),
                                          None if a is None else list(a.unbind(0)), wv, damping))
 
 
 def force_kernel(st, P, X, wv, gravity: bool = False):
     """Generalized forces of a chain at rest ``(B, n)``: of the wrenches (``gravity=False``), or ``-G(q)``
     (``gravity=True``, no wrenches). ``X = (q,)``."""
-    A, _ = dynamics_terms(st, P, _entries(X[0], st.n), None, None, wv, gravity=gravity, damping=False)
+    A, _ = dynamics_terms(st, P, entries(X[0], st.n), None, None, wv, gravity=gravity, damping=False)
     return _stack(A)
 
 
@@ -163,7 +164,7 @@ def quaternion_factors(chain, like: torch.Tensor) -> torch.Tensor:
 
 #: a signature (kernel, chain structure, dtype, device, batch 1 or more) moves to its compiled package once its
 #: calls have spent this many seconds in the general code, or at once when the package is already built (by this
-#: or an earlier process): compiling one takes 10 s to 2 min (README), so one-off calls never wait for a compiler
+#: or an earlier process): compiling one takes seconds to minutes, so one-off calls never wait for a compiler
 #: and a loop pays it once per machine. 0: compile at the first call.
 COMPILE_AFTER_S = 10.0
 _SPENT: dict = {}  # signature -> seconds spent in the general code so far (inf: hot)
@@ -234,8 +235,8 @@ def _batch_shape(states, wrenches, dim: int) -> tuple:
 
 def forward_dynamics(invoke, st, P, X, wv):
     """``q̈`` ``(B, n)`` as three kernels: :func:`mass_kernel`, the bias forces with the wrenches
-    (:func:`inverse_dynamics_kernel`), :func:`solve_kernel`. Fused into one, the loop body was so large that g++
-    took over 6 minutes to compile it for 7 links; apart they compile in a fraction of that, and the mass and
+    (:func:`inverse_dynamics_kernel`), :func:`solve_kernel`. Fused into one, the loop body is so large that the
+    C++ compiler takes many times longer for long chains; apart they compile fast, and the mass and
     bias packages are those of ``mass_matrix`` and ``bias_forces``. ``invoke(kernel, out_shape, *args)``
     runs one kernel (:func:`run`)."""
     q, v, tau = X
@@ -261,11 +262,11 @@ def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
     n = chain.num_dof
     batch = _batch_shape(states, wrenches, chain.dim)
     B = math.prod(batch)
-    st = fused.structure_of(chain, wrenches, tau)
+    st = structure.structure_of(chain, wrenches, tau)
     key = (kernel, st, static, like.dtype, like.device, B == 1)
     spent = _SPENT.get(key)
     X = tuple(None if x is None else x.expand(*batch, n).reshape(B, n).t() for x in states) + tuple(extra)
-    args = (st, fused.kernel_params(chain, like), X, fused.wrench_values(wrenches, batch, like), *static)
+    args = (st, kernels.kernel_params(chain, like), X, structure.wrench_values(wrenches, batch, like), *static)
     plan = getattr(kernel, "plan", False)
     if spent is None or spent < COMPILE_AFTER_S:  # not hot yet: fused only if its packages exist (checked once)
         if spent is not None:

@@ -28,25 +28,11 @@ from __future__ import annotations
 
 import torch
 
-from .fused import (
-    Dual,
-    Structure,
-    _add,
-    _amax,
-    _cross,
-    _entries,
-    _kernel_params,
-    _kinematics,
-    _link_point,
-    _matvec,
-    _qmul,
-    _scale,
-    _tree,
-    _unpack,
-    dynamics_terms,
-    solve,
-)
-from .fused_rigid import _conj, _exp, _midpoint, _pullback, _rotate
+from . import attitude
+from .algebra import Dual, add, cross, entries, matvec, qconj, qexp, qmul, qrotate, scale, solve, tree
+from .fused import _kinematics, _link_point, _unpack, chain_params, dynamics_terms
+from .solver import scaled_error
+from .structure import Structure, wrench_entries
 
 __all__ = ["floating_params", "warm_start", "warm_kernel", "newton_kernel", "chord_kernel",
            "dense_jacobian_kernel", "velocity", "NEWTON"]
@@ -57,10 +43,10 @@ NEWTON = 2
 
 def floating_params(system, like: torch.Tensor) -> tuple:
     """``(base mass (), base inertia (3, 3), gravity (3,), *the arm's kernel parameters)`` in ``like``'s
-    dtype/device (:func:`torchdyn_arm.fused._kernel_params` of the arm, whose geometry is in the base frame)."""
+    dtype/device (:func:`torchdyn_arm.fused.chain_params` of the arm, whose geometry is in the base frame)."""
     c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
     b = system.base
-    return (c(b.mass), c(b.inertia), c(b.gravity), *_kernel_params(system.arm, like))
+    return (c(b.mass), c(b.inertia), c(b.gravity), *chain_params(system.arm, like))
 
 
 def _arm(st: Structure, wrenches=()) -> Structure:
@@ -70,19 +56,10 @@ def _arm(st: Structure, wrenches=()) -> Structure:
 def _wrenches(st, wv, back):
     """The wrenches in the base frame: ``(world forces, [(link, base-frame force, torque or None, point or None)])``
     (``back``: the conjugate base attitude; links 0 = base … n; points in the link frame, from its COM)."""
-    out, k, total = [], 0, None
-    for link, has_torque, has_point in st.wrenches:
-        f = _entries(wv[k], 3)
-        k += 1
-        t = pt = None
-        if has_torque:
-            t = _rotate(back, _entries(wv[k], 3))
-            k += 1
-        if has_point:
-            pt = _entries(wv[k], 3)
-            k += 1
-        total = f if total is None else _add(total, f)
-        out.append((link, _rotate(back, f), t, pt))
+    out, total = [], None
+    for link, f, t, pt in wrench_entries(st, wv):
+        total = f if total is None else add(total, f)
+        out.append((link, qrotate(back, f), None if t is None else qrotate(back, t), pt))
     return total, out
 
 
@@ -90,26 +67,26 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
     """``(A, B)`` (6 + n Duals each; A None with ``momentum_only``): ``A = ∂̃L/∂q + τ + Σ Yᵀ F - D ν``,
     ``B = ∂L/∂ν`` at the attitude ``Qm`` (4 Duals), joint angles ``th``, and velocity ``v`` (world), ``w``
     (base), ``thd``; ``wv``: the wrenches' values (:func:`torchdyn_arm.fused.wrench_values`)."""
-    mb, Jb, g = Dual(P[0]), _tree(P[1], 2), _tree(P[2], 1)
-    back = _conj(Qm)
+    mb, Jb, g = Dual(P[0]), tree(P[1], 2), tree(P[2], 1)
+    back = qconj(Qm)
     f_world, loads = _wrenches(st, wv, back) if st.wrenches and not momentum_only else (None, [])
     on_arm = [x for x in loads if x[0] > 0]  # the arm's kernels see them in the base frame, links from 0
     arm = _arm(st, tuple((link - 1, t is not None, pt is not None) for link, _, t, pt in on_arm))
     arm_wv = [x for _, f, t, pt in on_arm for x in (f, t, pt) if x is not None]
     K = _unpack(arm, P[3:])
-    gb, vb = _rotate(back, g), _rotate(back, v)
+    gb, vb = qrotate(back, g), qrotate(back, v)
     kin = _kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
-    plus = lambda x, y: x if y is None else _add(x, y)
+    plus = lambda x, y: x if y is None else add(x, y)
     kin = kin._replace(
-        w=[_add(w, x) for x in kin.w],
-        rd=[plus(_add(vb, _cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
-        pd=[plus(_add(vb, _cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
-        zd=[plus(_cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
+        w=[add(w, x) for x in kin.w],
+        rd=[plus(add(vb, cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
+        pd=[plus(add(vb, cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
+        zd=[plus(cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
     tau_th = None if tau is None else tau[6:]
     A_th, B_th, P0, L1 = dynamics_terms(arm, K._replace(gravity=gb), th, thd, tau_th, arm_wv, momentum_only,
                                         kin=kin, totals=True)
-    p_r = _add(_scale(mb, v), _rotate(Qm, P0))
-    p_w = _add(_add(_matvec(Jb, w), L1), _cross(K.base, P0))  # about the base COM
+    p_r = add(scale(mb, v), qrotate(Qm, P0))
+    p_w = add(add(matvec(Jb, w), L1), cross(K.base, P0))  # about the base COM
     B = [*p_r, *p_w, *B_th]
     if momentum_only:
         return None, B
@@ -117,21 +94,21 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
     hs = None
     for i in range(st.n):
         total = total + K.mass[i]
-        mc = _scale(K.mass[i], kin.r[i])
-        hs = mc if hs is None else _add(hs, mc)
-    d_r = _scale(total, g)
-    d_phi = _add(_rotate(back, _cross(p_r, v)), _cross(hs, gb))
+        mc = scale(K.mass[i], kin.r[i])
+        hs = mc if hs is None else add(hs, mc)
+    d_r = scale(total, g)
+    d_phi = add(qrotate(back, cross(p_r, v)), cross(hs, gb))
     if tau is not None:
-        d_r = _add(d_r, _entries(tau[:3], 3))
-        d_phi = _add(d_phi, _entries(tau[3:6], 3))
+        d_r = add(d_r, entries(tau[:3], 3))
+        d_phi = add(d_phi, entries(tau[3:6], 3))
     if loads:  # on the base: the world force, and the moment about the base COM (base frame)
-        d_r = _add(d_r, f_world)
+        d_r = add(d_r, f_world)
         for link, f, t, pt in loads:
             x = _link_point(arm, kin, link - 1, pt) if link > 0 else pt  # from the base COM (None: at it)
             if x is not None:
-                d_phi = _add(d_phi, _cross(x, f))
+                d_phi = add(d_phi, cross(x, f))
             if t is not None:
-                d_phi = _add(d_phi, t)
+                d_phi = add(d_phi, t)
     return [*d_r, *d_phi, *A_th], B
 
 
@@ -140,15 +117,15 @@ def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
     ``[r1, Q0 ⊗ D, th1]`` (Duals: their tangents give the Jacobian)."""
     n = st.n
     r0, Q0, th0 = q0[:3], tuple(Dual(x) for x in q0[3:7]), q0[7:]
-    inv, m = _midpoint(D)
+    inv, m = attitude.midpoint(D)
     v = [(r1[i] - r0[i]) / h for i in range(3)]
-    w = _scale(2.0 / h, D[1:])
+    w = scale(2.0 / h, D[1:])
     thm = [0.5 * (th1[i] + th0[i]) for i in range(n)]
     thd = [(th1[i] - th0[i]) / h for i in range(n)]
-    A, B = _terms(st, P, _qmul(Q0, m), thm, v, w, thd, tau, wv)
+    A, B = _terms(st, P, qmul(Q0, m), thm, v, w, thd, tau, wv)
     half = [(0.5 * h) * x for x in A]
-    c0, c1 = _pullback(D, inv, m, _scale(h, A[3:6]), _scale(h, B[3:6]), h)
-    lin = lambda k: (half[k] - B[k] + p0[k], half[k] + B[k])  # (a Dual on the left: see fused.Dual)
+    c0, c1 = attitude.pullback(D, inv, m, scale(h, A[3:6]), scale(h, B[3:6]), h)
+    lin = lambda k: (half[k] - B[k] + p0[k], half[k] + B[k])  # (a Dual on the left: see algebra.Dual)
     rows = [lin(k) for k in range(3)] + list(zip((c0[k] + p0[3 + k] for k in range(3)), c1, strict=True)) \
         + [lin(6 + k) for k in range(n)]
     return [x for x, _ in rows], [y for _, y in rows]
@@ -156,7 +133,7 @@ def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
 
 def _relative(q0, q1):
     """``Δ = Q0† ⊗ Q1`` (4 tensors) of column-layout configurations."""
-    return _qmul(_conj(tuple(q0[3:7].unbind(0))), tuple(q1[3:7].unbind(0)))
+    return qmul(qconj(tuple(q0[3:7].unbind(0))), tuple(q1[3:7].unbind(0)))
 
 
 def _dense(st, P, q0, p0, q1, tau, wv, h):
@@ -176,7 +153,7 @@ def _dense(st, P, q0, p0, q1, tau, wv, h):
 
 def _retract(q, d):
     """``[r + δr, Q ⊗ exp(δφ), θ + δθ]`` (column layout in, stacked ``(7 + n, B)`` out)."""
-    Q = _qmul(tuple(q[3:7].unbind(0)), _exp(list(d[3:6])))
+    Q = qmul(tuple(q[3:7].unbind(0)), qexp(list(d[3:6])))
     return torch.stack([q[0] + d[0], q[1] + d[1], q[2] + d[2], *Q, *(q[7 + i] + d[6 + i] for i in range(len(d) - 6))])
 
 
@@ -186,7 +163,7 @@ def _momentum_matrix(st, P, q):
     E = torch.eye(N, dtype=q.dtype, device=q.device)
     zero = torch.zeros_like(q[0])
     nu = [Dual(zero, (E[k].unsqueeze(-1),)) for k in range(N)]
-    _, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), _entries(q[7:], n), nu[:3], nu[3:6], nu[6:],
+    _, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), entries(q[7:], n), nu[:3], nu[3:6], nu[6:],
                   None, momentum_only=True)
     return [[x.tangent(0)[j] for j in range(N)] for x in B]
 
@@ -218,11 +195,11 @@ def chord_kernel(st: Structure, h: float, P, q0, p0, q1, J, tau, wv):
     """A chord iteration with ``J`` and the step's outputs at ``q1``: ``(q1 ⊞ -J⁻¹ r, p1, scaled residual)``."""
     N = st.n + 6
     Dd = tuple(Dual(x) for x in _relative(q0, q1))
-    r, p1 = _residual(st, P, list(q0.unbind(0)), list(p0.unbind(0)), _entries(q1[:3], 3), Dd,
-                      _entries(q1[7:], st.n), tau, wv, h)
+    r, p1 = _residual(st, P, list(q0.unbind(0)), list(p0.unbind(0)), entries(q1[:3], 3), Dd,
+                      entries(q1[7:], st.n), tau, wv, h)
     r = [x.v for x in r]
     d = solve([[J[i, j] for j in range(N)] for i in range(N)], r)
-    err = _amax([x.abs() for x in r]) / (1.0 + _amax([x.abs() for x in p0.unbind(0)]))
+    err = scaled_error(r, p0.unbind(0))
     return _retract(q1, [-x for x in d]), torch.stack([x.v for x in p1]), err
 
 

@@ -12,13 +12,14 @@ from dataclasses import dataclass
 
 import torch
 import torch.autograd.forward_ad as fwAD
-from torch.autograd.function import once_differentiable
 
-from . import aot, fused, fused_core
+from . import aot, fused, fused_core, kernels, structure
 from ._batch import check_number, module_requires_grad, spd_solve, trusted
+from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
 from .chain import SerialChain
 from .discrete import del_residual
 from .floating import FloatingBaseChain, RigidBody
+from .solver import DEFAULT_ITERS, default_tolerance, scaled_error
 from .wrench import Wrench
 
 __all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
@@ -52,123 +53,13 @@ class Trajectory:
     t: torch.Tensor
 
 
-class _ImplicitStep(torch.autograd.Function):
-    """Identity-valued correction that carries the implicit-function-theorem gradient of a root.
-
-    Forward returns zeros (the residual at the root is zero to tolerance); backward maps the gradient ``g`` of
-    the root to ``-J⁻ᵀ g`` on the residual, whose graph then carries it to everything the residual depends on:
-    ``dz/dθ = -J⁻¹ ∂r/∂θ``. One linear solve per step; no Newton iterate is kept. First order only: ``J``
-    carries no graph, so a second derivative would miss ``∂J/∂θ`` (measured: a Hessian entry off by 60 %
-    against differences of gradients); it raises instead (``once_differentiable``).
-    """
-
-    @staticmethod
-    def forward(ctx, residual, jacobian):
-        ctx.save_for_backward(jacobian)
-        ctx.save_for_forward(jacobian)
-        return torch.zeros_like(residual)
-
-    @staticmethod
-    def jvp(ctx, residual_tangent, jacobian_tangent):
-        """Forward mode: the root's tangent ``dz = -J⁻¹ dr`` (``dr``: the residual's tangent at the fixed root)."""
-        (J,) = ctx.saved_tensors
-        return -torch.linalg.solve(J, residual_tangent.unsqueeze(-1)).squeeze(-1)
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad):
-        (J,) = ctx.saved_tensors
-        return -torch.linalg.solve(J.transpose(-1, -2), grad.unsqueeze(-1)).squeeze(-1), None
-
-
-def _split_params(flat, shapes):
-    """The adjoint kernel's parameter cotangents ``(m,)`` (the scalars in kernel-parameter order) as one gradient
-    per kernel-parameter tensor."""
-    return [g.reshape(s) for g, s in zip(flat.split([s.numel() for s in shapes]), shapes, strict=True)]
-
-
-class _FusedAdjoint(torch.autograd.Function):
-    """``(q1, p1)`` of a solved step with its reverse mode on the fused adjoint kernel
-    (:func:`torchdyn_arm.fused.del_adjoint`): gradients for ``q0, p0, tau`` and, given the kernel parameters ``P``
-    with their graph to the chain's tensors, for the chain's parameters, in one compiled call per step, with no
-    graph of the residual kept (the general path rebuilds and differentiates the general residual instead).
-    Not used when the wrenches need a gradient. First order only: a second derivative raises
-    (``once_differentiable``)."""
-
-    @staticmethod
-    def forward(ctx, q0, p0, tau, q1, p1, adjoint, *P):
-        ctx.save_for_backward(q0, p0, q1, tau)
-        ctx.adjoint, ctx.shapes = adjoint, [t.shape for t in P]
-        return q1.clone(), p1.clone()
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, gq1, gp1):
-        q0, p0, q1, tau = ctx.saved_tensors
-        gq0, gp0, gtau, *gP = ctx.adjoint(q0, p0, q1, tau, gq1, gp1)
-        gP = _split_params(gP[0], ctx.shapes) if gP else []
-        return (gq0, gp0, (gtau if ctx.needs_input_grad[2] else None), None, None, None, *gP)
-
-
-class _FusedRollout(torch.autograd.Function):
-    """The trajectory ``(Q, P) (..., T + 1, n)`` of a fused rollout, differentiable w.r.t. the start state, the
-    controls ``(..., T, n)`` and (``*P``: the kernel parameters with their graph) the chain's parameters: the
-    backward walks the steps in reverse, one call of the adjoint kernel each (the cotangent of each state is
-    its own plus what the next step sends back). First order only."""
-
-    @staticmethod
-    def forward(ctx, q0, p0, taus, Q, P, adjoint, *params):
-        ctx.save_for_backward(Q, P, taus)
-        ctx.adjoint, ctx.shapes = adjoint, [t.shape for t in params]
-        return Q.clone(), P.clone()
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, gQ, gP):
-        Q, P, taus = ctx.saved_tensors
-        gq, gp = gQ[..., -1, :], gP[..., -1, :]
-        gtaus, gpar = [], None
-        for k in reversed(range(Q.shape[-2] - 1)):
-            tau = None if taus is None else taus[..., k, :]
-            gq0, gp0, gtau, *g = ctx.adjoint(Q[..., k, :], P[..., k, :], Q[..., k + 1, :], tau, gq, gp)
-            gtaus.append(gtau)
-            if g:
-                gpar = g[0] if gpar is None else gpar + g[0]
-            gq, gp = gQ[..., k, :] + gq0, gP[..., k, :] + gp0
-        gtaus = torch.stack(gtaus[::-1], -2) if taus is not None and ctx.needs_input_grad[2] else None
-        gpar = [] if gpar is None else _split_params(gpar, ctx.shapes)
-        return (gq, gp, gtaus, None, None, None, *gpar)
-
-
-class _LazyVelocity(torch.autograd.Function):
-    """A trajectory's velocities ``q̇ = M(q)⁻¹ p`` as the fused kernel computed them, differentiable: the backward
-    (run only when ``q̇`` is in the loss) rebuilds them on the general code with their graph and pulls the
-    cotangent back to ``Q``, ``P`` and the chain's tensors that need gradients (``leaves``). First order only."""
-
-    @staticmethod
-    def forward(ctx, Q, P, V, velocity, *leaves):
-        ctx.save_for_backward(Q, P)
-        ctx.velocity, ctx.leaves = velocity, leaves
-        return V.clone()
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, gV):
-        Q, P = ctx.saved_tensors
-        with torch.enable_grad(), trusted():
-            Qg, Pg = Q.detach().requires_grad_(True), P.detach().requires_grad_(True)
-            grads = torch.autograd.grad(ctx.velocity(Qg, Pg), [Qg, Pg, *ctx.leaves], gV, allow_unused=True)
-        return (grads[0], grads[1], None, None, *grads[2:])
-
-
 def _rows(y, x, create_graph: bool = False):
     """Per-sample Jacobian ``∂y/∂x`` ``(..., k, d)`` of a batched, sample-wise ``y = f(x)`` already evaluated
     with its graph: one reverse pass per output row (samples are independent, so the gradient of a row
     summed over the batch is that row for every sample).
 
-    Measured on the double pendulum (2 threads): 1.4 ms at batch 1 and 10 ms at batch 4096 (with the forward
-    pass), against 7.3 and 19 ms for ``torch.func.jvp`` columns and 2.8 and 14 ms for stacked forward-mode duals;
-    Newton uses it above 2048 samples and for the implicit gradient.
+    Faster here than ``torch.func.jvp`` columns or stacked forward-mode duals; Newton uses it above
+    ``fd_max_batch`` samples and for the implicit gradient.
     """
     k = y.shape[-1]
     rows = [torch.autograd.grad(y[..., i].sum(), x, retain_graph=create_graph or i < k - 1,
@@ -181,8 +72,8 @@ def _residual_and_jacobian(R, z, retract, magnitude):
     ``z → retract(z, ±δ)``, all in one batched call (``magnitude``: ``(..., k)`` sizes that set the steps).
 
     The 2k perturbed copies of z ride along a leading batch dim, so a Newton iteration costs one residual
-    evaluation of (2k + 1) times the batch instead of a forward and k reverse passes: measured on the double
-    pendulum (2 threads), 0.45 ms against 1.4 ms at batch 1, 7 ms against 10 ms at batch 4096. The Jacobian's
+    evaluation of (2k + 1) times the batch instead of a forward and k reverse passes (faster at small and
+    moderate batches). The Jacobian's
     relative error (~1e-10) only affects Newton's rate, not the root, which the residual tolerance fixes; the
     implicit gradient uses the exact reverse-mode Jacobian (:func:`_rows`).
     """
@@ -214,7 +105,7 @@ def _broadcast(*shapes):
 
 def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
     """The wrench restricted to the samples ``idx`` of the flattened ``batch`` (unbatched fields stay)."""
-    flat = fused.flat_wrench(w, batch)
+    flat = structure.flat_wrench(w, batch)
     return Wrench(w.link, *(t if t is None or t is g else t[idx]
                             for t, g in zip((flat.force, flat.torque, flat.point), (w.force, w.torque, w.point),
                                             strict=True)))
@@ -277,7 +168,7 @@ class _Stepper:
         chain = self.chain
         nq, nv, B = chain.nq, chain.nv, math.prod(q.shape[:-1])
         cols = lambda t, k: None if t is None else t.reshape(B, k).t().contiguous()
-        st, P = fused.structure_of(chain, (), tau), fused.kernel_params(chain, q)
+        st, P = structure.structure_of(chain, (), tau), kernels.kernel_params(chain, q)
         run = aot.compiled(kernel, (label, st, q.dtype), st, self.dt, *static, P, cols(q, nq), cols(x, nv),
                            cols(tau, nv), (), batch=B)
         if run is None:
@@ -295,7 +186,7 @@ class _Stepper:
 
         def plan(q, x, tau):
             nonlocal P
-            P_now = fused.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
+            P_now = kernels.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
             if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
                 return None  # compiling was turned off, or the parameters changed shape: the full path
             P = P_now
@@ -365,7 +256,7 @@ class VariationalIntegrator(_Stepper):
         newton_jacobian: how Newton gets ``∂r/∂q_{k+1}``: ``"autograd"`` (exact, one reverse pass per row),
             ``"differences"`` (central differences evaluated in the same batched call as the residual; the root
             is the same, fixed by the residual tolerance) or ``"auto"`` (differences up to 2048 samples, where
-            they were measured 1.3-2.8x faster; autograd above). The implicit gradient's Jacobian is exact: the fused
+            they are faster; autograd above). The implicit gradient's Jacobian is exact: the fused
             kernel's dual numbers on the fused path, reverse-mode autograd otherwise.
         fast_iters: Newton iterations of the fused fast path (fixed count, no data-dependent control flow);
             default 3 (quadratic convergence from the O(h³) warm start meets ``tol`` at the step sizes of
@@ -428,7 +319,7 @@ class VariationalIntegrator(_Stepper):
         self.on_failure = on_failure
         if newton_jacobian not in ("auto", "differences", "autograd"):
             raise ValueError(f"newton_jacobian must be 'auto', 'differences' or 'autograd', got {newton_jacobian!r}")
-        # measured crossover (double pendulum, 2 threads): differences win below ~2-4k samples
+        # differences win below a few thousand samples, reverse passes above
         self.fd_max_batch = {"auto": 2048, "differences": float("inf"), "autograd": -1}[newton_jacobian]
         if fast_iters is not None and not (isinstance(fast_iters, int) and not isinstance(fast_iters, bool)
                                            and fast_iters >= 1):
@@ -447,7 +338,7 @@ class VariationalIntegrator(_Stepper):
         """How this call steps: ``"compiled"`` / ``"eager"`` fused kernel, or None (the general code)."""
         if not self._fusable:
             return None
-        if fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile, fused.step_size):
+        if structure.worth_compiling(structure.structure_of(self.chain, wrenches), self.compile, structure.step_size):
             return "compiled"
         return "eager" if self.compile is False and self.fast_iters is not None else None
 
@@ -537,9 +428,9 @@ class VariationalIntegrator(_Stepper):
         with trusted():
             out = self._step(q, p, tau, ws, return_info, on_failure=recheck)
         if (key is not None and key not in self._plans and self._fused_mode() == "compiled"
-                and not fused.split(fused.structure_of(self.chain))):
+                and not structure.split(structure.structure_of(self.chain))):
             tol = self._tolerance(q.dtype)
-            self._remember_plan(key, q, p, tau, fused.step_kernel, "del_step", (self.fast_iters or 3,),
+            self._remember_plan(key, q, p, tau, kernels.step_kernel, "del_step", (self.fast_iters or DEFAULT_ITERS,),
                                 lambda out, B: float(out[2]) <= tol if B == 1 else bool((out[2] <= tol).all()))
         return out
 
@@ -552,7 +443,7 @@ class VariationalIntegrator(_Stepper):
 
     def _tolerance(self, dtype) -> float:
         """The convergence threshold: ``tol``, default ``1000 · eps`` of the state's dtype."""
-        return self.tol if self.tol is not None else 1e3 * torch.finfo(dtype).eps
+        return self.tol if self.tol is not None else default_tolerance(dtype)
 
     def _needs_grad(self, tensors, wrenches) -> bool:
         return fused_core.needs_grad(self.chain, tensors, wrenches)
@@ -591,12 +482,12 @@ class VariationalIntegrator(_Stepper):
         if adjoint:
             tau_b = None if tau is None else tau.expand(*batch, tau.shape[-1])
             Pg = self._params_with_graph(q0)
-            z, p1 = _FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
+            z, p1 = FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
         elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
             dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
             Rg = self._system(q0, p0, tau, wrenches, dc0g)
-            z = self._retract(z, _ImplicitStep.apply(Rg(z)[0], J))
+            z = self._retract(z, ImplicitStep.apply(Rg(z)[0], J))
             p1 = Rg(z)[1]
         q1 = z[..., : self.chain.nq]
         if return_info:
@@ -607,16 +498,16 @@ class VariationalIntegrator(_Stepper):
 
     def _kernel_args(self, q0, p0, tau, wrenches, batch):
         """Static structure, parameters and the column-layout ``(n, B)`` state of a flat batch."""
-        st = fused.structure_of(self.chain, wrenches, tau)
+        st = structure.structure_of(self.chain, wrenches, tau)
         cols = lambda x: x.reshape(-1, x.shape[-1]).t()  # (n, B); made contiguous by the kernel call if needed
-        return (st, fused.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
-                fused.wrench_values(wrenches, batch, q0))
+        return (st, kernels.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
+                structure.wrench_values(wrenches, batch, q0))
 
     def _fused_solve(self, q0, p0, tau, wrenches, batch, tol, mode):
         """The fused fixed-iteration step; samples that miss ``tol`` are re-solved alone by the general solver."""
-        n, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or 3
+        n, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or DEFAULT_ITERS
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-        q1c, p1c, err, it = fused.del_step_call(st, self.dt, iters, P, q0c, p0c, tauc, wv, tol,
+        q1c, p1c, err, it = kernels.del_step_call(st, self.dt, iters, P, q0c, p0c, tauc, wv, tol,
                                                 compile=mode == "compiled", batch=q0c.shape[-1])
         z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, nv)
         err = err.reshape(batch)
@@ -640,13 +531,13 @@ class VariationalIntegrator(_Stepper):
         """Whether the fused adjoint kernel can carry a fused step's gradients: a fixed-base chain (not a rigid
         body), no wrench needing a gradient, outside a forward-mode level."""
         return (isinstance(self.chain, SerialChain) and fwAD._current_level < 0
-                and not fused.split(fused.structure_of(self.chain, wrenches))
+                and not structure.split(structure.structure_of(self.chain, wrenches))
                 and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
                             for w in wrenches for f in ("force", "torque", "point")))
 
     def _params_with_graph(self, like):
         """The chain's kernel parameters with their graph to its tensors when they need gradients, else ()."""
-        return fused._kernel_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
+        return fused.chain_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
 
     def _adjoint_call(self, wrenches, batch, mode, params: bool):
         """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau[, gP (m,)])`` on the
@@ -656,7 +547,7 @@ class VariationalIntegrator(_Stepper):
         def adjoint(q0, p0, q1, tau, gq1, gp1):
             st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
             cols = lambda x: x.reshape(-1, n).t()
-            out = fused.call(fused.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, params, P, q0c,
+            out = aot.call(kernels.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, params, P, q0c,
                              p0c, cols(q1), tauc, wv, cols(gq1), cols(gp1), compile=mode == "compiled",
                              batch=q0c.shape[-1])
             return (*(g.t().reshape(*batch, n) for g in out[:3]), *out[3:])
@@ -668,7 +559,7 @@ class VariationalIntegrator(_Stepper):
         n, nv = self.chain.nq, self.chain.nv
         st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
         q1c = q1.reshape(-1, n).t()
-        J = fused.del_jacobian_call(st, self.dt, P, q0c, p0c, q1c, tauc, wv, compile=mode == "compiled",
+        J = kernels.del_jacobian_call(st, self.dt, P, q0c, p0c, q1c, tauc, wv, compile=mode == "compiled",
                                     batch=q1c.shape[-1])
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
         return J.reshape(*batch, nv, nv).clone()
@@ -684,9 +575,8 @@ class VariationalIntegrator(_Stepper):
             dc0 = self._constraint_jacobian(q0d)
             z = torch.cat([z, torch.zeros(*batch, m, dtype=q0d.dtype, device=q0d.device)], dim=-1)
         R = self._system(q0d, p0d, taud, wd, dc0)
-        scale = 1.0 + p0d.abs().amax(-1)
         eps = torch.finfo(q0d.dtype).eps
-        last = torch.full_like(scale, float("inf"))  # size of the last Newton update
+        last = torch.full_like(p0d[..., 0], float("inf"))  # size of the last Newton update
         k = self.n + z.shape[-1] - self.chain.nq
         fd = z[..., 0].numel() <= self.fd_max_batch
         J = prev = None
@@ -695,7 +585,7 @@ class VariationalIntegrator(_Stepper):
                 (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
             else:
                 r, p1 = R(z)
-            err = r.abs().amax(-1) / scale
+            err = scaled_error(r, p0d)
             # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
             # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
             stalled = (last <= 8 * eps * (1 + z.abs().amax(-1))) & (err <= 1e6 * tol)
@@ -705,7 +595,7 @@ class VariationalIntegrator(_Stepper):
                 break
             # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
             # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
-            # the root is the same, fixed by the tolerance. Measured at 4096 rigid bodies: 55 -> 50 ms/step.
+            # the root is the same, fixed by the tolerance
             if not fd:
                 worst = float(err[~done].max())
                 if J is None or not worst <= 0.1 * prev:
@@ -747,9 +637,9 @@ class VariationalIntegrator(_Stepper):
 
     def _fused_rollout_adjoint(self, q0, p0, controls, wrenches, mode):
         """A differentiable fused rollout: the steps as :meth:`_fused_rollout` (no per-step validation or
-        autograd node), the backward one adjoint kernel call per step, in reverse (:class:`_FusedRollout`); the
+        autograd node), the backward one adjoint kernel call per step, in reverse (:class:`FusedRollout`); the
         velocities are the fused kernel's, differentiated through the general code only when a loss uses them
-        (:class:`_LazyVelocity`: at batch 1024 × 1000 steps building their graph up front was most of the time)."""
+        (:class:`LazyVelocity`: at batch 1024 × 1000 steps building their graph up front was most of the time)."""
         n = self.chain.nq
         batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
                                                                        for t in controls))
@@ -760,10 +650,10 @@ class VariationalIntegrator(_Stepper):
                                                                    for t in controls], wd, mode)
         taus = None if controls[0] is None else torch.stack([t.expand(*batch, n) for t in controls], -2)
         Pg = self._params_with_graph(q0)
-        Q, P = _FusedRollout.apply(q0, p0, taus, plain.q, plain.p, self._adjoint_call(wd, batch, mode, bool(Pg)),
+        Q, P = FusedRollout.apply(q0, p0, taus, plain.q, plain.p, self._adjoint_call(wd, batch, mode, bool(Pg)),
                                    *Pg)
         leaves = [t for t in (*self.chain.parameters(), *self.chain.buffers()) if t.requires_grad]
-        qd = _LazyVelocity.apply(Q, P, plain.qd, self.velocity, *leaves)
+        qd = LazyVelocity.apply(Q, P, plain.qd, self.velocity, *leaves)
         return Trajectory(q=Q, qd=qd, p=P, converged=plain.converged, t=plain.t)
 
     def _times(self, count, like):
@@ -783,10 +673,10 @@ class VariationalIntegrator(_Stepper):
             st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
             st = st._replace(has_tau=controls[0] is not None)
             cols = lambda t: None if t is None else t.expand(*batch, nv).reshape(-1, nv).t().contiguous()
-            iters = self.fast_iters or 3
+            iters = self.fast_iters or DEFAULT_ITERS
             qs, ps, errs = [q], [p], []
             for tau in controls:
-                q, p, err, _ = fused.del_step_call(st, self.dt, iters, P, q, p, cols(tau), wv, tol,
+                q, p, err, _ = kernels.del_step_call(st, self.dt, iters, P, q, p, cols(tau), wv, tol,
                                                    compile=mode == "compiled", batch=q.shape[-1])
                 qs.append(q)
                 ps.append(p)
@@ -806,7 +696,7 @@ class VariationalIntegrator(_Stepper):
                     Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
             T1 = Q.shape[1]
             sv = st._replace(wrenches=(), has_tau=False)
-            V = fused.call(fused.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
+            V = aot.call(kernels.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
                            Pm.reshape(nv, -1), compile=mode == "compiled", batch=Q[0].numel())
             back = lambda X: X.reshape(X.shape[0], T1, -1).permute(2, 1, 0).reshape(*batch, T1, X.shape[0])
             return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
@@ -833,7 +723,7 @@ class RK4(_Stepper):
 
     def _fused(self, tensors, wrenches) -> bool:
         return (isinstance(self.chain, SerialChain)
-                and fused.worth_compiling(fused.structure_of(self.chain, wrenches), self.compile)
+                and structure.worth_compiling(structure.structure_of(self.chain, wrenches), self.compile)
                 and not VariationalIntegrator._needs_grad(self, tensors, wrenches))
 
     def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
@@ -855,7 +745,7 @@ class RK4(_Stepper):
         out = self._fused_steps(q, qd, [tau], wrenches, batch)
         if key is not None and key not in self._plans:
             finite = lambda out, B: bool(torch.isfinite(out[0]).all() & torch.isfinite(out[1]).all())
-            self._remember_plan(key, q, qd, tau, fused.rk4_kernel, "rk4", (), finite)
+            self._remember_plan(key, q, qd, tau, kernels.rk4_kernel, "rk4", (), finite)
         return out[0][..., -1, :], out[1][..., -1, :]
 
     def _fused_steps(self, q, qd, controls, wrenches, batch):
@@ -863,12 +753,12 @@ class RK4(_Stepper):
         n = self.chain.nq
         with torch.no_grad():
             cols = lambda t: None if t is None else t.expand(*batch, n).reshape(-1, n).t().contiguous()
-            st = fused.structure_of(self.chain, wrenches, controls[0] if controls else None)
-            P, wv = fused.kernel_params(self.chain, q), fused.wrench_values(wrenches, batch, q)
+            st = structure.structure_of(self.chain, wrenches, controls[0] if controls else None)
+            P, wv = kernels.kernel_params(self.chain, q), structure.wrench_values(wrenches, batch, q)
             x, v = cols(q), cols(qd)
             xs, vs = [x], [v]
             for tau in controls:
-                x, v = fused.call(fused.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv,
+                x, v = aot.call(kernels.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv,
                                   batch=x.shape[-1])
                 xs.append(x)
                 vs.append(v)

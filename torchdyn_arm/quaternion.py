@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import torch
 
-from ._batch import check_last_dim
+from ._batch import check_finite, check_last_dim
+from .algebra import qmul
 
 __all__ = [
     "multiply",
@@ -55,17 +56,7 @@ def multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """Hamilton product ``q1 * q2``. ``(..., 4), (..., 4) -> (..., 4)`` (broadcasting)."""
     check_last_dim(q1, 4, "q1")
     check_last_dim(q2, 4, "q2")
-    w1, x1, y1, z1 = q1.unbind(-1)
-    w2, x2, y2, z2 = q2.unbind(-1)
-    return torch.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        dim=-1,
-    )
+    return torch.stack(qmul(q1.unbind(-1), q2.unbind(-1)), dim=-1)
 
 
 def conjugate(q: torch.Tensor) -> torch.Tensor:
@@ -177,9 +168,16 @@ def exp(phi: torch.Tensor) -> torch.Tensor:
 def log(q: torch.Tensor) -> torch.Tensor:
     """Rotation vector (rad, angle in ``[0, π]``) of a unit quaternion; inverse of :func:`exp`.
 
-    ``Q`` and ``-Q`` give the same result. ``(..., 4) -> (..., 3)``.
+    ``Q`` and ``-Q`` give the same result. ``(..., 4) -> (..., 3)``. A zero (or non-finite) quaternion has
+    no rotation: ``ValueError``.
     """
     check_last_dim(q, 4, "q")
+    check_finite(q, "q")
+    if not torch.compiler.is_compiling():
+        zero = (q.detach() == 0).all(-1)
+        if bool(zero.any()):
+            idx = zero.nonzero()[0].tolist()
+            raise ValueError(f"q must be a unit quaternion (w, x, y, z), got a zero quaternion at batch index {idx}")
     q = q * torch.where(q[..., :1] < 0, -1.0, 1.0).to(q.dtype)
     w, v = q[..., :1], q[..., 1:]
     s2 = (v * v).sum(-1, keepdim=True)

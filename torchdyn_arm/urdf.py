@@ -209,18 +209,25 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
 
 
 def to_urdf(chain, name: str = "torchdyn_arm_chain") -> str:
-    """A URDF string of a :class:`SpatialChain` (links ``link0`` (base) … ``link{n}``, joints ``joint1`` …).
+    """A URDF string of a :class:`SpatialChain` or :class:`PlanarChain` (links ``link0`` (base) … ``link{n}``,
+    joints ``joint1`` …).
 
     Joint frames coincide with the chain's link frames (origin at joint i), so a URDF tool's frame of
-    ``link{i}`` is the chain's link i frame at ``joint_positions(q)[..., i-1, :]``.
+    ``link{i}`` is the chain's link i frame at ``joint_positions(q)[..., i-1, :]``. A planar chain is written
+    as its embedding in the x-y plane (hinges about +z, ``Ixx = Iyy = Izz``). URDF has no gravity: the
+    chain's ``gravity`` is not written (``SpatialChain.from_urdf`` assumes ``(0, 0, -9.81)``).
     """
+    from .chain import SerialChain
+    from .export import spatial_arrays
     from .quaternion import to_matrix
 
+    if not isinstance(chain, SerialChain):
+        raise ValueError(f"chain must be a PlanarChain or SpatialChain (a fixed-base serial chain), got "
+                         f"{type(chain).__name__}")
     n = chain.num_dof
-    g = lambda t: t.detach().cpu().to(torch.float64).numpy()
-    axes, a, b, m, J, base = g(chain.axes), g(chain.a), g(chain.b), g(chain.mass), g(chain.inertia), g(chain.base)
-    F = g(to_matrix(chain.rotations.detach().to(torch.float64)))
-    damping = g(chain.damping)
+    arr = spatial_arrays(chain)
+    axes, a, b, m, J, base, damping = (arr[k] for k in ("axes", "a", "b", "mass", "inertia", "base", "damping"))
+    F = to_matrix(torch.as_tensor(arr["rotations"])).numpy()
 
     def rpy(R):
         # inverse of _rpy_matrix (ZYX)

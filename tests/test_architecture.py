@@ -1,0 +1,62 @@
+"""The layering of docs/architecture.md holds: the package's module-level imports form no cycle, and the
+kernel layers never import the layers above them."""
+
+import ast
+from pathlib import Path
+
+import torchdyn_arm
+
+PACKAGE = Path(torchdyn_arm.__file__).parent
+
+# docs/architecture.md, bottom up; a module may import its own layer's modules and those below
+LAYERS = [
+    {"_batch", "aot", "algebra"},
+    {"structure", "solver", "attitude", "quaternion", "wrench"},
+    {"fused", "fused_rigid", "fused_floating"},
+    {"kernels"},
+    {"fused_core"},
+]
+
+
+def module_imports(path: Path) -> set[str]:
+    """The package modules ``path`` imports at module level (``from . import x``, ``from .x import y``)."""
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.ImportFrom) and node.level == 1:
+            if node.module:
+                out.add(node.module.split(".")[0])
+            else:
+                out.update(a.name for a in node.names)
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    mods = {p.stem: p for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
+    return {m: module_imports(p) & set(mods) for m, p in mods.items()}
+
+
+def test_module_imports_have_no_cycle():
+    g = graph()
+    state: dict[str, int] = {}
+
+    def visit(m, path):
+        if state.get(m) == 1:
+            raise AssertionError(f"import cycle: {' -> '.join(path + [m])}")
+        if state.get(m) == 2:
+            return
+        state[m] = 1
+        for n in sorted(g[m]):
+            visit(n, path + [m])
+        state[m] = 2
+
+    for m in sorted(g):
+        visit(m, [])
+
+
+def test_kernel_layers_import_only_downwards():
+    g = graph()
+    level = {m: i for i, layer in enumerate(LAYERS) for m in layer}
+    for m, i in level.items():
+        assert m in g, f"{m}.py is named in the layering but does not exist"
+        up = sorted(n for n in g[m] if level.get(n, len(LAYERS)) > i)
+        assert not up, f"{m} (layer {i}) imports {up} from the layers above it"

@@ -1,0 +1,142 @@
+"""The one dispatcher of the fused physics: per system kind the module of its kernels and its kernel
+parameters (cached per model), the entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor,
+non-float arguments are baked in), and the DEL step as it runs: one kernel, or for a :func:`~torchdyn_arm.
+structure.split` structure a few small kernels called in turn (the warm start, Newton iterations with the exact
+Jacobian, chord iterations with it; the same root to the tolerance).
+
+Everything that steps a system on the fused path (the integrators, the environments, the fitting) calls these
+functions, not a kernel module's internals.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import torch
+
+from . import fused, fused_floating, fused_rigid
+from .aot import call
+from .solver import CHORD_FACTOR
+from .structure import Structure, split, system_kind
+
+__all__ = ["SYSTEMS", "kernel_params", "physics", "step_kernel", "jacobian_kernel", "adjoint_kernel", "rk4_kernel",
+           "velocity_kernel", "del_step_call", "split_step", "del_jacobian_call"]
+
+
+#: per system kind (the model class's ``kind``): the module of its DEL kernels, the builder of its kernel
+#: parameters in that module, and the names of the tensors they derive from (a floating base: its base's, then
+#: its arm's; a parametrized tensor is read through its property)
+SYSTEMS = {
+    "planar": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", "damping")),
+    "spatial": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", "damping", "axes",
+                                            "rotations")),
+    "rigid": (fused_rigid, fused_rigid.rigid_params, ("mass", "inertia", "gravity")),
+    "floating": (fused_floating, fused_floating.floating_params, None),
+}
+
+
+_PARAMS_CACHE: dict = {}
+
+
+def kernel_params(chain, like: torch.Tensor, build=None) -> tuple:
+    """``build(chain, like)`` (default: the builder :data:`SYSTEMS` names), cached per chain, builder, dtype and
+    device while the chain's tensors are unchanged (same storage, same in-place version): rebuilding them would be
+    a good part of a batch-1 step."""
+    if build is None:
+        build = SYSTEMS[system_kind(chain)][1]
+    tensors = _source_tensors(chain)
+    key = (like.dtype, like.device, [(t.data_ptr(), t._version) for t in tensors])
+    hit = _PARAMS_CACHE.get((id(chain), build))
+    if hit is None or hit[0]() is not chain or hit[1] != key:  # the weakref: ids are reused after a chain dies
+        hit = (weakref.ref(chain), key, build(chain, like))
+        _PARAMS_CACHE[(id(chain), build)] = hit
+    return hit[2]
+
+
+def _source_tensors(chain) -> list:
+    """The tensors a system's kernel parameters derive from (a floating base: its base's, then its arm's)."""
+    names = SYSTEMS[system_kind(chain)][2]
+    if names is None:
+        return _source_tensors(chain.base) + _source_tensors(chain.arm)
+    own = chain._parameters, chain._buffers  # direct: nn.Module.__getattr__ is slow on the batch-1 hot path
+    return [own[0][k] if k in own[0] else own[1][k] if k in own[1] else getattr(chain, k) for k in names]
+
+
+# entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
+
+
+def physics(st: Structure):
+    """The module whose ``del_step``, ``del_jacobian`` and ``velocity`` (and, for split structures, the split
+    step's kernels) serve ``st``."""
+    return SYSTEMS[st.kind][0]
+
+
+def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
+    """The system's ``del_step``: ``(q1, p1, err)``."""
+    return physics(st).del_step(st, P, q0, p0, tau, wv, h, iters)
+
+
+def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
+    """The system's ``del_jacobian``: ``(B, n, n)``."""
+    return physics(st).del_jacobian(st, P, q0, p0, q1, tau, wv, h)
+
+
+def adjoint_kernel(st: Structure, h: float, params: bool, P, q0, p0, q1, tau, wv, gq1, gp1):
+    """:func:`torchdyn_arm.fused.del_adjoint`: ``(gq0, gp0, gtau[, gP])``."""
+    return fused.del_adjoint(st, P, q0, p0, q1, tau, wv, h, gq1, gp1, params)
+
+
+def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):
+    """:func:`torchdyn_arm.fused.rk4_step`: ``(q', v')``."""
+    return fused.rk4_step(st, P, q, v, tau, wv, h)
+
+
+def velocity_kernel(st: Structure, P, q, p):
+    """The system's ``velocity``: ``(n, B)``."""
+    return physics(st).velocity(st, P, q, p)
+
+
+def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
+                  batch: int = 2):
+    """One DEL step ``(q1, p1, err, iterations)`` in column layout (the ``del_step`` outputs and the number of
+    iterations) on compiled (``compile``) or eager kernels: one kernel (:func:`step_kernel`, ``iters`` Newton
+    iterations), or for a :func:`split` structure :func:`split_step`."""
+    if not split(st):
+        out = call(step_kernel, ("step_kernel", st, q0.dtype), st, h, iters, P, q0, p0, tau, wv, compile=compile,
+                   batch=batch)
+        return (*out, iters)
+    return split_step(st, h, iters, P, q0, p0, tau, wv, tol, compile, batch)
+
+
+def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
+               batch: int = 2):
+    """The DEL step of a split structure as small kernels called in turn (those of :func:`physics`:
+    :mod:`torchdyn_arm.fused` for chains, :mod:`torchdyn_arm.fused_floating` for a floating base): the warm
+    start (a chain's: the mass matrix, the package ``mass_matrix`` uses, then ``warm_kernel``), ``NEWTON``
+    Newton iterations with the exact Jacobian (``newton_kernel``; 1 for chains, 2 after the floating base's
+    first-order warm start), then chord iterations with the last Jacobian (``chord_kernel``) until every sample
+    is within ``tol`` — checked (one host sync each) from the ``iters``-th iteration on, at most
+    ``CHORD_FACTOR · iters`` in all.
+    Returns ``(q1, p1, err, iterations)``; samples still above ``tol`` are the caller's to re-solve.
+
+    Why chord iterations: a Newton iteration costs n dual passes' worth of tangent work (the Jacobian), a chord
+    iteration one value pass; from the O(h³) warm start the first Newton iteration leaves an error whose chord
+    contraction per iteration is of the same order, so a few chord iterations reach the tolerance that three
+    Newton iterations reach."""
+    phys = physics(st)
+    run = lambda fn, *a: call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=compile, batch=batch)  # a[0]: its st
+    z = phys.warm_start(run, st, h, P, q0, p0, tau, wv)
+    for _ in range(phys.NEWTON):
+        z, J = run(phys.newton_kernel, st, h, P, q0, p0, z, tau, wv)
+    last = max(CHORD_FACTOR * iters, phys.NEWTON + 1)
+    for k in range(phys.NEWTON, last + 1):  # z is the k-th iterate
+        nxt, p1, err = run(phys.chord_kernel, st, h, P, q0, p0, z, J, tau, wv)
+        if k == last or (k >= iters and bool((err <= tol).all())):
+            return z, p1, err, k
+        z = nxt
+
+
+def del_jacobian_call(st: Structure, h: float, P, q0, p0, q1, tau, wv, compile: bool = True, batch: int = 2):
+    """Exact ``∂r/∂q1`` ``(B, n, n)`` at ``q1`` (column layout) on the kernel that serves ``st``."""
+    fn = physics(st).dense_jacobian_kernel if split(st) else jacobian_kernel
+    return call(fn, (fn.__name__, st, q0.dtype), st, h, P, q0, p0, q1, tau, wv, compile=compile, batch=batch)
