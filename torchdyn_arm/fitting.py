@@ -38,12 +38,12 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from . import aot, fused, fused_core, kernels, structure
+from . import aot, fused_core, kernels, structure
 from . import identification as ident
 from ._batch import check_number, spd_solve
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
-from .solver import CHORD_FACTOR, DEFAULT_ITERS, default_tolerance
+from .solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["Motion", "load_motion", "fit_chain", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
            "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout"]
@@ -320,31 +320,10 @@ class _Physics:
         return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
 
 
-#: the kernel parameters a fit changes (the last seven entries of every chain's layout are
-#: ``a, b, mass, inertia, gravity, base, damping``: :func:`torchdyn_arm.fused.chain_params`)
-_FITTED = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in kernels.SYSTEMS["planar"][2])
-
-
-def _parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
-    """The fused kernels' parameters (:func:`torchdyn_arm.fused.kernel_params` layout) of ``K`` chains that share
-    their kinematics, for a batch of ``K · repeat`` samples in which sample ``k · repeat + w`` belongs to chain
-    ``k``: the inertial parameters and dampings get a trailing batch dim ``(..., K · repeat)`` (also for one
-    chain: one package signature serves every call), the kinematic ones stay shared. The kernels are
-    elementwise in every parameter entry, so an entry ``(B,)`` broadcasts like the state's rows: one rollout
-    simulates K models (tested against each chain's own rollout)."""
-    Ps = [fused.chain_params(c, like) for c in chains]
-    return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
-                 for k, b in enumerate(_batched(Ps[0])))
-
-
-def _batched(P) -> tuple:
-    """Which entries of a chain's kernel parameters :func:`_parameter_batch` batches."""
-    return (False,) * (len(P) - len(_FITTED)) + _FITTED
-
-
 class _KernelRollout:
     """Rollouts of many models at once on the fused DEL kernels (compiled or eager): the Levenberg–Marquardt
-    fit's residuals and Jacobian columns, ``K`` models × ``W`` windows in one batch (:func:`_parameter_batch`).
+    fit's residuals and Jacobian columns, ``K`` models × ``W`` windows in one batch
+    (:func:`torchdyn_arm.kernels.parameter_batch`).
     Only angles and momenta come back; a sample that misses the step tolerance after the kernels' iterations
     keeps its iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
 
@@ -359,10 +338,10 @@ class _KernelRollout:
         """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
         under the held torques ``tau (W, L, n)``. ``shared``: every model is a small perturbation of the first
         (a Jacobian's columns), so a split step's Newton iteration runs on the first model's ``W`` samples only
-        and every sample iterates with their Jacobian (:meth:`_shared_step`)."""
+        and every sample iterates with their Jacobian (:func:`torchdyn_arm.kernels.shared_split_step`)."""
         K, W, n = q0.shape
         B = K * W
-        P = _parameter_batch(chains, q0, W)
+        P = kernels.parameter_batch(chains, q0, W)
         run = lambda fn, *a: aot.call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=self.compile, batch=B)
         q = q0.reshape(B, n).t().contiguous()
         sm = self.st._replace(has_tau=False)
@@ -370,13 +349,16 @@ class _KernelRollout:
         p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
         taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
         shared = shared and K > 1 and structure.split(self.st)
-        P0 = tuple(x[..., :W] if b else x for x, b in zip(P, _batched(P), strict=True)) if shared else None
+        P0 = None
+        if shared:  # the first model's parameters
+            P0 = tuple(x[..., :W] if b else x for x, b in zip(P, kernels.batched_entries(P), strict=True))
         qs, ps = [q], [p]
         for k in range(tau.shape[1]):
             tk = taus[:, k].contiguous()
             for _ in range(self.substeps):
                 if shared:
-                    q, p = self._shared_step(P, P0, q, p, tk, K, W)
+                    q, p = kernels.shared_split_step(self.st, self.h, self.ITERS, P, P0, q, p, tk, self.tol, K,
+                                                     compile=self.compile)
                 else:
                     q, p, _, _ = kernels.del_step_call(self.st, self.h, self.ITERS, P, q, p, tk, (), self.tol,
                                                      compile=self.compile, batch=B)
@@ -384,28 +366,6 @@ class _KernelRollout:
             ps.append(p)
         back = lambda xs: torch.stack(xs, 1).reshape(n, -1, K, W).permute(2, 3, 1, 0)
         return back(qs), back(ps)
-
-    def _shared_step(self, P, P0, q, p, tau, K: int, W: int):
-        """A split DEL step (:func:`torchdyn_arm.fused.split_step`'s kernels) of ``K`` models that differ by
-        perturbations: the warm start for all, the exact Jacobian from one Newton kernel call on the first
-        model's ``W`` samples, then chord iterations of every sample with it (repeated ``K`` times) until the
-        batch meets the tolerance — at the perturbations' size (~1e-5) their own Jacobians differ by as much,
-        which only adds that factor to each chord contraction, and the Newton kernel (n tangents: most of a
-        7-joint step's time) runs on 1/K of the batch. ``(q1, p1)``."""
-        st, h, phys = self.st, self.h, kernels.physics(self.st)
-        run = lambda fn, B, *a: aot.call(fn, (fn.__name__, a[0], q.dtype), *a, compile=self.compile, batch=B)
-        z = phys.warm_start(lambda fn, *a: run(fn, K * W, *a), st, h, P, q, p, tau, ())
-        _, J = run(phys.newton_kernel, W, st, h, P0, q[:, :W], p[:, :W], z[:, :W].contiguous(),
-                   tau[:, :W].contiguous(), ())
-        J = J.repeat(1, 1, K)
-        for k in range(CHORD_FACTOR * self.ITERS + 1):  # z is the k-th iterate (the warm start: 0)
-            nxt, p1, err = run(phys.chord_kernel, K * W, st, h, P, q, p, z, J, tau, ())
-            if k >= self.ITERS and bool((err <= self.tol).all()):
-                return z, p1
-            z = nxt
-        # models too far apart to share a Jacobian: the batch's own split step (a Newton iteration for all)
-        return kernels.del_step_call(st, h, self.ITERS, P, q, p, tau, (), self.tol, compile=self.compile,
-                                   batch=K * W)[:2]
 
 
 class _Shooting:

@@ -19,8 +19,8 @@ about ``p_j``:
   about ``p_j`` of all forces on the subtree.
 
 The exact Newton Jacobian of the DEL residual comes from forward-mode differentiation of that code by
-:class:`Dual` numbers carrying the ``n`` directional derivatives along ``q_{k+1}`` (no finite differences,
-no second copy of the formulas): one pass gives the residual and its Jacobian.
+:class:`~torchdyn_arm.algebra.Dual` numbers carrying the ``n`` directional derivatives along ``q_{k+1}`` (no
+finite differences, no second copy of the formulas): one pass gives the residual and its Jacobian.
 
 Public entry points are internal to the library (``VariationalIntegrator``, the environments); nothing here is
 part of the documented API, and every input is validated before it reaches this module.
@@ -104,8 +104,9 @@ class _Params(NamedTuple):
 
 
 def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
-    """``P`` (:func:`kernel_params`) as Duals; ``slots``: seed every scalar with a unit tangent, in the order of
-    ``P``'s tensors and their entries (see :func:`tree`). An already unpacked ``_Params`` passes through."""
+    """``P`` (:func:`torchdyn_arm.kernels.kernel_params`) as Duals; ``slots``: seed every scalar with a unit
+    tangent, in the order of ``P``'s tensors and their entries (see :func:`torchdyn_arm.algebra.tree`). An
+    already unpacked ``_Params`` passes through."""
     if isinstance(P, _Params):
         return P
     T = lambda t, d: tree(t, d, slots)
@@ -194,7 +195,7 @@ def _link_point(st: Structure, kin: _Kin, link: int, point):
 
 def _loads(st: Structure, K: _Params, kin: _Kin, wv, gravity: bool = True) -> list:
     """Per link, the forces acting on it: ``(world point, world force, world torque or None)``: gravity at the
-    COM (unless ``gravity=False``), then the wrenches (``wv``: tensors in :class:`Structure` order)."""
+    COM (unless ``gravity=False``), then the wrenches (:func:`torchdyn_arm.structure.wrench_entries` of ``wv``)."""
     loads = [[(kin.r[i], scale(K.mass[i], K.gravity), None)] if gravity else [] for i in range(st.n)]
     for link, f, t, pt in wrench_entries(st, wv):
         loads[link].append((_link_point(st, kin, link, pt), f, t))
@@ -204,8 +205,9 @@ def _loads(st: Structure, K: _Params, kin: _Kin, wv, gravity: bool = True) -> li
 def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False, gravity: bool = True,
                    damping: bool = True, kin=None, totals: bool = False):
     """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext - D q̇``) and ``B = ∂L/∂q̇ = M q̇``, lists of n
-    :class:`Dual`. ``P``: :func:`kernel_params`; ``q``, ``v``: sequences of n Duals; ``tau``: ``(..., n)``
-    tensor or None; ``wv``: :func:`wrench_values`. ``momentum_only`` computes B alone (A is None);
+    :class:`~torchdyn_arm.algebra.Dual`. ``P``: :func:`torchdyn_arm.kernels.kernel_params`; ``q``, ``v``:
+    sequences of n Duals; ``tau``: ``(..., n)`` tensor or None; ``wv``:
+    :func:`torchdyn_arm.structure.wrench_values`. ``momentum_only`` computes B alone (A is None);
     ``gravity=False`` / ``damping=False`` leave those terms out of A; ``v`` None: a body at rest, A is the
     generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to use instead of
     :func:`_kinematics` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the

@@ -19,8 +19,9 @@ from .aot import call
 from .solver import CHORD_FACTOR
 from .structure import Structure, split, system_kind
 
-__all__ = ["SYSTEMS", "kernel_params", "physics", "step_kernel", "jacobian_kernel", "adjoint_kernel", "rk4_kernel",
-           "velocity_kernel", "del_step_call", "split_step", "del_jacobian_call"]
+__all__ = ["SYSTEMS", "kernel_params", "parameter_batch", "batched_entries", "physics", "step_kernel",
+           "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "del_step_call", "split_step",
+           "shared_split_step", "del_jacobian_call"]
 
 
 #: per system kind (the model class's ``kind``): the module of its DEL kernels, the builder of its kernel
@@ -65,6 +66,29 @@ def _source_tensors(chain) -> list:
 # entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
 
 
+#: the entries of a chain's kernel parameters that :func:`parameter_batch` gives one value per model: the
+#: inertial ones and the damping (the last seven entries of every chain's layout are ``a, b, mass, inertia,
+#: gravity, base, damping``: :func:`torchdyn_arm.fused.chain_params`)
+_PER_MODEL = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in SYSTEMS["planar"][2])
+
+
+def batched_entries(P) -> tuple:
+    """Which entries of a chain's kernel parameters ``P`` :func:`parameter_batch` batches (bools)."""
+    return (False,) * (len(P) - len(_PER_MODEL)) + _PER_MODEL
+
+
+def parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
+    """The kernel parameters of ``K`` chains that share their kinematics, for a batch of ``K · repeat`` samples
+    in which sample ``k · repeat + w`` belongs to chain ``k``: the inertial parameters and dampings get a
+    trailing batch dim ``(..., K · repeat)`` (also for one chain: one package signature serves every call), the
+    kinematic ones stay shared. The kernels are elementwise in every parameter entry, so an entry ``(B,)``
+    broadcasts like the state's rows: one step or rollout simulates K models (``tests/test_fitting.py`` checks
+    it against each chain's own rollout)."""
+    Ps = [fused.chain_params(c, like) for c in chains]
+    return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
+                 for k, b in enumerate(batched_entries(Ps[0])))
+
+
 def physics(st: Structure):
     """The module whose ``del_step``, ``del_jacobian`` and ``velocity`` (and, for split structures, the split
     step's kernels) serve ``st``."""
@@ -100,7 +124,7 @@ def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: 
                   batch: int = 2):
     """One DEL step ``(q1, p1, err, iterations)`` in column layout (the ``del_step`` outputs and the number of
     iterations) on compiled (``compile``) or eager kernels: one kernel (:func:`step_kernel`, ``iters`` Newton
-    iterations), or for a :func:`split` structure :func:`split_step`."""
+    iterations), or for a :func:`~torchdyn_arm.structure.split` structure :func:`split_step`."""
     if not split(st):
         out = call(step_kernel, ("step_kernel", st, q0.dtype), st, h, iters, P, q0, p0, tau, wv, compile=compile,
                    batch=batch)
@@ -134,6 +158,30 @@ def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: flo
         if k == last or (k >= iters and bool((err <= tol).all())):
             return z, p1, err, k
         z = nxt
+
+
+def shared_split_step(st: Structure, h: float, iters: int, P, P0, q0, p0, tau, tol: float, models: int,
+                      compile: bool = True):
+    """A split DEL step of ``models`` models that differ by small perturbations (:func:`parameter_batch` with
+    ``P0`` the first model's parameters: the Jacobian columns of a fit), column layout ``(n, K W)``: the warm
+    start for all, the exact Jacobian from one Newton kernel call on the first model's ``W`` samples, then chord
+    iterations of every sample with it until the batch meets ``tol``. At the perturbations' size their own
+    Jacobians differ by as much, which only adds that factor to each chord contraction, and the Newton kernel
+    (n tangents: most of a long chain's step) runs on ``1/K`` of the batch. Models too far apart to share a
+    Jacobian fall back to the batch's own :func:`split_step`. Returns ``(q1, p1)``."""
+    phys, B = physics(st), q0.shape[-1]
+    W = B // models
+    run = lambda fn, b, *a: call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=compile, batch=b)  # a[0]: its st
+    z = phys.warm_start(lambda fn, *a: run(fn, B, *a), st, h, P, q0, p0, tau, ())
+    _, J = run(phys.newton_kernel, W, st, h, P0, q0[:, :W], p0[:, :W], z[:, :W].contiguous(),
+               tau[:, :W].contiguous(), ())
+    J = J.repeat(1, 1, models)
+    for k in range(CHORD_FACTOR * iters + 1):  # z is the k-th iterate (the warm start: 0)
+        nxt, p1, err = run(phys.chord_kernel, B, st, h, P, q0, p0, z, J, tau, ())
+        if k >= iters and bool((err <= tol).all()):
+            return z, p1
+        z = nxt
+    return split_step(st, h, iters, P, q0, p0, tau, (), tol, compile, B)[:2]
 
 
 def del_jacobian_call(st: Structure, h: float, P, q0, p0, q1, tau, wv, compile: bool = True, batch: int = 2):

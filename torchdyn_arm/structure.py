@@ -61,9 +61,9 @@ def trace_size(st: Structure) -> int:
 
 
 def split(st: Structure) -> bool:
-    """Whether the DEL step of ``st`` runs as several kernels (:func:`del_step_call`): chains whose one-kernel
-    step, without wrenches, exceeds :data:`DEFAULT_TRACE_BUDGET` (spatial chains from 2 links, planar from 4;
-    a property of the chain, so that adding a wrench does not change the path)."""
+    """Whether the DEL step of ``st`` runs as several kernels (:func:`torchdyn_arm.kernels.del_step_call`):
+    chains whose one-kernel step, without wrenches, exceeds :data:`DEFAULT_TRACE_BUDGET` (spatial chains from 2
+    links, planar from 4; a property of the chain, so that adding a wrench does not change the path)."""
     return st.kind != "rigid" and trace_size(st._replace(wrenches=())) > DEFAULT_TRACE_BUDGET
 
 
