@@ -13,13 +13,12 @@ from dataclasses import dataclass
 import torch
 import torch.autograd.forward_ad as fwAD
 
-from . import aot, fused, fused_core, kernels, structure
+from . import aot, fused, fused_core, kernels, newton, structure
 from ._batch import check_number, module_requires_grad, spd_solve, trusted
 from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
 from .chain import SerialChain
-from .discrete import del_residual
 from .floating import FloatingBaseChain, RigidBody
-from .solver import DEFAULT_ITERS, default_tolerance, scaled_error
+from .solver import DEFAULT_ITERS, default_tolerance
 from .wrench import Wrench
 
 __all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
@@ -51,48 +50,6 @@ class Trajectory:
     p: torch.Tensor
     converged: torch.Tensor
     t: torch.Tensor
-
-
-def _rows(y, x, create_graph: bool = False):
-    """Per-sample Jacobian ``∂y/∂x`` ``(..., k, d)`` of a batched, sample-wise ``y = f(x)`` already evaluated
-    with its graph: one reverse pass per output row (samples are independent, so the gradient of a row
-    summed over the batch is that row for every sample).
-
-    Faster here than ``torch.func.jvp`` columns or stacked forward-mode duals; Newton uses it above
-    ``fd_max_batch`` samples and for the implicit gradient.
-    """
-    k = y.shape[-1]
-    rows = [torch.autograd.grad(y[..., i].sum(), x, retain_graph=create_graph or i < k - 1,
-                                create_graph=create_graph)[0] for i in range(k)]
-    return torch.stack(rows, dim=-2)
-
-
-def _residual_and_jacobian(R, z, retract, magnitude):
-    """``(R(z), ∂R/∂δ)`` for Newton: the residual and central differences of it along tangent increments
-    ``z → retract(z, ±δ)``, all in one batched call (``magnitude``: ``(..., k)`` sizes that set the steps).
-
-    The 2k perturbed copies of z ride along a leading batch dim, so a Newton iteration costs one residual
-    evaluation of (2k + 1) times the batch instead of a forward and k reverse passes (faster at small and
-    moderate batches). The Jacobian's
-    relative error (~1e-10) only affects Newton's rate, not the root, which the residual tolerance fixes; the
-    implicit gradient uses the exact reverse-mode Jacobian (:func:`_rows`).
-    """
-    k = magnitude.shape[-1]
-    step = torch.finfo(z.dtype).eps ** (1 / 3) * (1 + magnitude)  # (..., k)
-    E = torch.diag_embed(step).movedim(-2, 0)  # (k, ..., k): row j perturbs coordinate j
-    Z = torch.cat([z.unsqueeze(0), retract(z, E), retract(z, -E)], dim=0)
-    out, aux = R(Z)
-    J = ((out[1 : k + 1] - out[k + 1 :]) / (2 * step.movedim(-1, 0).unsqueeze(-1))).movedim(0, -1)
-    return (out[0], aux[0]), J
-
-
-def _with_graph(f, x, retract, k: int, create_graph: bool = False):
-    """``(δ, f(retract(x, δ)))`` with ``δ = 0`` a ``(..., k)`` tangent leaf requiring grad; ``x`` keeps its
-    graph if create_graph (otherwise it is detached)."""
-    with torch.enable_grad():
-        x = x if create_graph else x.detach()
-        d = torch.zeros(*x.shape[:-1], k, dtype=x.dtype, device=x.device, requires_grad=True)
-        return d, f(retract(x, d))
 
 
 def _broadcast(*shapes):
@@ -356,48 +313,6 @@ class VariationalIntegrator(_Stepper):
 
     # -- one step ---------------------------------------------------------------------------------------------
 
-    def _system(self, q0, p0, tau, wrenches, dc0):
-        """The (augmented) residual ``R(z)`` with ``z = q1`` or ``[q1, λ]``, and p1 as auxiliary output."""
-        n, h, c = self.chain.nq, self.dt, self.constraints
-
-        def R(z):
-            q1 = z[..., :n]
-            r, p1 = del_residual(self.chain, q0, p0, q1, h, tau, wrenches)
-            if c is None:
-                return r, p1
-            lam = z[..., n:]
-            r = r + h * (dc0.transpose(-1, -2) @ lam.unsqueeze(-1)).squeeze(-1)
-            return torch.cat([r, c(q1)], dim=-1), p1
-
-        return R
-
-    def _constraint_jacobian(self, q):
-        """``Dc(q)``: ``(..., m, nv)`` along tangent increments (c acts per sample)."""
-        g = torch.is_grad_enabled()
-        x, c = _with_graph(self.constraints, q, self.chain.retract, self.n, create_graph=g)
-        with torch.enable_grad():
-            return _rows(c, x, create_graph=g)
-
-    def _check_constraint(self, q):
-        out = self.constraints(q)
-        if not isinstance(out, torch.Tensor) or out.dim() < 1 or out.shape[:-1] != q.shape[:-1]:
-            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
-            raise ValueError(f"constraints(q) must return shape {(*q.shape[:-1], 'm')} for q of shape "
-                             f"{tuple(q.shape)}, got {got}")
-        return out.shape[-1]
-
-    def _retract(self, z, dz):
-        """``z = [q, λ]`` moved by a tangent increment ``dz = [δq (nv), δλ]`` (the group step for q)."""
-        nq, nv = self.chain.nq, self.n
-        q = self.chain.retract(z[..., :nq], dz[..., :nv])
-        return q if z.shape[-1] == nq else torch.cat([q, z[..., nq:] + dz[..., nv:]], dim=-1)
-
-    def _magnitude(self, z):
-        """Sizes of the tangent coordinates of ``z`` (they set the finite-difference steps)."""
-        nq = self.chain.nq
-        m = self.chain.tangent_magnitude(z[..., :nq])
-        return m if z.shape[-1] == nq else torch.cat([m, z[..., nq:].abs()], dim=-1)
-
     def step(self, q, p, tau=None, wrenches: Sequence[Wrench] = (), return_info: bool = False):
         """Advance ``(q_k, p_k)`` by one step: returns ``(q_{k+1}, p_{k+1})`` (and a :class:`StepInfo`).
 
@@ -434,13 +349,6 @@ class VariationalIntegrator(_Stepper):
                                 lambda out, B: float(out[2]) <= tol if B == 1 else bool((out[2] <= tol).all()))
         return out
 
-    def _warm_start(self, q0, p0, tau, wrenches):
-        """Second-order explicit guess ``q + h q̇ + h²/2 q̈`` (on the group: retracted): close enough to stay in the
-        basin of the physical root (a first-order guess lets Newton jump to spurious DEL roots at large h q̇)."""
-        h = self.dt
-        v0 = self.velocity(q0, p0)
-        return self.chain.retract(q0, h * v0 + 0.5 * h**2 * self.chain.forward_dynamics(q0, v0, tau, wrenches))
-
     def _tolerance(self, dtype) -> float:
         """The convergence threshold: ``tol``, default ``1000 · eps`` of the state's dtype."""
         return self.tol if self.tol is not None else default_tolerance(dtype)
@@ -468,7 +376,7 @@ class VariationalIntegrator(_Stepper):
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:  # the oracle of the fused step: its building blocks stay on the general code too
                 with fused_core.general_code():
-                    z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, batch, tol, needs_grad)
+                    z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, tol, needs_grad)
         all_ok = bool(converged.all())
         if not all_ok and on_failure is not None:
             on_failure()  # the caller's inputs, checked for finiteness only now
@@ -485,9 +393,9 @@ class VariationalIntegrator(_Stepper):
             z, p1 = FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
         elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
-            dc0g = None if self.constraints is None else self._constraint_jacobian(q0)  # with its graph
-            Rg = self._system(q0, p0, tau, wrenches, dc0g)
-            z = self._retract(z, ImplicitStep.apply(Rg(z)[0], J))
+            dc0g = None if self.constraints is None else newton.constraint_jacobian(self.chain, self.constraints, q0)
+            Rg = newton.residual_function(self.chain, self.dt, q0, p0, tau, wrenches, self.constraints, dc0g)
+            z = newton.retract(self.chain, z, ImplicitStep.apply(Rg(z)[0], J))
             p1 = Rg(z)[1]
         q1 = z[..., : self.chain.nq]
         if return_info:
@@ -517,7 +425,7 @@ class VariationalIntegrator(_Stepper):
             flat = lambda x: x.reshape(-1, x.shape[-1])[bad]
             wsub = [_subset_wrench(w, batch, bad) for w in wrenches]
             zb, pb, cb, eb, it_b, _ = self._general_solve(flat(q0), flat(p0), None if tau is None else flat(tau),
-                                                          wsub, bad.shape, tol, False)
+                                                          wsub, tol, False)
             z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, nv).clone()
             z[bad], p1[bad] = zb, pb
             z, p1 = z.reshape(*batch, n), p1.reshape(*batch, nv)
@@ -564,56 +472,10 @@ class VariationalIntegrator(_Stepper):
         # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
         return J.reshape(*batch, nv, nv).clone()
 
-    # -- the general solver (the oracle; constraints, floating systems, fallback of the fused path) ---------
-
-    def _general_solve(self, q0d, p0d, taud, wd, batch, tol, needs_grad):
-        """Adaptive Newton on the whole (detached) batch: ``(z, p1, converged, err, iterations, J or None)``."""
-        dc0 = None
-        z = self._warm_start(q0d, p0d, taud, wd)
-        if self.constraints is not None:
-            m = self._check_constraint(q0d)
-            dc0 = self._constraint_jacobian(q0d)
-            z = torch.cat([z, torch.zeros(*batch, m, dtype=q0d.dtype, device=q0d.device)], dim=-1)
-        R = self._system(q0d, p0d, taud, wd, dc0)
-        eps = torch.finfo(q0d.dtype).eps
-        last = torch.full_like(p0d[..., 0], float("inf"))  # size of the last Newton update
-        k = self.n + z.shape[-1] - self.chain.nq
-        fd = z[..., 0].numel() <= self.fd_max_batch
-        J = prev = None
-        for it in range(self.max_iters + 1):
-            if fd:  # the differences ride in the residual's batched call: a fresh Jacobian every iteration
-                (r, p1), J = _residual_and_jacobian(R, z, self._retract, self._magnitude(z))
-            else:
-                r, p1 = R(z)
-            err = scaled_error(r, p0d)
-            # converged: residual below tol, or Newton has stalled at the rounding level of z (after many
-            # revolutions |q| is large and eps |q| |M|/h bounds how small the residual can get)
-            stalled = (last <= 8 * eps * (1 + z.abs().amax(-1))) & (err <= 1e6 * tol)
-            converged = (err <= tol) | stalled
-            done = converged | ~torch.isfinite(err)  # a non-finite sample stops iterating (flagged below)
-            if bool(done.all()) or it == self.max_iters:
-                break
-            # reverse-mode Jacobians (k backward passes) are reused as chord iterations while the residual
-            # contracts at least 10x per iteration (the warm start is O(h³) off, so it nearly always does);
-            # the root is the same, fixed by the tolerance
-            if not fd:
-                worst = float(err[~done].max())
-                if J is None or not worst <= 0.1 * prev:
-                    zg, (rg, _) = _with_graph(R, z, self._retract, k)
-                    with torch.enable_grad():
-                        J = _rows(rg, zg)
-                prev = worst
-            dz = torch.linalg.solve_ex(J, r.unsqueeze(-1))[0].squeeze(-1)  # per-sample failure -> NaN
-            dz = torch.where(done.unsqueeze(-1), torch.zeros_like(dz), dz)
-            last = dz.abs().amax(-1)
-            z = self._retract(z, -dz)
-        converged = converged & torch.isfinite(z).all(-1)
-        J = None
-        if needs_grad:  # the implicit gradient gets the exact Jacobian at the root
-            zg, (rg, _) = _with_graph(R, z, self._retract, k)
-            with torch.enable_grad():
-                J = _rows(rg, zg)
-        return z, p1, converged, err, it, J
+    def _general_solve(self, q0, p0, tau, wrenches, tol, needs_grad):
+        """The adaptive Newton solve of :mod:`torchdyn_arm.newton` with this integrator's settings."""
+        return newton.solve(self.chain, self.dt, q0, p0, tau, wrenches, tol, constraints=self.constraints,
+                            max_iters=self.max_iters, fd_max_batch=self.fd_max_batch, needs_grad=needs_grad)
 
     def _rollout(self, q0, qd0, controls, wrenches):
         p0 = self.momentum(q0, qd0)
