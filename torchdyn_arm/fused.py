@@ -407,7 +407,7 @@ def forward_dynamics(st: Structure, P, q, v, tau=None, wv=(), M=None):
 
 def _residual(st, P, Q0, Pk, z, tau, wv, h):
     """DEL residual ``r = p0 + (h/2) A(q̄, v) - B(q̄, v)`` and ``p1 = (h/2) A + B`` (lists of Duals) at ``q1 = z``
-    (Duals: tangents give ∂r/∂q1); the one home of the DEL equations is ``discrete.del_residual``, which this
+    (Duals: tangents give ∂r/∂q1); the general form is :func:`torchdyn_arm.discrete.del_residual`, which this
     equals (tested)."""
     qm = [0.5 * (Q0[i] + z[i]) for i in range(st.n)]
     v = [(z[i] - Q0[i]) / h for i in range(st.n)]

@@ -1,8 +1,8 @@
 """The one dispatcher of the fused physics: per system kind the module of its kernels and its kernel
 parameters (cached per model), the entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor,
-non-float arguments are baked in), and the DEL step as it runs: one kernel, or for a :func:`~torchdyn_arm.
-structure.split` structure a few small kernels called in turn (the warm start, Newton iterations with the exact
-Jacobian, chord iterations with it; the same root to the tolerance).
+non-float arguments are baked in), and the DEL step as it runs: one kernel, or for a
+:func:`~torchdyn_arm.structure.split` structure a few small kernels called in turn (the warm start, Newton
+iterations with the exact Jacobian, chord iterations with it; the same root to the tolerance).
 
 Everything that steps a system on the fused path (the integrators, the environments, the fitting) calls these
 functions, not a kernel module's internals.
@@ -63,9 +63,6 @@ def _source_tensors(chain) -> list:
     return [own[0][k] if k in own[0] else own[1][k] if k in own[1] else getattr(chain, k) for k in names]
 
 
-# entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
-
-
 #: the entries of a chain's kernel parameters that :func:`parameter_batch` gives one value per model: the
 #: inertial ones and the damping (the last seven entries of every chain's layout are ``a, b, mass, inertia,
 #: gravity, base, damping``: :func:`torchdyn_arm.fused.chain_params`)
@@ -87,6 +84,9 @@ def parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
     Ps = [fused.chain_params(c, like) for c in chains]
     return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
                  for k, b in enumerate(batched_entries(Ps[0])))
+
+
+# entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor, non-float arguments are baked in)
 
 
 def physics(st: Structure):
