@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench train lint clean
+.PHONY: demo test test-fast bench train lint docs docs-serve clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -32,8 +32,14 @@ bench: $(STAMP)
 train: $(STAMP)         ## the main job: SAC swing-up on the forced double pendulum (writes runs/sac_full/)
 	$(BIN)/python -m train.sac
 
+docs: $(STAMP)          ## the docs site, strict (a warning fails): docs/_build/html/index.html
+	$(BIN)/sphinx-build -W -n --keep-going -q -b html docs docs/_build/html
+
+docs-serve: docs
+	$(BIN)/python -m http.server -d docs/_build/html 8000
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache docs/_build

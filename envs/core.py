@@ -18,7 +18,7 @@ from torchdyn_arm._batch import check_number
 from torchdyn_arm.fused_core import general_code
 from torchdyn_arm.solver import DEFAULT_ITERS, default_tolerance
 
-__all__ = ["PendulumCore", "EnvConfig", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
+__all__ = ["PendulumCore", "EnvConfig", "EnvNumbers", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
 
 ACTUATION = {"full": (0, 1), "acrobot": (1,), "pendubot": (0,)}
 # Each actuation mode's defaults for the arguments left None. The under-actuated modes have their own so that
@@ -37,22 +37,31 @@ MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is
 
 
 class EnvConfig(NamedTuple):
-    """The static settings the compiled env step is specialized on (hashable)."""
+    """The static settings the compiled env step is specialized on (hashable): what changes its code."""
 
-    dt: float
     substeps: int
-    h: float
     iters: int
     task: str
     joints: tuple
-    torque_limit: float
+
+
+class EnvNumbers(NamedTuple):
+    """The numbers that configure an env's step, runtime inputs of the compiled step (one package serves every
+    torque limit, cost, bonus and time step): :meth:`tensor` packs them, :func:`env_step` unpacks them."""
+
+    dt: float  # control period, s
+    torque_limit: float  # N·m
     ctrl_cost: float
     energy_cost: float
-    energy_top: float
-    energy_gap: float
+    energy_top: float  # J, the energy of resting upright
+    energy_gap: float  # J, from hanging at rest to upright (0 without gravity: no energy term)
     hold_bonus: float
-    length: float
-    success_steps: int
+    length: float  # m, l1 + l2
+    success_steps: float  # control steps near the top that make a success
+
+    def tensor(self, dtype: torch.dtype, device) -> torch.Tensor:
+        """``(9,)`` tensor of the fields, in order."""
+        return torch.tensor([float(x) for x in self], dtype=dtype, device=device)
 
 
 def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
@@ -62,20 +71,22 @@ def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
     return torch.stack([a[joints.index(j)] * limit if j in joints else zero for j in range(2)])
 
 
-def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
+def env_step(cfg: EnvConfig, numbers, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force,
+             tip_point):
     """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
 
     Everything is in column layout (the env index last), so that the compiled step is one vectorized loop
-    over the envs: ``q, p (2, N)``; ``a (k, N)`` actions (clipped to [-1, 1] here); ``t, on_target (N,)``
-    int64 counters; pushes ``(K, N)`` start and end times and ``(K, 2, N)`` forces;
+    over the envs: ``numbers (9,)`` the :class:`EnvNumbers` as a tensor; ``q, p (2, N)``; ``a (k, N)``
+    actions (clipped to [-1, 1] here); ``t, on_target (N,)`` int64 counters; pushes ``(K, N)`` start and end
+    times and ``(K, 2, N)`` forces;
     ``physics(q, p, tau, (force, point)) -> (q, p, ok)`` advances one substep, with q and p as lists of
     ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (16, N))`` with packed = [obs (6), reward, terminated,
     failed, is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
-
     """
+    n = EnvNumbers(*numbers.unbind(0))
     a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
-    tau = joint_torques(a, cfg.joints, cfg.torque_limit)
-    time = (t * cfg.dt).to(q.dtype)[None, :]
+    tau = joint_torques(a, cfg.joints, n.torque_limit)
+    time = (t * n.dt).to(q.dtype)[None, :]
     active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)  # (K, N)
     force = (push_force * active.unsqueeze(1)).sum(0)  # (2, N) world force on the tip
     q1, p1 = list(q), list(p)  # rows: nothing is materialized between the substeps
@@ -93,20 +104,20 @@ def env_step(cfg: EnvConfig, st, P, physics, q, p, a, t, on_target, push_start, 
     qd = torch.where(ok, torch.stack(qd), fused.velocity(st, P, q1, p1))
     t = t + 1
     energy, tip = fused.energy_and_tip(st, P, q1, qd)
-    height = tip[1] / cfg.length  # in [-1, 1], 1 = straight up
-    dist = torch.sqrt(tip[0] * tip[0] + (tip[1] - cfg.length) ** 2)
-    near = dist < 0.1 * cfg.length
+    height = tip[1] / n.length  # in [-1, 1], 1 = straight up
+    dist = torch.sqrt(tip[0] * tip[0] + (tip[1] - n.length) ** 2)
+    near = dist < 0.1 * n.length
     on_target = torch.where(near, on_target + 1, torch.zeros_like(on_target))
-    ctrl = cfg.ctrl_cost * (a * a).sum(0)
+    ctrl = n.ctrl_cost * (a * a).sum(0)
     if cfg.task == "swingup":
         reward = 0.5 * (1.0 + height) + near.to(q.dtype) - ctrl
-        if cfg.energy_cost > 0 and cfg.energy_gap > 0:  # pumping towards the upright energy pays (no g: off)
-            gap = (energy - cfg.energy_top).abs() / cfg.energy_gap
-            reward = reward - cfg.energy_cost * torch.clamp(gap, max=2.0)
-        if cfg.hold_bonus > 0:  # inside the target circle, closer to the top pays more (the indicator is flat)
-            reward = reward + cfg.hold_bonus * torch.clamp(1.0 - dist / (0.1 * cfg.length), min=0.0)
+        # pumping towards the upright energy pays (without gravity there is no gap and no term)
+        gap = (energy - n.energy_top).abs() / torch.clamp(n.energy_gap, min=1e-12)
+        reward = reward - torch.where(n.energy_gap > 0, n.energy_cost * torch.clamp(gap, max=2.0), 0.0)
+        # inside the target circle, closer to the top pays more (the indicator is flat)
+        reward = reward + n.hold_bonus * torch.clamp(1.0 - dist / (0.1 * n.length), min=0.0)
         terminated = torch.zeros_like(near)
-        success = on_target >= cfg.success_steps
+        success = on_target >= n.success_steps
     else:
         terminated = height < 0.75
         reward = 1.0 - ctrl
@@ -131,8 +142,10 @@ def fused_physics(st, P, h: float, iters: int, tol: float):
     return physics
 
 
-def _compiled_env_step(cfg, st, P, tol, q, p, a, t, on_target, push_start, push_end, push_force, tip_point):
-    return env_step(cfg, st, P, fused_physics(st, P, cfg.h, cfg.iters, tol), q, p, a, t, on_target,
+def _compiled_env_step(cfg, numbers, st, P, tol, q, p, a, t, on_target, push_start, push_end, push_force,
+                       tip_point):
+    h = numbers[0] / cfg.substeps
+    return env_step(cfg, numbers, st, P, fused_physics(st, P, h, cfg.iters, tol), q, p, a, t, on_target,
                     push_start, push_end, push_force, tip_point)
 
 
@@ -209,9 +222,10 @@ class PendulumCore:
         self.st = structure.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
         self.P = kernels.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
-        self.cfg = EnvConfig(self.dt, substeps, self.dt / substeps, DEFAULT_ITERS, task, self.joints, self.torque_limit,
-                             float(ctrl_cost), self.energy_cost, self.energy_top, self.energy_gap, self.hold_bonus,
-                             self.length, self.success_steps)
+        self.cfg = EnvConfig(substeps, DEFAULT_ITERS, task, self.joints)
+        self.numbers = EnvNumbers(self.dt, self.torque_limit, float(ctrl_cost), self.energy_cost, self.energy_top,
+                                  self.energy_gap, self.hold_bonus, self.length,
+                                  self.success_steps).tensor(self.dtype, self.device)
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
         self.fast_tol = torch.tensor(default_tolerance(self.dtype), dtype=self.dtype, device=self.device)
         self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step
@@ -270,10 +284,12 @@ class PendulumCore:
         self._on_target[ti] = 0
 
     def velocity(self) -> torch.Tensor:
+        """``(N, 2)`` joint velocities (rad/s) of the current state, from its momenta."""
         with general_code():
             return self.integ.velocity(self.q, self.p)
 
     def tip(self, q=None) -> torch.Tensor:
+        """``(N, 2)`` world position of the tip (m) at ``q`` (default: the current state)."""
         with general_code():
             return self.chain.joint_positions(self.q if q is None else q)[..., -1, :]
 
@@ -290,6 +306,8 @@ class PendulumCore:
     # -- dynamics ---------------------------------------------------------------------------------------------
 
     def check_action(self, action, shape) -> np.ndarray:
+        """The action as a float64 array of ``shape`` (clipped to [-1, 1] later, in the step); a non-numeric,
+        non-finite or wrongly shaped action raises ``ValueError``."""
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
@@ -315,8 +333,8 @@ class PendulumCore:
         return self.compile is not False and aot.compile_enabled()
 
     def step(self, a: np.ndarray):
-        """Advance all envs by one control step with actions ``a (N, n_act)`` (validated by :meth:`check_action`;
-        clipped to [-1, 1] in the step).
+        """Advance all envs by one control step with actions ``a (N, n_act)`` (validated by
+        :meth:`PendulumCore.check_action`; clipped to [-1, 1] in the step).
 
         Returns obs ``(N, 6)`` float32, reward, terminated, failed (solver failure or blow-up), info dict of
         arrays. One call of :func:`env_step` (compiled by default) and one device→host copy; envs whose fixed
@@ -328,21 +346,22 @@ class PendulumCore:
                  self.tip_point)
         if self._kernel is None:  # decided at the first step: the compiled package, or False (eager)
             self._kernel = self._compiled() and aot.compiled(_compiled_env_step, ("env_step", self.cfg), self.cfg,
-                                                             self.st, self.P, self.fast_tol, *state,
+                                                             self.numbers, self.st, self.P, self.fast_tol, *state,
                                                              batch=self.n) or False
         if self._kernel:
-            out = self._kernel([*self.P, self.fast_tol, *state])  # the flat tensor arguments, in argument order
+            # the flat tensor arguments, in argument order
+            out = self._kernel([self.numbers, *self.P, self.fast_tol, *state])
             packed = out[4].cpu().numpy().T  # (N, 16) view
             if packed[:, 8].any():  # failed in the fast path: redo those envs on the general solver
                 ti = torch.as_tensor(np.flatnonzero(packed[:, 8] > 0), device=self.device)
-                sub = env_step(self.cfg, self.st, self.P, self._general_physics, self.qc[:, ti], self.pc[:, ti],
-                               *(x[..., ti] for x in state[2:8]), self.tip_point)
+                sub = env_step(self.cfg, self.numbers, self.st, self.P, self._general_physics, self.qc[:, ti],
+                               self.pc[:, ti], *(x[..., ti] for x in state[2:8]), self.tip_point)
                 out = [x.clone() for x in out]
                 for k in range(5):
                     out[k][..., ti] = sub[k]
                 packed = out[4].cpu().numpy().T
         else:
-            out = env_step(self.cfg, self.st, self.P, self._general_physics, *state)
+            out = env_step(self.cfg, self.numbers, self.st, self.P, self._general_physics, *state)
             packed = out[4].cpu().numpy().T
         self.qc, self.pc, self._t, self._on_target = out[:4]
         self.t = packed[:, 14].astype(np.int64)
@@ -358,4 +377,5 @@ class PendulumCore:
         return packed[:, :6].astype(np.float32), packed[:, 6].copy(), terminated, failed, info
 
     def energy(self) -> np.ndarray:
+        """``(N,)`` mechanical energy (J) of the current state."""
         return self.chain.energy(self.q, self.velocity()).cpu().numpy()

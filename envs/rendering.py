@@ -51,6 +51,7 @@ class HumanViewer:
         self.fig = self.im = None
 
     def show(self, frame: np.ndarray) -> None:
+        """Draw an ``(H, W, 3)`` uint8 frame in the window (opened on the first call)."""
         if self.fig is None:
             self.plt.ion()
             self.fig, ax = self.plt.subplots()
@@ -61,6 +62,7 @@ class HumanViewer:
         self.plt.pause(1.0 / self.fps)
 
     def close(self) -> None:
+        """Close the window, if open."""
         if self.fig is not None:
             self.plt.close(self.fig)
             self.fig = None

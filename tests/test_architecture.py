@@ -60,3 +60,20 @@ def test_kernel_layers_import_only_downwards():
         assert m in g, f"{m}.py is named in the layering but does not exist"
         up = sorted(n for n in g[m] if level.get(n, len(LAYERS)) > i)
         assert not up, f"{m} (layer {i}) imports {up} from the layers above it"
+
+
+def test_package_digest_follows_code_not_documentation(tmp_path):
+    from torchdyn_arm.aot import _code_digest
+
+    def digest(text):
+        path = tmp_path / "kernel.py"
+        path.write_text(text)
+        return _code_digest(str(path))
+
+    base = digest('"""A module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 2 * x\n')
+    # docstrings, comments and layout edited: the same package
+    assert digest('"""Another text."""\n# a comment\ndef f(x):\n    """Two times x."""\n\n    return 2 * x  # why\n') \
+        == base
+    assert digest('"""A module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 3 * x\n') != base
+    # a string that is the function's value is code, not its docstring
+    assert digest('def f(x):\n    return "Twice x."\n') != digest('def f(x):\n    "Twice x."\n')

@@ -272,6 +272,17 @@ def test_compiled_env_step_equals_the_eager_env(monkeypatch):
     np.testing.assert_allclose(fast[1], eager[1], atol=1e-9)
     for key in ("is_success", "solver_failed", "push_force"):
         np.testing.assert_allclose([i[key] for i in fast[2]], [i[key] for i in eager[2]])
+    # the numbers that configure a step are runtime inputs: v0 (no hold bonus) with another torque limit, cost
+    # and control period runs on the same package, with its own rewards
+    built = len(aot._PACKAGES)
+    other = dict(kw, torque_limit=2.5, ctrl_cost=0.05, dt=0.04)
+    v0 = rollout(gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v0", **other), actions[:10], seed=7)
+    assert len(aot._PACKAGES) == built, "a new package was compiled for new env numbers"
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "0")
+    v0_eager = rollout(gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v0", **other), actions[:10], seed=7)
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    np.testing.assert_allclose(v0[1], v0_eager[1], atol=1e-9)
+    assert np.abs(v0[1] - fast[1][:10]).max() > 1e-3  # and they are not v1's
     # force the fallback: a zero tolerance on the fast path fails every env; the general solver redoes them
     venv.unwrapped.core.fast_tol.fill_(0.0)
     redo = rollout(venv, actions[:5], seed=7)

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -38,17 +39,48 @@ def test_training_cli_writes_outputs_and_evaluate_reloads(tmp_path, algo, float3
     assert result["episodes"] == 2 and (out / "rollout_eval.gif").exists()
 
 
-def test_training_stops_after_enough_solved_evaluations_in_a_row():
+def test_wilson_bound_solves_the_score_equation():
+    from train.common import wilson_lower_bound
+
+    z = 1.645
+    for k, n in [(58, 60), (57, 60), (20, 20), (3, 10)]:
+        lb, p_hat = wilson_lower_bound(k, n, z), k / n
+        # the Wilson bound is the root below p_hat of (p_hat - p)^2 = z^2 p (1 - p) / n
+        assert (p_hat - lb) ** 2 == pytest.approx(z * z * lb * (1 - lb) / n, rel=1e-12)
+        assert 0.0 < lb < p_hat or (k == n and lb == pytest.approx(n / (n + z * z)))
+    assert wilson_lower_bound(0, 0) == 0.0
+
+
+def test_stop_probability_matches_sampling():
+    from train.common import stop_probability, wilson_lower_bound
+
+    rng = np.random.default_rng(0)
+    stops = {k: wilson_lower_bound(k, 60) >= 0.9 for k in range(61)}
+    for rate in (0.85, 0.95):
+        sampled = np.mean([stops[int(k)] for k in rng.binomial(60, rate, size=200_000)])
+        assert stop_probability(rate) == pytest.approx(sampled, abs=3e-3)
+    assert stop_probability(0.85) < 0.01 < 0.3 < stop_probability(0.95)
+
+
+def test_training_stops_when_the_wilson_bound_reaches_the_target():
     from train.common import stop_when_solved
 
-    class Parent:
-        evaluations_successes = [[1.0, 1.0], [0.0, 1.0], [1.0, 1.0], [1.0, 1.0]]
+    def evaluation(successes):
+        return [1.0] * successes + [0.0] * (20 - successes)
 
-    cb = stop_when_solved(3)
+    class Parent:
+        evaluations_successes = [evaluation(20), evaluation(0), evaluation(20)]
+
+    cb = stop_when_solved(0.9, 60)
     cb.parent = Parent()
-    assert cb._on_step()  # two in a row: go on
-    Parent.evaluations_successes.append([1.0, 1.0])
-    assert not cb._on_step()  # three: stop
+    # successes over the last 60 episodes: 40, 39, 57 (bound 0.88): go on; 58 (bound 0.904): stop
+    for successes, go_on in ((None, True), (19, True), (18, True), (20, True), (20, False)):
+        if successes is not None:
+            Parent.evaluations_successes.append(evaluation(successes))
+        assert cb._on_step() is go_on
+    short = stop_when_solved(0.9, 60)
+    short.parent = type("P", (), {"evaluations_successes": [evaluation(20), evaluation(20)]})()
+    assert short._on_step()  # 40 episodes are not yet a window
 
 
 def test_evaluate_on_missing_run_is_a_clear_error(tmp_path):

@@ -92,10 +92,12 @@ def _tscale(a, s):
 
 
 def sin(x):
+    """sin of a :class:`Dual` (value and tangents)."""
     return Dual(torch.sin(x.v), _tscale(x.t, torch.cos(x.v)))
 
 
 def cos(x):
+    """cos of a :class:`Dual` (value and tangents)."""
     return Dual(torch.cos(x.v), _tscale(x.t, -torch.sin(x.v)))
 
 
@@ -103,18 +105,22 @@ def cos(x):
 
 
 def add(a, b):
+    """Sum of two tuple vectors of equal length."""
     return tuple(x + y for x, y in zip(a, b, strict=True))
 
 
 def sub(a, b):
+    """Difference ``a - b`` of two tuple vectors of equal length."""
     return tuple(x - y for x, y in zip(a, b, strict=True))
 
 
 def scale(s, a):
+    """A tuple vector times a scalar (number, tensor or :class:`Dual`)."""
     return tuple(s * x for x in a)
 
 
 def dot(a, b):
+    """Inner product of two tuple vectors of equal length."""
     out = a[0] * b[0]
     for x, y in zip(a[1:], b[1:], strict=True):
         out = out + x * y
@@ -144,6 +150,7 @@ def tmatvec(R, x):
 
 
 def matmul(A, B):
+    """Product of two 3x3 tuple matrices (tuples of rows)."""
     return tuple(tuple(A[r][0] * B[0][c] + A[r][1] * B[1][c] + A[r][2] * B[2][c] for c in range(3)) for r in range(3))
 
 
@@ -180,6 +187,7 @@ def solve(A, b):
 
 
 def qconj(a):
+    """Conjugate ``[w, -x, -y, -z]`` of a tuple quaternion."""
     return (a[0], -a[1], -a[2], -a[3])
 
 
@@ -191,11 +199,13 @@ def qrotate(Q, x):
 
 
 def sqrt(x: Dual) -> Dual:
+    """Square root of a :class:`Dual` (value and tangents)."""
     y = torch.sqrt(x.v)
     return Dual(y, None if x.t is None else tuple(None if t is None else t * (0.5 / y) for t in x.t))
 
 
 def recip(x: Dual) -> Dual:
+    """``1 / x`` of a :class:`Dual` (value and tangents)."""
     y = 1.0 / x.v
     return Dual(y, None if x.t is None else tuple(None if t is None else -t * (y * y) for t in x.t))
 

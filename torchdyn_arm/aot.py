@@ -7,19 +7,21 @@ AOTInductor runner does that work in C++. Its packages are also a persistent cac
 milliseconds, where a warm ``torch.compile`` re-traces (``benchmarks/bench_compile.py`` measures both).
 
 A *signature* is what a package is specialized on: the kernel, its static arguments (anything that is not a
-tensor, a Python float, a tuple/list of them or None: chain :class:`~torchdyn_arm.fused.Structure`, iteration
+tensor, a Python float, a tuple/list of them or None: chain :class:`~torchdyn_arm.structure.Structure`, iteration
 count, env settings; all baked into the code; floats such as the step size become 0-d tensor inputs), per
 tensor argument its dtype, device, rank and which dims have size 1, and whether it is batched (``batch``).
 Every other dim is dynamic (``Dim.AUTO``: the trace makes static what the code unrolls over, the batch
 stays symbolic), so one package serves every batch size > 1; batch 1 gets its own, as in ``torch.compile``.
-Packages live under :func:`cache_dir`, named by a hash of the signature, the torch version and the source of
-the modules that define the kernels (editing them invalidates the cache).
+Packages live under :func:`cache_dir`, named by a hash of the signature, the torch version and the code of the
+modules that define the kernels (editing their code invalidates the cache; editing docstrings or comments does
+not).
 
 Kernels take no gradients (the callers pass detached tensors and attach implicit gradients themselves).
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import inspect
 import os
@@ -142,8 +144,22 @@ _SOURCE_DIGESTS: dict = {}
 KERNEL_SOURCES = ("algebra.py", "attitude.py", "kernels.py", "solver.py", "structure.py")
 
 
+def _code_digest(path: str) -> str:
+    """Digest of a module's code: its syntax tree without docstrings (and so without comments or layout), so
+    that editing documentation never invalidates a compiled package."""
+    with open(path, "rb") as fh:
+        tree = ast.parse(fh.read())
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:]
+    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()
+
+
 def _source_digest(fn) -> str:
-    """Digest of the source files the kernel's code comes from (its own module, the ``fused*.py`` modules and
+    """Digest of the code of the modules the kernel comes from (its own module, the ``fused*.py`` modules and
     :data:`KERNEL_SOURCES`)."""
     here = os.path.dirname(__file__)
     files = {inspect.getsourcefile(fn), *(os.path.join(here, f) for f in os.listdir(here)
@@ -151,8 +167,7 @@ def _source_digest(fn) -> str:
     h = hashlib.sha256()
     for f in sorted(files):
         if f not in _SOURCE_DIGESTS:
-            with open(f, "rb") as fh:
-                _SOURCE_DIGESTS[f] = hashlib.sha256(fh.read()).hexdigest()
+            _SOURCE_DIGESTS[f] = _code_digest(f)
         h.update(_SOURCE_DIGESTS[f].encode())
     return h.hexdigest()
 

@@ -1,4 +1,4 @@
-"""Serial chains as ``nn.Module``s: parameters, validation, and the Lagrangian dynamics built on K(q).
+"""Serial chains as ``nn.Module`` subclasses: parameters, validation, and the Lagrangian dynamics built on K(q).
 
 The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
 The general (eager, autograd) dynamics of :class:`SerialChain` are built from the kinematic Jacobian:
@@ -174,7 +174,7 @@ class SerialChain(nn.Module):
     _CONSTRAINTS = {"mass": Positive, "damping": NonNegative}
 
     def make_learnable(self, *names: str) -> SerialChain:
-        """Turn physical parameters into ``nn.Parameter``s, constrained by a parametrization (not clamping).
+        """Turn physical parameters into ``nn.Parameter`` objects, constrained by a parametrization (not clamping).
 
         ``mass`` stays positive (exp), ``inertia`` positive definite (Cholesky factor; planar: exp),
         ``damping`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The current values are kept.
@@ -453,8 +453,8 @@ class SerialChain(nn.Module):
             ext = self._external(kin, wrenches, q)
             return tau if ext is None else tau - ext
 
-    #: run the public core calls on the compiled fused kernels when no gradient is needed (README: Performance);
-    #: a subclass that changes the physics sets it False
+    #: whether the public core calls run on the compiled fused kernels when no gradient is needed (see the
+    #: Performance page); a subclass that changes the physics sets it False
     fused = True
 
     def _fast(self, kernel, states, wrenches=(), extra=(), tau=None, static=(), skip=False):

@@ -1,7 +1,11 @@
-"""The Quickstart demo: simulate the double pendulum with the variational integrator and RK4, print what was
-computed, and write a plot (``out/demo.png``) and a rendered frame of the environment (``out/frame.png``).
+"""The Quickstart demo: the double pendulum over a long horizon at a coarse step, with the variational
+integrator and with RK4; prints what was computed and writes the energy picture (``out/demo.png``) and a
+rendered frame of the environment (``out/frame.png``).
 
-Run: ``python -m torchdyn_arm.demo [--steps N] [--out DIR]``.
+At dt = 0.2 s for 1000 s the variational integrator's energy error oscillates within a few percent and does
+not grow, while RK4's drifts down without bound (it has lost about half of the energy by the end).
+
+Run: ``python -m torchdyn_arm.demo [--steps N] [--dt DT] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -17,23 +21,24 @@ import torchdyn_arm as tda
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--steps", type=int, default=2000, help="integration steps (dt = 0.05 s)")
+    ap.add_argument("--steps", type=int, default=5000, help="integration steps")
+    ap.add_argument("--dt", type=float, default=0.2, help="time step, s")
     ap.add_argument("--out", type=Path, default=Path("out"))
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     dtype = torch.float64
     chain = tda.double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)  # Acrobot-v1's pendulum
-    q0 = torch.tensor([2.0, 1.0], dtype=dtype)
+    q0 = torch.tensor([1.0, 0.5], dtype=dtype)
     qd0 = torch.zeros(2, dtype=dtype)
-    dt = 0.05
+    dt = args.dt
     print(f"double pendulum (Acrobot-v1 parameters), q0 = {q0.tolist()} rad at rest, dt = {dt} s, "
           f"{args.steps} steps ({args.steps * dt:.0f} s)")
     print(f"  M(q0) = {chain.mass_matrix(q0).tolist()}")
     print(f"  C + G at rest = {chain.bias_forces(q0, qd0).tolist()} N·m")
     print(f"  q̈(q0) = {chain.forward_dynamics(q0, qd0).tolist()} rad/s²")
     results = {}
-    # one pendulum for 2000 steps: the general eager code finishes in seconds, where the fused kernels would first
-    # spend ~40 s compiling (they pay off for batches and long runs; benchmarks/bench_integrators.py)
+    # one pendulum: the general eager code finishes in seconds, where the fused kernels would first spend ~40 s
+    # compiling (they pay off for batches and long runs; benchmarks/bench_integrators.py)
     for name, integ in (("variational (DEL)", tda.VariationalIntegrator(chain, dt, compile=False)),
                         ("RK4", tda.RK4(chain, dt, compile=False))):
         t0 = time.perf_counter()
@@ -52,16 +57,16 @@ def main(argv=None) -> dict:
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
     for name, (traj, rel) in results.items():
-        ax1.plot(traj.t, rel, label=name, lw=0.8)
+        ax1.plot(traj.t, rel, label=name, lw=0.6)
+        ax2.semilogy(traj.t[1:], rel[1:].abs().clamp(min=1e-12), label=name, lw=0.4)
     ax1.set_xlabel("time (s)")
     ax1.set_ylabel("relative energy error")
     ax1.legend()
-    ax1.set_title("energy: bounded (DEL) vs drifting (RK4)")
-    traj = results["variational (DEL)"][0]
-    tip = chain.joint_positions(traj.q)[:, -1]
-    ax2.plot(tip[:, 0], tip[:, 1], lw=0.3)
-    ax2.set_aspect("equal")
-    ax2.set_title("tip path (chaotic)")
+    ax1.set_title(f"energy at dt = {dt} s: bounded (DEL) vs drifting (RK4)")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("|relative energy error|")
+    ax2.set_ylim(1e-5, 1)
+    ax2.set_title("the same, log scale")
     fig.tight_layout()
     fig.savefig(args.out / "demo.png", dpi=110)
     print(f"wrote {args.out / 'demo.png'}")

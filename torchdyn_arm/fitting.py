@@ -61,6 +61,7 @@ class Motion:
 
     @property
     def dt(self) -> float:
+        """Sample period, s (uniform by validation)."""
         return float(self.t[1] - self.t[0])
 
 

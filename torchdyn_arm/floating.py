@@ -364,6 +364,7 @@ class FloatingBaseChain(FloatingSystem):
 
     @property
     def gravity(self) -> torch.Tensor:
+        """``(3,)`` world gravity (m/s²): the base's, used for every link."""
         return self.base.gravity
 
     def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> Kinematics:

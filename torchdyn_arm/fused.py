@@ -210,7 +210,7 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
     :func:`torchdyn_arm.structure.wrench_values`. ``momentum_only`` computes B alone (A is None);
     ``gravity=False`` / ``damping=False`` leave those terms out of A; ``v`` None: a body at rest, A is the
     generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to use instead of
-    :func:`_kinematics` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
+    ``_kinematics`` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
     chain's whole linear momentum and its angular momentum about the first joint, ``(A, B, P, Λ)``."""
     n, planar = st.n, st.kind == "planar"
     K = _unpack(st, P)
@@ -323,7 +323,7 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
     """``τ = M q̈ + C q̇ + G + D q̇ - Σ Yᵀ F`` (n tensors) by the recursive Newton–Euler algorithm in the world
     frame: ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors; ``damping=False`` leaves ``D q̇`` out.
 
-    Forward: angular velocities ``ω_i`` (from :func:`_kinematics`), accelerations ``α_i = α_{i-1} + z_i q̈_i +
+    Forward: angular velocities ``ω_i`` (from ``_kinematics``), accelerations ``α_i = α_{i-1} + z_i q̈_i +
     ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)`` from the base's
     ``a(p_1) = -g`` (gravity as a fictitious base acceleration); per link ``f_i = m_i a(r_i)`` and the moment
     about its COM ``n_i = I_i α_i + ω_i × I_i ω_i`` (``I_i = R_i J_i R_iᵀ``). Backward: the subtree's force and
@@ -485,7 +485,7 @@ def warm_kernel(st: Structure, h: float, P, q0, p0, M, tau, wv):
 
 
 def newton_kernel(st: Structure, h: float, P, q0, p0, z, tau, wv):
-    """One Newton iteration of the DEL step with the exact Jacobian (:func:`_dense_residual`) at ``z``:
+    """One Newton iteration of the DEL step with the exact Jacobian (``_dense_residual``) at ``z``:
     ``(z - J⁻¹ r(z) (n, B), J (n, n, B))``."""
     r, J = _dense_residual(st, P, q0, p0, z, tau, wv, h)
     dz = solve(J, r)
@@ -531,7 +531,7 @@ def del_adjoint(st: Structure, P, q0, p0, q1, tau, wv, h: float, gq1, gp1, param
     With ``r(q1; q0, p0, τ) = 0`` and ``p1 = p1(q0, q1, τ)``: ``λ = -J⁻ᵀ (gq1 + (∂p1/∂q1)ᵀ gp1)``, ``J = ∂r/∂q1``;
     then ``gθ = (∂r/∂θ)ᵀ λ + (∂p1/∂θ)ᵀ gp1``: ``gp0 = λ`` (``r = p0 + …``), ``gτ = (h/2)(λ + gp1)`` (the midpoint
     forcing adds ``(h/2) τ`` to both ``r`` and ``p1``), and ``gq0`` (``gP``) from the partials along ``q0``
-    (``P``). One dual pass of :func:`_residual` carries the ``2n`` tangents along ``q1`` and ``q0`` (plus one per
+    (``P``). One dual pass of ``_residual`` carries the ``2n`` tangents along ``q1`` and ``q0`` (plus one per
     parameter scalar); the wrenches get no cotangent here (the integrator takes the general path when they need
     one).
     """

@@ -1,6 +1,6 @@
 """The fused DEL step of a free base carrying a spatial chain (:class:`~torchdyn_arm.FloatingBaseChain`): the
 group step of :mod:`torchdyn_arm.floating` as straight-line elementwise code, split into small kernels like the
-spatial chains' step (:func:`torchdyn_arm.fused.split_step`).
+spatial chains' step (:func:`torchdyn_arm.kernels.split_step`).
 
 The physics is the general code's (``discrete.del_residual`` with the hooks of ``floating.py``; tests hold them
 equal to ~1e-12). ``q = [r, Q, θ]``, ``ν = [v (world), ω (base), θ̇]``, ``p = [p_r (world), p_ω (base), p_θ]``;
@@ -17,7 +17,7 @@ analytic one of ``FloatingBaseChain.lagrangian_gradient``, built on the chain ke
 
 Newton runs on tangent increments ``[δr, δφ, δθ]`` (``Q_{k+1} ← Q_{k+1} ⊗ exp(δφ)``) with the exact Jacobian
 from one dual pass whose tangent is seeded along all ``6 + n`` increments at once (a runtime one-hot, as in
-:func:`torchdyn_arm.fused._dense_residual`). The warm start is first order, ``retract(q_k, h ν_k)`` with
+``torchdyn_arm.fused._dense_residual``). The warm start is first order, ``retract(q_k, h ν_k)`` with
 ``ν_k = M(q_k)⁻¹ p_k`` (``M``'s columns are the tangents of the momentum seeded along ν: no Hamel
 accelerations, which would need ``Ṁ ν``); two Newton iterations then recover the O(h³) start's accuracy
 before the chord iterations. Joint torques and base forces (``τ``, 6 + n) are supported; wrenches take the
@@ -37,7 +37,7 @@ from .structure import Structure, wrench_entries
 __all__ = ["floating_params", "warm_start", "warm_kernel", "newton_kernel", "chord_kernel",
            "dense_jacobian_kernel", "velocity", "NEWTON"]
 
-#: Newton iterations (exact Jacobian) of a step before its chord iterations: the warm start is first order
+#: Newton iterations (exact Jacobian) of a step before its chord iterations (the warm start is first order)
 NEWTON = 2
 
 

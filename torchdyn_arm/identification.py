@@ -157,8 +157,8 @@ class BaseParameters:
     """The identifiable combinations ``β = π[independent] + C π[dependent]`` of a chain's parameters.
 
     independent, dependent: index lists into ``π``; combination: ``(r, P - r)`` matrix ``C``; names: readable
-    expressions of each ``β_k``; :meth:`of` maps ``π (..., P)`` to ``β (..., r)``; :meth:`columns` selects
-    ``Y``'s base columns, so that ``τ = Y[..., independent] β``.
+    expressions of each ``β_k``; :meth:`BaseParameters.of` maps ``π (..., P)`` to ``β (..., r)``;
+    :meth:`BaseParameters.columns` selects ``Y``'s base columns, so that ``τ = Y[..., independent] β``.
     """
 
     independent: list
@@ -168,13 +168,16 @@ class BaseParameters:
 
     @property
     def rank(self) -> int:
+        """Number of base parameters r."""
         return len(self.independent)
 
     def of(self, pi: torch.Tensor) -> torch.Tensor:
+        """Base parameters ``β (..., r)`` of full parameters ``π (..., P)``."""
         C = self.combination.to(pi)
         return pi[..., self.independent] + pi[..., self.dependent] @ C.T
 
     def columns(self, Y: torch.Tensor) -> torch.Tensor:
+        """The regressor's base columns ``Y[..., independent]``, so that ``τ = columns(Y) β``."""
         return Y[..., self.independent]
 
 
@@ -228,7 +231,7 @@ def least_squares(chain: SerialChain, q, qd, qdd, tau, base: BaseParameters | No
 
     Args: q, qd, qdd, tau ``(T, n)`` (estimated velocities and accelerations, measured torques);
     base: from :func:`base_parameters` (computed if None); warn: emit an :class:`ExcitationWarning` naming
-    each base parameter in :attr:`LeastSquares.unexcited`; rel_std_warn: the relative standard deviation
+    each base parameter in ``LeastSquares.unexcited``; rel_std_warn: the relative standard deviation
     above which a base parameter counts as poorly excited.
     """
     base = base_parameters(chain) if base is None else base

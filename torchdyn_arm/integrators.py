@@ -228,11 +228,11 @@ class VariationalIntegrator(_Stepper):
             one elementwise graph), compiled ahead of time by AOTInductor (:mod:`torchdyn_arm.aot`) once per
             structure, dtype and device, for every batch size > 1 (batch 1 gets its own) and every ``dt``.
             Where one kernel would not compile in reasonable time (spatial chains from 2 links, planar ones
-            from 4: :func:`torchdyn_arm.fused.split`), the step runs as a few small kernels called in turn
-            (:func:`torchdyn_arm.fused.split_step`: mass matrix, warm start, one Newton iteration with the exact
+            from 4: :func:`torchdyn_arm.structure.split`), the step runs as a few small kernels called in turn
+            (:func:`torchdyn_arm.kernels.split_step`: mass matrix, warm start, one Newton iteration with the exact
             Jacobian from a one-tangent dual pass, chord iterations).
             ``None`` (default): use it for structures whose largest kernel compiles in about a minute
-            (:func:`torchdyn_arm.fused.step_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 7
+            (:func:`torchdyn_arm.structure.step_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 7
             links and more, spatial chains up to 4 links), the general code otherwise; ``True``: use it for
             any chain (a 7-link spatial chain's kernels take ~10 minutes to compile cold); ``False``: the
             general eager code, or the fused kernels run eagerly if ``fast_iters`` is given (for debugging and

@@ -62,7 +62,7 @@ def trace_size(st: Structure) -> int:
 
 def split(st: Structure) -> bool:
     """Whether the DEL step of ``st`` runs as several kernels (:func:`torchdyn_arm.kernels.del_step_call`):
-    chains whose one-kernel step, without wrenches, exceeds :data:`DEFAULT_TRACE_BUDGET` (spatial chains from 2
+    chains whose one-kernel step, without wrenches, exceeds ``DEFAULT_TRACE_BUDGET`` (spatial chains from 2
     links, planar from 4; a property of the chain, so that adding a wrench does not change the path)."""
     return st.kind != "rigid" and trace_size(st._replace(wrenches=())) > DEFAULT_TRACE_BUDGET
 
@@ -132,7 +132,7 @@ def wrench_entries(st: Structure, wv) -> list:
 def worth_compiling(st: Structure, compile, size=trace_size) -> bool:
     """Whether the fused compiled path serves a call: ``compile=True`` always (when enabled), ``None`` (the
     default) for structures whose kernel (``size``: :func:`trace_size` of one-kernel steps, :func:`step_size`
-    of the DEL step as it runs) is within :data:`DEFAULT_TRACE_BUDGET`, ``False`` never."""
+    of the DEL step as it runs) is within ``DEFAULT_TRACE_BUDGET``, ``False`` never."""
     if compile is False or not compile_enabled():
         return False
     return compile is True or size(st) <= DEFAULT_TRACE_BUDGET

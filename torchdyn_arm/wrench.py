@@ -24,7 +24,7 @@ class Wrench:
             Default: the COM itself.
 
     Its generalized force is ``Y(q)ᵀ F`` with ``Y`` the Jacobian of the point's position and of the link's
-    orientation (Lagrange–d'Alembert); see :meth:`torchdyn_arm.PlanarChain.generalized_force`.
+    orientation (Lagrange–d'Alembert); see :meth:`torchdyn_arm.chain.SerialChain.generalized_force`.
     Leading batch dims broadcast against the state's.
     """
 
@@ -80,7 +80,7 @@ def _field(x, name: str, size: int | None, like, finite: bool) -> torch.Tensor:
 
 
 def wrench_fields(wrenches: Sequence[Wrench], dim: int) -> list:
-    """``(name, tensor, non-batch dims)`` of each field, for :func:`~torchdyn_arm._batch.check_compatible`."""
+    """``(name, tensor, non-batch dims)`` of each field, for ``torchdyn_arm._batch.check_compatible``."""
     out = []
     for k, w in enumerate(wrenches):
         out.append((f"wrenches[{k}].force", w.force, 1))

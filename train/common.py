@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import torch
 
 ENV_ARGS = ("actuation", "task", "push_magnitude", "push_rate", "push_duration", "torque_limit", "hold_bonus", "dt",
             "substeps", "max_episode_steps")
+# the stop rule: a one-sided 95 % Wilson bound on the success rate over the last 60 evaluation episodes >= 0.9
+SOLVED_TARGET, SOLVED_WINDOW, WILSON_Z = 0.9, 60, 1.645
 
 
 def env_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -49,8 +52,11 @@ def parser(algo: str) -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=int, default=None,
                     help="environment steps between evaluations during training (default: timesteps / 20)")
     ap.add_argument("--eval-episodes-during", type=int, default=20, help="episodes per evaluation during training")
-    ap.add_argument("--solved-after", type=int, default=3,
-                    help="stop once this many evaluations in a row succeed in every episode (0: never stop early)")
+    ap.add_argument("--solved-target", type=float, default=SOLVED_TARGET,
+                    help="stop once the 95%% Wilson lower bound on the success rate over the last --solved-window "
+                         "evaluation episodes reaches this (0: never stop early)")
+    ap.add_argument("--solved-window", type=int, default=SOLVED_WINDOW,
+                    help="evaluation episodes the stop rule pools (the most recent ones)")
     ap.add_argument("--tensorboard", type=str, default=None, metavar="DIR",
                     help="also log to TensorBoard in DIR (needs the tensorboard package)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -138,15 +144,39 @@ def plot_curve(out: Path, title: str) -> None:
     plt.close(fig)
 
 
-def stop_when_solved(times: int):
-    """An EvalCallback ``callback_after_eval`` that ends training once ``times`` evaluations in a row succeeded
-    in every episode (the run then waits only as long as the policy needs)."""
+def wilson_lower_bound(successes: int, n: int, z: float = WILSON_Z) -> float:
+    """The Wilson score lower bound on a success probability after ``successes`` of ``n`` Bernoulli trials
+    (one-sided; ``z = 1.645`` is 95 % confidence). 0 for ``n = 0``."""
+    if n == 0:
+        return 0.0
+    p = successes / n
+    centre = p + z * z / (2 * n)
+    spread = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - spread) / (1 + z * z / n)
+
+
+def stop_probability(rate: float, target: float = SOLVED_TARGET, window: int = SOLVED_WINDOW,
+                     z: float = WILSON_Z) -> float:
+    """The probability that one check of :func:`stop_when_solved` stops a policy whose true success rate is
+    ``rate``: the binomial mass of the success counts whose Wilson bound reaches ``target``. For ``rate`` below
+    ``target`` this is the false-stop rate of one check."""
+    return sum(math.comb(window, k) * rate ** k * (1 - rate) ** (window - k)
+               for k in range(window + 1) if wilson_lower_bound(k, window, z) >= target)
+
+
+def stop_when_solved(target: float = SOLVED_TARGET, window: int = SOLVED_WINDOW, z: float = WILSON_Z):
+    """An EvalCallback ``callback_after_eval`` that ends training once the evidence says the policy is solved:
+    the Wilson lower bound (confidence set by ``z``) on the success rate over the last ``window`` evaluation
+    episodes (pooled over the most recent evaluations) reaches ``target``. With the defaults (0.9, 60 episodes,
+    95 %) a check stops when at least 58 of the last 60 episodes succeeded; :func:`stop_probability` gives the
+    chance of that for a given true success rate (the false-stop rate below the target)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class StopWhenSolved(BaseCallback):
         def _on_step(self) -> bool:
-            recent = self.parent.evaluations_successes[-times:]
-            return not (len(recent) == times and all(np.mean(s) == 1.0 for s in recent))
+            recent = np.concatenate([np.ravel(s) for s in self.parent.evaluations_successes] or [np.zeros(0)])
+            recent = recent[-window:]
+            return not (recent.size == window and wilson_lower_bound(int(recent.sum()), window, z) >= target)
 
     return StopWhenSolved()
 
@@ -192,7 +222,8 @@ def train(algo: str, args, make_model) -> dict:
     eval_cb = EvalCallback(eval_env, n_eval_episodes=args.eval_episodes_during,
                            eval_freq=max(every // args.num_envs, 1), log_path=str(out), best_model_save_path=None,
                            deterministic=True, verbose=0,
-                           callback_after_eval=stop_when_solved(args.solved_after) if args.solved_after else None)
+                           callback_after_eval=(stop_when_solved(args.solved_target, args.solved_window)
+                                                if args.solved_target > 0 else None))
     t0 = time.perf_counter()
     callbacks = [eval_cb] + ([stop_after(60 * args.time_limit)] if args.time_limit else [])
     model.learn(args.timesteps, callback=callbacks, progress_bar=not args.no_progress)
