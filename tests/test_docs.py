@@ -56,3 +56,14 @@ def test_docs_build_strictly(tmp_path):
                              str(DOCS), str(tmp_path / "html")], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-4000:]
     assert (tmp_path / "html" / "api" / "chain.html").exists()
+
+
+@pytest.mark.parametrize("name", public_modules())
+def test_docstring_examples_run(name):
+    import doctest
+
+    import torch
+
+    mod = importlib.import_module(name)
+    result = doctest.testmod(mod, extraglobs={"torch": torch, "tda": torchdyn_arm}, optionflags=doctest.ELLIPSIS)
+    assert result.failed == 0, f"{result.failed} of {result.attempted} docstring examples of {name} failed"

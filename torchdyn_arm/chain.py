@@ -624,6 +624,12 @@ def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=Non
         gravity: magnitude g (m/s²), pointing along -y. damping: optional ``(2,)`` viscous joint damping.
 
     Gymnasium's Acrobot-v1 is ``double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)``.
+
+    Example:
+        >>> chain = double_pendulum()
+        >>> M = chain.mass_matrix(torch.zeros(2, dtype=torch.float64))  # kg·m², hanging straight down
+        >>> [[round(a, 4) for a in row] for row in M.tolist()]
+        [[2.6667, 0.8333], [0.8333, 0.3333]]
     """
     m = _param(masses, "masses", (2,))
     ln = _param(lengths, "lengths", (2,), dtype=m.dtype).to(m.dtype)

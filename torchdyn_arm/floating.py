@@ -262,6 +262,13 @@ class RigidBody(FloatingSystem):
         gravity: ``(3,)`` world gravity (m/s²).
 
     ``r`` is the COM. Forward dynamics are Newton–Euler; tensors keep their autograd graph.
+
+    Example:
+        >>> body = RigidBody(2.0, [1.0, 2.0, 3.0], gravity=(0.0, 0.0, 0.0))
+        >>> q = torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # [r, Q (wxyz)]
+        >>> nu = torch.tensor([0.0, 0.0, 0.0, 1.0, 1.0, 1.0], dtype=torch.float64)     # [v, ω (body)]
+        >>> [round(a, 4) for a in body.forward_dynamics(q, nu)[3:].tolist()]  # ω̇ = J⁻¹ (Jω × ω), rad/s²
+        [-1.0, 1.0, -0.3333]
     """
 
     kind = "rigid"

@@ -256,6 +256,17 @@ class VariationalIntegrator(_Stepper):
     it is first order only (a second derivative raises). Gradients w.r.t. a spatial chain's unit axes and joint
     quaternions equal the general code's along the unit sphere (off it the two formulations differ). Otherwise
     the general residual is rebuilt with its graph at the root and differentiated.
+
+    Example:
+        >>> chain = tda.double_pendulum()
+        >>> vi = VariationalIntegrator(chain, dt=0.01, compile=False)
+        >>> q, qd = torch.tensor([[1.0, 0.5]], dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64)
+        >>> traj = vi.rollout(q, qd, steps=1000)  # 10 s
+        >>> traj.q.shape
+        torch.Size([1, 1001, 2])
+        >>> drift = chain.energy(traj.q[:, -1], traj.qd[:, -1]) - chain.energy(q, qd)  # J
+        >>> bool(drift.abs() < 1e-3)
+        True
     """
 
     def __init__(self, chain, dt, constraints: Callable | None = None, tol: float | None = None,

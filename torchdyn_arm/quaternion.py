@@ -53,7 +53,13 @@ def hat(v: torch.Tensor) -> torch.Tensor:
 
 
 def multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Hamilton product ``q1 * q2``. ``(..., 4), (..., 4) -> (..., 4)`` (broadcasting)."""
+    """Hamilton product ``q1 * q2``. ``(..., 4), (..., 4) -> (..., 4)`` (broadcasting).
+
+    Example:
+        >>> i, j = torch.tensor([0.0, 1.0, 0.0, 0.0]), torch.tensor([0.0, 0.0, 1.0, 0.0])
+        >>> multiply(i, j).tolist()  # i j = k
+        [0.0, 0.0, 0.0, 1.0]
+    """
     check_last_dim(q1, 4, "q1")
     check_last_dim(q2, 4, "q2")
     return torch.stack(qmul(q1.unbind(-1), q2.unbind(-1)), dim=-1)
