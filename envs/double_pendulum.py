@@ -57,7 +57,7 @@ class ForcedDoublePendulumEnv(gym.Env):
     step, which the height term alone does not (without it SAC and PPO learned to swing, not to swing up, in the
     training budget). The hold bonus (v1) pays for holding the tip close to the top rather than anywhere inside
     the target circle, where the indicator is flat: under v0's reward one of three SAC seeds held the tip a median
-    0.11 m from the top (ρ = 0.2 m) and pushes knocked it out (86 % success); see the README's Training section.
+    0.11 m from the top (ρ = 0.2 m) and pushes knocked it out (86 % success); see the docs' Training page.
     ``"balance"``: ``1 - ctrl_cost · Σ a²`` per step.
 
     ## Starting State

@@ -1,7 +1,7 @@
 """torchdyn_arm: batched, differentiable robot dynamics in PyTorch.
 
 Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion calculus, and discrete mechanics
-(variational integrators). Conventions: DESIGN.md §2 and the README's conventions box.
+(variational integrators). Conventions: the docs' Concepts and conventions page.
 """
 
 from . import (

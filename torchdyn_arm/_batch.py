@@ -140,7 +140,7 @@ def differentiated(t) -> bool:
 
 def module_requires_grad(m: torch.nn.Module) -> bool:
     """Whether a parameter or buffer of ``m`` (or its submodules) is :func:`differentiated`: a direct walk of the
-    module's dicts (``parameters()``/``buffers()`` cost ~20 µs, a fifth of a batch-1 step); outside a dual level
+    module's dicts (``parameters()``/``buffers()`` cost a sizeable share of a batch-1 step); outside a dual level
     only ``requires_grad`` is read, inline (this runs in every batch-1 step)."""
     if fwAD._current_level >= 0:
         return (any(differentiated(t) for t in m._parameters.values())

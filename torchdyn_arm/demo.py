@@ -37,7 +37,7 @@ def main(argv=None) -> dict:
     print(f"  C + G at rest = {chain.bias_forces(q0, qd0).tolist()} N·m")
     print(f"  q̈(q0) = {chain.forward_dynamics(q0, qd0).tolist()} rad/s²")
     results = {}
-    # one pendulum: the general eager code finishes in seconds, where the fused kernels would first spend ~40 s
+    # one pendulum: the general eager code finishes in seconds, where the fused kernels would first spend longer
     # compiling (they pay off for batches and long runs; benchmarks/bench_integrators.py)
     for name, integ in (("variational (DEL)", tda.VariationalIntegrator(chain, dt, compile=False)),
                         ("RK4", tda.RK4(chain, dt, compile=False))):

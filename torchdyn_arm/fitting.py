@@ -10,7 +10,7 @@ variational-integrator rollouts: the data are cut into windows, each simulated t
 its own start state, and the parameters are fitted together with every window's start velocity (and, under
 Levenberg–Marquardt, start angle) to the recorded angles. No velocity or acceleration is estimated from the
 angles for the fit, so neither angle noise nor held-torque steps bias it (they bias the classical
-inverse-dynamics least squares badly at 100 Hz: README, Model fitting). The stages (``windows``) go from short
+inverse-dynamics least squares badly at 100 Hz: docs, Model fitting). The stages (``windows``) go from short
 windows, whose loss is nearly quadratic in the parameters and forgives a poor initial guess, to long ones, which
 see the parameters better. Each stage is solved by Levenberg–Marquardt where the chain's DEL step is compiled:
 its Jacobian by central differences of the rollouts of every perturbed model, all simulated in one batch of the
@@ -202,8 +202,8 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
             chain's DEL step runs on compiled kernels (``compile``), ``"lbfgs"`` otherwise (there the kernels
             would run eagerly, ~100x slower);
         compile: whether Levenberg–Marquardt's rollouts run on compiled fused kernels, for any chain (default
-            True: a fit is a long job, and a 7-link arm's kernels compile in ~7 minutes once per machine, against
-            an L-BFGS fit that took 15 minutes and missed the targets, README); ``False``: L-BFGS on the general
+            True: a fit is a long job, and its kernels compile once per machine, where an L-BFGS fit of a 7-link
+            arm is slower and less accurate: docs, Model fitting); ``False``: L-BFGS on the general
             code (no compiler needed). ``TORCHDYN_ARM_COMPILE=0`` turns compiling off as everywhere;
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
@@ -267,7 +267,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
             with torch.no_grad():
                 start = torch.cat([theta_m, qd_est[idx].reshape(-1), q_est[idx].reshape(-1)])
                 theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.normal, iters, say=say)
-        else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: README)
+        else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: docs, Model fitting)
             start = torch.cat([theta_m, qd_est[idx].reshape(-1), q[idx].reshape(-1)])
             theta, loss = _lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
         theta_m, qd0, q0 = shoot.split(theta)
@@ -283,7 +283,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     k = int(idx[-1])
     with torch.no_grad():
         chain = physics(theta_m)
-        # one sample: the general code (~1 s) beats compiling batch-1 kernels, for the step (compile=False) and
+        # one sample: the general code is quicker than compiling batch-1 kernels, for the step (compile=False) and
         # for the core calls the rollout's velocities use (general_code)
         with fused_core.general_code():
             pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], compile=False)[0]
@@ -373,7 +373,7 @@ class _Shooting:
     """One multiple-shooting stage: ``W`` windows of recorded angles ``q_seg (W, L+1, n)`` under held torques
     ``tau (W, L, n)``, each simulated from its own start state. The unknowns
     ``θ = [θ_m, q̇_0 (W n), q_0 (W n)]``: the model's parameters and every window's start velocity and angle (the
-    start angles are fitted too: pinning them to noisy samples biased the parameters, README). ``kernels``
+    start angles are fitted too: pinning them to noisy samples biases the parameters: docs, Model fitting). ``kernels``
     (:class:`_KernelRollout`) simulates many models in one batch: the residuals and Jacobian of
     Levenberg–Marquardt; without it (L-BFGS) ``rollout`` simulates one, with gradients."""
 

@@ -462,8 +462,8 @@ def _dense_residual(st, P, q0, p0, z, tau, wv, h):
 
     One dual pass with a single tangent whose seed is a runtime one-hot ``(n, 1)`` per joint, so that a tangent
     is ``(n, B)`` and its row j the derivative along joint j: the trace is one residual with one tangent, n times
-    smaller than the ``n`` separate tangents of :func:`del_jacobian` (a 7-link spatial Newton iteration compiles
-    in ~2 min; the one-kernel step of 3 links did not compile in 9). Values stay ``(B,)`` (computed once), only
+    smaller than the ``n`` separate tangents of :func:`del_jacobian`, which do not compile in reasonable time for
+    spatial chains. Values stay ``(B,)`` (computed once), only
     tangents carry the joint dimension."""
     n = st.n
     eye = torch.eye(n, dtype=z.dtype, device=z.device)

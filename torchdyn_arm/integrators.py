@@ -136,7 +136,7 @@ class _Stepper:
         # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
         check_q = None if isinstance(chain, SerialChain) else chain._check_config
 
-        if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only (~14 µs less than the transposes)
+        if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only, cheaper than the transposes
             into, back = (lambda t, k: t.reshape(k, 1).contiguous()), (lambda y, s: y.reshape(*s))
         else:
             into, back = cols, (lambda y, s: y.t().reshape(*s))
@@ -234,11 +234,11 @@ class VariationalIntegrator(_Stepper):
             ``None`` (default): use it for structures whose largest kernel compiles in about a minute
             (:func:`torchdyn_arm.structure.step_size` within ``DEFAULT_TRACE_BUDGET``: planar chains up to 7
             links and more, spatial chains up to 4 links), the general code otherwise; ``True``: use it for
-            any chain (a 7-link spatial chain's kernels take ~10 minutes to compile cold); ``False``: the
+            any chain (a 7-link spatial chain's kernels take minutes to compile cold); ``False``: the
             general eager code, or the fused kernels run eagerly if ``fast_iters`` is given (for debugging and
             tests). The environment
             variable ``TORCHDYN_ARM_COMPILE=0`` turns compiling off everywhere. The first call of a new
-            signature compiles (announced on stderr; times in the README) and stores the package in
+            signature compiles (announced on stderr; times on the docs' Performance page) and stores the package in
             :func:`torchdyn_arm.aot.cache_dir`, from which any later process loads it in milliseconds; if
             compilation fails, a warning and the eager code.
             A free :class:`~torchdyn_arm.RigidBody` has a fused kernel of its own
@@ -336,7 +336,7 @@ class VariationalIntegrator(_Stepper):
 
         A step whose signature (shapes, dtypes and devices of the inputs, the integrator's settings; no
         gradient, no wrench) was stepped before on the compiled fused path reuses that step's kernel call
-        (at batch 1 ~25 µs instead of ~100 µs); values are still checked (a non-finite one is reported by
+        (skipping validation and dispatch); values are still checked (a non-finite one is reported by
         the full path).
         """
         key = None if wrenches or return_info else self._plan_key(q, p, tau)
