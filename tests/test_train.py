@@ -37,6 +37,17 @@ def test_training_cli_writes_outputs_and_evaluate_reloads(tmp_path, algo, float3
     assert saved == summary
     result = evaluate.main([str(out), "--episodes", "2"])
     assert result["episodes"] == 2 and (out / "rollout_eval.gif").exists()
+    # the run as a controller outside Gymnasium: the env's observation of a state, the policy's action, torques
+    from torchdyn_arm.envs import ForcedDoublePendulumEnv
+
+    from torchdyn_arm.control import load_controller
+
+    controller = load_controller(out)
+    env = ForcedDoublePendulumEnv(compile=False)
+    obs, _ = env.reset(seed=3)
+    x = np.array([np.arctan2(obs[1], obs[0]), np.arctan2(obs[3], obs[2]), obs[4], obs[5]], dtype=np.float64)
+    action, _ = controller.model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(controller(0.0, x), np.clip(action, -1, 1) * env.core.torque_limit, atol=1e-5)
 
 
 def test_wilson_bound_solves_the_score_equation():
@@ -108,3 +119,26 @@ def test_rl_zoo_trains_with_the_shipped_hyperparameters(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     models = list(tmp_path.rglob("*ForcedDoublePendulum-v1.zip"))
     assert models, f"no model saved under {tmp_path}: {sorted(p.name for p in tmp_path.rglob('*'))}"
+
+
+def test_controller_holds_its_output_for_the_control_period_and_checks_its_input(tmp_path):
+    from torchdyn_arm.control import PolicyController, load_controller
+
+    class Policy:  # acts with the sign of sin q1 (the observation's second entry)
+        calls = 0
+
+        def predict(self, obs, deterministic):
+            Policy.calls += 1
+            return np.array([np.sign(obs[1])], dtype=np.float32), None
+
+    c = PolicyController(Policy(), joints=(1,), torque_limit=6.0, dt=0.05)  # the acrobot: elbow only
+    np.testing.assert_array_equal(c(0.0, [0.5, 0, 0, 0]), [0.0, 6.0])
+    np.testing.assert_array_equal(c(0.03, [-0.5, 0, 0, 0]), [0.0, 6.0])  # held within the period
+    np.testing.assert_array_equal(c(0.05, [-0.5, 0, 0, 0]), [0.0, -6.0])  # the next period acts
+    assert Policy.calls == 2
+    c(0.5, [0.5, 0, 0, 0])
+    np.testing.assert_array_equal(c(0.52, [-0.5, 0, 0, 0]), [0.0, 6.0])  # a skipped stretch: periods re-align
+    with pytest.raises(ValueError, match=r"x must be 4 finite numbers"):
+        c(0.6, [0.0, 0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match="config.json and model.zip"):
+        load_controller(tmp_path)
