@@ -5,6 +5,7 @@ Serial-chain kinematics and Lagrangian dynamics (M = Kᵀ M̄ K), quaternion cal
 """
 
 from . import (
+    control,
     discrete,
     excitation,
     fitting,  # noqa: E402  (after the classes it uses)
@@ -45,6 +46,7 @@ def _register_envs() -> None:
 _register_envs()
 
 __all__ = [
+    "control",
     "quaternion",
     "discrete",
     "testing",
