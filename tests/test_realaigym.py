@@ -68,3 +68,53 @@ def test_bad_trajectories_are_clear_errors():
     x[1, 2] = np.nan
     with pytest.raises(ValueError, match="finite"):
         realaigym.performance_score(np.arange(3.0), x, np.zeros((3, 2)))
+
+
+def test_robot_matches_the_labs_equations_of_motion():
+    import torch
+
+    # the lab's plant ("UnderactuatedLecture" formulas, inertias about the joint axes, no motor inertia):
+    # M = [[I1 + I2 + m2 l1² + 2 m2 l1 r2 c2, I2 + m2 l1 r2 c2], [., I2]], its gravity vector
+    # G_lab = -(m1 g r1 s1 + m2 g (l1 s1 + r2 s12), m2 g r2 s12) is minus the library's ∂U/∂q
+    (m1, m2), (l1, _), (r1, r2), (I1, I2), g = (realaigym.ROBOT[k] for k in
+                                                ("mass", "length", "com", "inertia", "gravity"))
+    chain = realaigym.chain()
+    q = torch.rand(50, 2, dtype=torch.float64) * 2 * math.pi - math.pi
+    c2, s1, s12 = torch.cos(q[:, 1]), torch.sin(q[:, 0]), torch.sin(q[:, 0] + q[:, 1])
+    m01 = I2 + m2 * l1 * r2 * c2
+    M = torch.stack([torch.stack([I1 + I2 + m2 * l1**2 + 2 * m2 * l1 * r2 * c2, m01], -1),
+                     torch.stack([m01, torch.full_like(c2, I2)], -1)], -2)
+    torch.testing.assert_close(chain.mass_matrix(q), M, atol=1e-12, rtol=0)
+    G_lab = torch.stack([-(m1 * g * r1 * s1 + m2 * g * (l1 * s1 + r2 * s12)), -m2 * g * r2 * s12], -1)
+    torch.testing.assert_close(chain.gravity_forces(q), -G_lab, atol=1e-12, rtol=0)
+
+
+def test_env_preset_runs_the_benchmark_episode_and_scores_it():
+    from torchdyn_arm.envs import ForcedDoublePendulumEnv
+
+    with pytest.raises(ValueError, match="robot must be"):
+        realaigym.env_kwargs("cartpole")
+    kwargs = realaigym.env_kwargs("acrobot", dt=0.05)  # a coarser control period than 2 ms keeps the test short
+    assert kwargs["max_episode_steps"] == 200
+    env = ForcedDoublePendulumEnv(compile=False, **kwargs)
+    env.reset(seed=0)
+    core = env.core
+
+    def state():
+        return np.concatenate([core.q[0].numpy(), core.velocity()[0].numpy()])
+
+    t, x, u = [0.0], [state()], []
+    for _ in range(kwargs["max_episode_steps"]):
+        torque = 0.6 * math.sin(2 * math.pi * t[-1])  # N·m on the elbow, 1 Hz
+        _, _, _, _, info = env.step(np.array([torque / 6.0], dtype=np.float32))
+        assert not info["solver_failed"]
+        u.append([0.0, torque])
+        t.append(t[-1] + 0.05)
+        x.append(state())
+    u.append(u[-1])
+    assert len(t) == 201 and t[-1] == pytest.approx(10.0)
+    out = realaigym.performance_score(np.array(t), np.array(x), np.array(u))
+    # a small periodic elbow torque does not swing the acrobot up: the score is 0; the torque cost is what was
+    # applied, 0.36 N²m² · mean(sin²) · 10 s
+    assert out["success"] == 0.0 and out["score"] == 0.0
+    assert out["tau_cost"] == pytest.approx(0.36 * 0.5 * 10.0, rel=1e-9)

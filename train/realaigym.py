@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["ROBOT", "TORQUE_LIMIT", "DT", "T_FINAL", "Normalization", "SIMULATION_V2", "REAL_HARDWARE_V2",
-           "tip_height", "swingup_time", "costs", "performance_score"]
+           "chain", "env_kwargs", "tip_height", "swingup_time", "costs", "performance_score"]
 
 #: design C.1, model 1.1 (the leaderboards' simulation: no damping, friction or motor inertia): masses (kg),
 #: lengths (m), joint → COM distances (m), inertias about the joint axes (kg·m²), gravity (m/s²)
@@ -29,6 +29,31 @@ ROBOT = {"mass": (0.5234602302310271, 0.6255677234174437), "length": (0.2, 0.3),
 TORQUE_LIMIT = 6.0  # N·m on the active joint (acrobot: elbow, pendubot: shoulder), 0 on the passive one
 DT = 0.002  # s: the simulation leaderboards' RK4 step, the controller called every step
 T_FINAL = 10.0  # s
+
+
+def _model() -> dict:
+    """The robot as keyword arguments of :func:`torchdyn_arm.double_pendulum` (and of the env): the inertias
+    about the COMs are the joint-axis ones less ``m r²``."""
+    m, r, inertia = ROBOT["mass"], ROBOT["com"], ROBOT["inertia"]
+    return {"masses": m, "lengths": ROBOT["length"], "com": r, "gravity": ROBOT["gravity"],
+            "inertia": tuple(i - mi * ri**2 for i, mi, ri in zip(inertia, m, r, strict=True))}
+
+
+def chain():
+    """The robot as a :class:`~torchdyn_arm.PlanarChain` (q = 0 hanging down)."""
+    import torchdyn_arm as tda
+
+    return tda.double_pendulum(**_model())
+
+
+def env_kwargs(robot: str, dt: float = DT) -> dict:
+    """Arguments of ``ForcedDoublePendulum-v1`` for the benchmark's ``robot`` (``"acrobot"`` or ``"pendubot"``):
+    its model, 6 N·m on the active joint, no pushes, a 10 s episode at control period ``dt`` (s), one DEL
+    step per control step."""
+    if robot not in ("acrobot", "pendubot"):
+        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
+    return {"actuation": robot, **_model(), "torque_limit": TORQUE_LIMIT, "push_magnitude": 0.0, "dt": dt,
+            "substeps": 1, "max_episode_steps": round(T_FINAL / dt)}
 
 
 class Normalization(NamedTuple):
