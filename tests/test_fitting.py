@@ -37,7 +37,7 @@ def test_bad_data_files_are_clear_errors(tmp_path):
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match=r"q contains NaN or inf \(rows \[3\]\)"):
         F.load_motion(write(tmp_path, t=t, q=bad, tau=q))
-    with pytest.raises(ValueError, match="uniform"):
+    with pytest.raises(ValueError, match="strictly increasing"):
         F.load_motion(write(tmp_path, t=t[::-1], q=q, tau=q))
     with pytest.raises(ValueError, match="does not exist"):
         F.load_motion(tmp_path / "none.npz")

@@ -30,6 +30,7 @@ import functools
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,77 +44,12 @@ from . import identification as ident
 from ._batch import check_number, spd_solve
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
+from .recordings import Motion, load_motion, load_motions  # noqa: F401  (fitting.load_motion stays importable)
 from .solver import DEFAULT_ITERS, default_tolerance
 
-__all__ = ["Motion", "load_motion", "fit_chain", "fit_planar_chain", "FitResult", "save_chain", "load_chain",
-           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout"]
-
-
-@dataclass
-class Motion:
-    """Recorded motion: ``t (T,)`` s (uniform), ``q (T, n)`` rad, ``tau (T, n)`` N·m held over each interval,
-    optional ``qd (T, n)`` rad/s."""
-
-    t: np.ndarray
-    q: np.ndarray
-    tau: np.ndarray
-    qd: np.ndarray | None = None
-
-    @property
-    def dt(self) -> float:
-        """Sample period, s (uniform by validation)."""
-        return float(self.t[1] - self.t[0])
-
-
-def load_motion(source) -> Motion:
-    """Load and validate a motion file (``.npz`` with ``t``, ``q``, ``tau``, optional ``qd``) or a dict.
-
-    Raises ``ValueError`` naming the problem: a missing key, mismatched lengths, a non-finite value, or a
-    time vector that is not strictly increasing and uniform.
-    """
-    if isinstance(source, (str, Path)):
-        path = Path(source)
-        if not path.exists():
-            raise ValueError(f"data file {str(path)!r} does not exist")
-        try:
-            loaded = np.load(path)
-        except Exception as e:  # noqa: BLE001 - report any unreadable file the same way
-            raise ValueError(f"data file {str(path)!r} is not a readable .npz file: {e}") from e
-        if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy array (or a pickle) under any name
-            raise ValueError(f"data file {str(path)!r} is not an .npz archive (it holds a single "
-                             f"{type(loaded).__name__}); save it with np.savez(path, t=..., q=..., tau=...)")
-        with loaded:
-            data = dict(loaded)
-    else:
-        data = dict(source)
-    for key in ("t", "q", "tau"):
-        if key not in data:
-            raise ValueError(f"data is missing key {key!r} (needs 't' (T,), 'q' (T, n), 'tau' (T, n); "
-                             f"got {sorted(data)})")
-    for key in ("t", "q", "tau", "qd"):
-        x = data.get(key)
-        if x is not None and (not np.issubdtype(np.asarray(x).dtype, np.number) or np.iscomplexobj(x)):
-            raise ValueError(f"{key} must hold real numbers, got dtype {np.asarray(x).dtype}")
-    t = np.asarray(data["t"], dtype=np.float64)
-    q = np.asarray(data["q"], dtype=np.float64)
-    tau = np.asarray(data["tau"], dtype=np.float64)
-    qd = None if data.get("qd") is None else np.asarray(data["qd"], dtype=np.float64)
-    if t.ndim != 1 or t.shape[0] < 3:
-        raise ValueError(f"t must have shape (T,) with T >= 3, got {t.shape}")
-    T = t.shape[0]
-    if q.ndim != 2 or q.shape[0] != T or q.shape[1] == 0:
-        raise ValueError(f"q must have shape (T, n) = ({T}, n) with n >= 1 to match t, got {q.shape}")
-    for name, x in (("tau", tau), ("qd", qd)):
-        if x is not None and x.shape != q.shape:
-            raise ValueError(f"{name} must have the shape of q {q.shape}, got {x.shape}")
-    for name, x in (("t", t), ("q", q), ("tau", tau), ("qd", qd)):
-        if x is not None and not np.isfinite(x).all():
-            rows = np.flatnonzero(~np.isfinite(x).reshape(T, -1).all(-1))[:5].tolist()
-            raise ValueError(f"{name} contains NaN or inf (rows {rows})")
-    dts = np.diff(t)
-    if (dts <= 0).any() or np.abs(dts - dts.mean()).max() > 1e-6 * dts.mean():
-        raise ValueError("t must be strictly increasing with a uniform step")
-    return Motion(t, q, tau, qd)
+__all__ = ["fit_chain", "fit_planar_chain", "FitResult", "ModelMismatchWarning", "save_chain", "load_chain",
+           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout",
+           "choose_substeps", "WINDOW_SECONDS", "MISMATCH_RATIO", "NOISE_FLOOR"]
 
 
 def hanging_chain(lengths, mass, com, inertia, damping=None, gravity=9.81) -> PlanarChain:
@@ -179,22 +115,97 @@ class FitResult:
     beta: torch.Tensor | None = None
     beta_std: torch.Tensor | None = None
     unexcited: list = field(default_factory=list)
+    noise: float = float("nan")
+    substeps: int = 2
 
 
-def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int | None = None,
-              holdout: float = 1.0, substeps: int = 2, method: str | None = None, compile: bool = True,
+class ModelMismatchWarning(UserWarning):
+    """A fit ended far above the data's noise level: the model (or the integration) does not match the robot."""
+
+
+#: a fit whose loss ends above this multiple of the angle noise variance warns (:class:`ModelMismatchWarning`)
+MISMATCH_RATIO = 10.0
+#: the default shooting stages' window durations (s) per method, turned into samples at the data's rate
+WINDOW_SECONDS = {"lm": (0.1, 0.25, 0.5, 1.0), "lbfgs": (0.1, 0.25, 0.5)}
+#: the noise level (rad) below which the substep choice does not go, as noise-free data would ask for any accuracy
+NOISE_FLOOR = 1e-4
+
+
+def _windows(lengths, train, L: int) -> torch.Tensor:
+    """Start indices (into the recordings laid end to end) of the windows of ``L`` intervals that fit in each
+    recording's training part (``train[r]`` samples of ``lengths[r]``): no window crosses from one recording to
+    the next."""
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return torch.as_tensor(np.concatenate([o + np.arange(0, tr - L, L) for o, tr in zip(offsets, train,
+                                                                                         strict=True)]))
+
+
+def _fastest(idx: torch.Tensor, qd: torch.Tensor, L: int, count: int) -> torch.Tensor:
+    """The ``count`` windows (of ``idx``) with the largest recorded speeds."""
+    speed = torch.stack([qd[int(i) : int(i) + L].abs().max() for i in idx])
+    return idx[speed.argsort(descending=True)[:count]]
+
+
+def choose_substeps(simulate, q, qd, tau, idx, L: int, noise: float, candidates=(2, 4, 8, 16),
+                    tolerance: float = 0.3):
+    """The fewest integrator substeps per sample (of ``candidates``) whose integration error over windows of ``L``
+    samples stays within ``tolerance`` times the angle noise ``noise`` (rad, floored at :data:`NOISE_FLOOR`), and
+    that error (rad RMS).
+
+    The error of ``s`` substeps is estimated by Richardson extrapolation of the midpoint rule's second order,
+    ``e = (4/3) (q_s − q_2s)``, over the windows starting at ``idx`` (rollouts ``simulate(s, q0, qd0, tau)`` of
+    the template model from the recorded states, ``q0, qd0 (W, n)``, ``tau (W, L, n)``, returning ``(W, L+1, n)``).
+    What counts is the part of ``e`` that the fit cannot absorb into the windows' start states (it fits them):
+    ``e`` minus its least-squares projection on the trajectory's sensitivities to ``(q0, q̇0)`` (central
+    differences). The last candidate is returned if none is within the tolerance."""
+    seg = idx[:, None] + torch.arange(L)
+    q0, qd0, taus = q[idx], qd[idx], tau[seg]
+    W, n = q0.shape
+    limit = tolerance * max(noise, NOISE_FLOOR)
+    eps = 1e-6
+    # every window from its start state and from each start-state component moved by ±eps (1 + 4n copies)
+    moves = torch.cat([torch.zeros(1, 2 * n, dtype=q0.dtype), eps * torch.eye(2 * n, dtype=q0.dtype),
+                       -eps * torch.eye(2 * n, dtype=q0.dtype)])
+    q0s = (q0[None] + moves[:, None, :n]).reshape(-1, n)
+    qd0s = (qd0[None] + moves[:, None, n:]).reshape(-1, n)
+    batch = taus.repeat(len(moves), 1, 1)
+
+    def run(s):
+        x = simulate(s, q0s, qd0s, batch).reshape(len(moves), W, -1)
+        return x[0], ((x[1 : 1 + 2 * n] - x[1 + 2 * n :]) / (2 * eps)).permute(1, 2, 0)  # (W, R), (W, R, 2n)
+
+    coarse, sens = run(candidates[0])
+    for s in candidates:
+        fine, fine_sens = run(2 * s)
+        e = (4 / 3 * (coarse - fine))[..., None]
+        absorbed = sens @ torch.linalg.lstsq(sens, e).solution
+        err = float(torch.sqrt(((e - absorbed) ** 2).mean()))
+        if err <= limit or s == candidates[-1]:
+            return s, err
+        coarse, sens = fine, fine_sens
+
+
+def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None = None,
+              holdout: float = 1.0, substeps: int | str = "auto", method: str | None = None, compile: bool = True,
               log=print) -> FitResult:
-    """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to ``motion``.
+    """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to recorded motion.
 
     Args:
-        motion: recorded motion (:func:`load_motion`); the last ``holdout`` seconds are kept out of the fit.
+        motion: one recording or several (:class:`~torchdyn_arm.recordings.Motion`, or anything
+            :func:`~torchdyn_arm.recordings.load_motions` reads: paths of ``.npz``/CSV logs, dicts), on one sample
+            period; each is cut into its own windows (none crosses from one recording to the next); the last
+            ``holdout`` seconds of the last one are kept out of the fit.
         template: a chain with the robot's kinematics and an initial guess of its inertial parameters
             (for example ``SpatialChain.from_urdf``); its joint count must match the data's.
         windows: the shooting stages' window lengths (samples), increasing (module docstring); default
-            ``(10, 25, 50, 100)`` for ``"lm"``, ``(10, 25, 50)`` for ``"lbfgs"`` (the settings measured);
+            :data:`WINDOW_SECONDS` at the data's rate: 0.1, 0.25, 0.5 and 1 s for ``"lm"`` (10, 25, 50, 100
+            samples at 100 Hz, the settings measured; fixed sample counts at 250 Hz were too short to see gravity),
+            the first three for ``"lbfgs"``;
         iters: iterations per stage, default 30 (``"lm"``) / 60 (``"lbfgs"``);
         substeps: integrator steps per data sample: the midpoint rule's O(h²) error at the data's rate is a
-            model error that would bias the parameters;
+            model error that would bias the parameters. ``"auto"`` (default): the fewest of 2, 4, 8, 16 whose
+            error over the longest windows, estimated on the template (:func:`choose_substeps`), stays within 0.3
+            of the angle noise;
         method: the optimizer of each stage (module docstring): ``"lm"``, Levenberg–Marquardt over the
             parameters and every window's start state, with a Jacobian by differences of rollouts of all the
             perturbed models in one batch on the fused DEL kernels; ``"lbfgs"``, L-BFGS with implicit
@@ -210,7 +221,9 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     triangle inequalities, damping ≥ 0). The excitation warning
     (:class:`~torchdyn_arm.identification.ExcitationWarning`) comes from the classical least squares on the same
     data (:func:`~torchdyn_arm.identification.least_squares`), and so do the base parameters' standard
-    deviations under ``"lbfgs"``; under ``"lm"`` they are the fit's own (Gauss–Newton covariance).
+    deviations under ``"lbfgs"``; under ``"lm"`` they are the fit's own (Gauss–Newton covariance). A final loss
+    above :data:`MISMATCH_RATIO` times the angle noise variance (estimated from the recordings,
+    :func:`~torchdyn_arm.recordings.noise_level`) warns :class:`ModelMismatchWarning`.
     """
     if not isinstance(template, SerialChain):
         raise ValueError(f"template must be a PlanarChain or SpatialChain, got {type(template).__name__}")
@@ -222,34 +235,58 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         method = "lm" if compiled else "lbfgs"
     if method not in ("lm", "lbfgs"):
         raise ValueError(f"method must be 'lm', 'lbfgs' or None, got {method!r}")
-    windows = windows if windows is not None else (10, 25, 50, 100) if method == "lm" else (10, 25, 50)
     iters = iters if iters is not None else 30 if method == "lm" else 60
+    auto = substeps == "auto"
     windows, iters, holdout, substeps, _ = check_fit_settings(windows=windows, iters=iters, holdout=holdout,
-                                                              substeps=substeps)
+                                                              substeps=2 if auto else substeps)
     t0 = time.perf_counter()
-    motion = load_motion({"t": motion.t, "q": motion.q, "tau": motion.tau, "qd": motion.qd})  # the boundary check
+    motions = load_motions(motion if isinstance(motion, (list, tuple)) else [motion])  # the boundary check
+    dt = motions[0].dt
+    if any(abs(m.dt / dt - 1) > 1e-6 for m in motions):
+        raise ValueError(f"the recordings must share one sample period, got {[m.dt for m in motions]} s: load "
+                         "them with torchdyn_arm.recordings.load_motions (it resamples them onto one)")
+    if windows is None:  # the stages' durations, as measured at 100 Hz, in samples at the data's rate
+        windows = tuple(max(2, round(w / dt)) for w in WINDOW_SECONDS[method])
     template = template.double()
-    q = torch.as_tensor(motion.q)
-    tau = torch.as_tensor(motion.tau)
+    q = torch.as_tensor(np.concatenate([m.q for m in motions]))
+    tau = torch.as_tensor(np.concatenate([m.tau for m in motions]))
     T, n = q.shape
     if template.num_dof != n:
         raise ValueError(f"the chain has {template.num_dof} joints but the data's q has {n} columns")
-    dt = motion.dt
-    t_train = T - round(holdout / dt)
-    if (t_train - 1) // windows[-1] < 2:
+    lengths = [len(m.t) for m in motions]
+    train = lengths[:-1] + [lengths[-1] - round(holdout / dt)]
+    t_train = T - round(holdout / dt)  # the held-out samples are the last ones
+    if len(_windows(lengths, train, windows[-1])) < 2 or train[-1] - 1 < windows[-1]:
         raise ValueError(f"data too short: {T} samples ({holdout} s held out) leave fewer than 2 windows of "
-                         f"{windows[-1]} samples for fitting")
+                         f"{windows[-1]} samples for fitting (or none in the last recording, whose last "
+                         f"{holdout} s are held out)")
     history = []
     say = (lambda msg: log(f"  {msg} ({time.perf_counter() - t0:.1f} s)")) if log is not None else (lambda m: None)
-    _, qd_s, qdd_s = (torch.as_tensor(x) for x in _derivatives(motion.q, dt, half=8))
+    train_rows = np.concatenate([np.arange(o, o + tr) for o, tr in
+                                 zip(np.concatenate([[0], np.cumsum(lengths)[:-1]]), train, strict=True)])
+    smooth = [_derivatives(m.q, dt, half=8) for m in motions]  # per recording: no filter across two of them
+    _, qd_s, qdd_s = (torch.as_tensor(np.concatenate([d[i] for d in smooth]))[train_rows] for i in range(3))
+    tau_s = torch.as_tensor(np.concatenate([_derivatives(m.tau, dt, half=8)[0] for m in motions]))[train_rows]
     # the classical estimate on the same data: its covariance is the uncertainty reported, and it warns about
     # the base parameters the data do not excite
-    rows = slice(0, t_train)
-    ls = ident.least_squares(template, q[rows], qd_s[rows], qdd_s[rows],
-                             torch.as_tensor(_derivatives(motion.tau, dt, half=8)[0])[rows])
-    qd_known = torch.as_tensor(motion.qd if motion.qd is not None else _derivatives(motion.q, dt, half=3)[1])
+    ls = ident.least_squares(template, q[train_rows], qd_s, qdd_s, tau_s)
+    qd_known = torch.as_tensor(np.concatenate([m.qd if m.qd is not None else _derivatives(m.q, dt, half=3)[1]
+                                               for m in motions]))
+    noise = [m.noise for m in motions if m.noise is not None]
+    noise2 = float(np.mean(np.concatenate(noise) ** 2)) if noise else float("nan")  # rad², mean over joints
     model = ident.PhysicalParameters(template)
 
+    if auto:
+        def simulate(s, q0, qd0, taus):  # the template's rollouts as the fit will run them, at s substeps
+            with torch.no_grad():
+                if method == "lm":
+                    return _KernelRollout(template, dt, s, compiled)([template], q0[None], qd0[None], taus)[0][0]
+                return held_rollout(template, q0, qd0, taus, dt=dt, substeps=s, compile=None if compile else False)[0]
+
+        fast = _fastest(_windows(lengths, train, windows[-1]), qd_known, windows[-1], 8)
+        substeps, err = choose_substeps(simulate, q, qd_known, tau, fast, windows[-1],
+                                        math.sqrt(noise2) if noise else 0.0)
+        say(f"{substeps} integrator steps per sample (integration error ~{err:.1e} rad over {windows[-1]} samples)")
     # L-BFGS's rollouts: VariationalIntegrator's default policy (its gradients are the integrator's)
     rollout = functools.partial(held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
     kernels = _KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
@@ -260,7 +297,7 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
     # the longer (better informed, less convex) windows start close to their optimum
     qd_est, q_est = qd_known, q
     for stage, length in enumerate(windows):
-        idx = torch.arange(0, t_train - length, length)
+        idx = _windows(lengths, train, length)
         seg = idx[:, None] + torch.arange(length + 1)
         shoot = _Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], kernels)
         if method == "lm":
@@ -278,21 +315,28 @@ def fit_chain(motion: Motion, template: SerialChain, *, windows=None, iters: int
         with torch.no_grad():
             fitted_q, fitted_qd = shoot.states(theta_m, q0, qd0)
             qd_est, q_est = qd_known.clone(), q.clone()
-            qd_est[: seg.numel() - len(idx)] = fitted_qd[:, :-1].reshape(-1, n)
-            q_est[: seg.numel() - len(idx)] = fitted_q[:, :-1].reshape(-1, n)
-    k = int(idx[-1])
+            covered = seg[:, :-1].reshape(-1)
+            qd_est[covered] = fitted_qd[:, :-1].reshape(-1, n)
+            q_est[covered] = fitted_q[:, :-1].reshape(-1, n)
+    k = int(idx[-1])  # the last window: in the last recording, just before the held-out samples
     with torch.no_grad():
         chain = physics(theta_m)
         # one sample: the general code is quicker than compiling batch-1 kernels, for the step (compile=False) and
         # for the core calls the rollout's velocities use (general_code)
         with fused_core.general_code():
-            pred = rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], compile=False)[0]
+            pred = held_rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], dt=dt, substeps=substeps, compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
         beta = ls.base.of(ident.inertial_parameters(chain))
         beta_std = _base_std(shoot, theta, ls.base) if method == "lm" else ls.std
+    if history[-1] > MISMATCH_RATIO * noise2:
+        warnings.warn(f"the fit's final loss {history[-1]:.2e} rad² is {history[-1] / noise2:.0f} times the "
+                      f"recordings' angle noise variance {noise2:.2e} rad² (estimated from the angles): the model "
+                      f"does not match the robot (friction, rotor inertia, backlash, flexible links, a wrong "
+                      f"template), or the integration is too coarse (substeps {substeps}; try more)",
+                      ModelMismatchWarning, stacklevel=2)
     return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, beta_std,
-                     ls.unexcited)
+                     ls.unexcited, noise2, substeps)
 
 
 def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int = 2, compile: bool | None = None):
@@ -576,11 +620,13 @@ def planar_guess(lengths, n: int | None = None, gravity: float = 9.81, name: str
                          ln**2 / 12, damping=torch.full((n,), 0.02, dtype=torch.float64), gravity=gravity)
 
 
-def fit_planar_chain(motion: Motion, lengths, *, gravity: float = 9.81, **kwargs) -> FitResult:
+def fit_planar_chain(motion, lengths, *, gravity: float = 9.81, **kwargs) -> FitResult:
     """:func:`fit_chain` for a hanging planar chain with known link ``lengths`` (m), from
-    :func:`planar_guess`. Keyword arguments go to :func:`fit_chain`."""
+    :func:`planar_guess`; ``motion`` one recording or several, as there. Keyword arguments go to
+    :func:`fit_chain`."""
     check_number(gravity, "gravity")
-    return fit_chain(motion, planar_guess(lengths, motion.q.shape[1], gravity), **kwargs)
+    motions = load_motions(motion if isinstance(motion, (list, tuple)) else [motion])
+    return fit_chain(motions, planar_guess(lengths, motions[0].q.shape[1], gravity), **kwargs)
 
 
 def _tolist(t: torch.Tensor):

@@ -9,8 +9,8 @@ from . import quaternion as quat
 from .chain import PlanarChain, SpatialChain
 
 __all__ = ["random_inertia", "random_planar_chain", "random_spatial_chain", "random_unit_quaternions", "held_torques",
-           "mujoco_motion", "pendulum_recording", "whole_space", "tracking_controller", "seven_joint_arm",
-           "arm_recording", "workspace"]
+           "mujoco_motion", "jittered_log", "pendulum_recording", "whole_space", "tracking_controller",
+           "seven_joint_arm", "arm_recording", "workspace"]
 
 
 def random_unit_quaternions(gen: torch.Generator, n: int) -> torch.Tensor:
@@ -54,44 +54,78 @@ def held_torques(steps: int, n: int, hold: int = 10, amplitude: float = 2.0, see
     return np.repeat(levels, hold, axis=0)[:steps]
 
 
+def _mujoco_run(chain, tau, steps, timestep: float, substeps, q0=None, qd0=None):
+    """MuJoCo (RK4 at ``timestep``) running ``chain`` under ``tau(k, q, qd)`` held over sample interval k of
+    ``substeps[k]`` steps: the true angles ``(steps + 1, n)`` at the samples and the torques ``(steps, n)``."""
+    import mujoco
+
+    from .export import to_mjcf
+
+    model = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=timestep, integrator="RK4"))
+    data = mujoco.MjData(model)
+    if q0 is not None:
+        data.qpos[:] = q0
+    if qd0 is not None:
+        data.qvel[:] = qd0
+    qs, taus = [data.qpos.copy()], []
+    for k in range(steps):
+        u = np.asarray(tau(k, data.qpos.copy(), data.qvel.copy()), dtype=np.float64)
+        data.ctrl[:] = u
+        taus.append(u)
+        for _ in range(int(substeps[k])):
+            mujoco.mj_step(model, data)
+        qs.append(data.qpos.copy())
+    if not np.isfinite(np.array(qs)).all():
+        raise ValueError("the MuJoCo simulation diverged (non-finite state): lower the controller's gains or "
+                         "the torques")
+    return np.array(qs), np.array(taus)
+
+
+def _controller(tau, steps):
+    if callable(tau):
+        if steps is None:
+            raise ValueError("steps must be given with a controller tau")
+        return tau, steps
+    table = np.asarray(tau, dtype=np.float64)
+    return (lambda k, q, qd: table[k]), len(table)
+
+
 def mujoco_motion(chain, tau, steps: int | None = None, rate: float = 100.0, substeps: int = 10,
                   noise: float = 1e-3, seed: int = 0, q0=None, qd0=None):
     """Recorded motion made by an independent engine: ``chain`` exported to MuJoCo (RK4 at
     ``1 / (rate · substeps)`` s), driven by ``tau`` — an array ``(T - 1, n)`` of torques held per sample, or a
     controller ``tau(k, q, qd) -> (n,)`` called at each of ``steps`` samples with the true state — starting at
     ``q0`` (default 0) with velocity ``qd0`` (default rest), and its angles recorded at
-    ``rate`` Hz with Gaussian noise of ``noise`` rad. Returns a :class:`~torchdyn_arm.fitting.Motion` (``tau``
+    ``rate`` Hz with Gaussian noise of ``noise`` rad. Returns a :class:`~torchdyn_arm.recordings.Motion` (``tau``
     padded with its last row to ``T`` rows). Needs ``mujoco`` (the ``dev`` extra)."""
-    import mujoco
+    from .recordings import Motion
 
-    from .export import to_mjcf
-    from .fitting import Motion
+    tau, steps = _controller(tau, steps)
+    qs, taus = _mujoco_run(chain, tau, steps, 1.0 / (rate * substeps), [substeps] * steps, q0, qd0)
+    q = qs + noise * np.random.default_rng(seed).standard_normal(qs.shape)
+    return Motion(np.arange(len(qs)) / rate, q, np.concatenate([taus, taus[-1:]]))
 
-    model = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=1.0 / (rate * substeps), integrator="RK4"))
-    data = mujoco.MjData(model)
-    if q0 is not None:
-        data.qpos[:] = q0
-    if qd0 is not None:
-        data.qvel[:] = qd0
-    if not callable(tau):
-        table, steps = np.asarray(tau, dtype=np.float64), len(tau)
-        tau = lambda k, q, qd: table[k]
-    elif steps is None:
-        raise ValueError("steps must be given with a controller tau")
-    qs, taus = [data.qpos.copy()], []
-    for k in range(steps):
-        u = np.asarray(tau(k, data.qpos.copy(), data.qvel.copy()), dtype=np.float64)
-        data.ctrl[:] = u
-        taus.append(u)
-        for _ in range(substeps):
-            mujoco.mj_step(model, data)
-        qs.append(data.qpos.copy())
-    if not np.isfinite(np.array(qs)).all():
-        raise ValueError("the MuJoCo simulation diverged (non-finite state): lower the controller's gains or "
-                         "the torques")
-    q = np.array(qs) + noise * np.random.default_rng(seed).standard_normal((len(qs), chain.num_dof))
-    taus.append(taus[-1])
-    return Motion(np.arange(len(qs)) / rate, q, np.array(taus))
+
+def jittered_log(chain, tau, steps: int | None = None, interval=(0.002, 0.006), timestep: float = 5e-4,
+                 noise: float = 1e-3, resolution: float | None = None, seed: int = 0, q0=None, qd0=None) -> dict:
+    """A log like a real robot's: MuJoCo (RK4 at ``timestep`` s) driven by ``tau`` (as in :func:`mujoco_motion`,
+    each torque held until the next sample), sampled at irregular instants — intervals drawn uniformly from
+    ``interval`` (s, rounded to whole time steps) — with Gaussian angle noise of ``noise`` rad, angles
+    quantized to ``resolution`` rad (an encoder's count; None: not quantized), and velocities as a logger computes
+    them: the difference of the last two recorded angles over their interval (0 at the first sample).
+    Returns ``{"t": (T,), "q": (T, n), "tau": (T, n), "qd": (T, n)}`` (numpy), what
+    :func:`~torchdyn_arm.recordings.load_motion` reads."""
+    g = np.random.default_rng(seed)
+    tau, steps = _controller(tau, steps)
+    lo, hi = (round(x / timestep) for x in interval)
+    counts = g.integers(lo, hi + 1, steps)
+    qs, taus = _mujoco_run(chain, tau, steps, timestep, counts, q0, qd0)
+    q = qs + noise * g.standard_normal(qs.shape)
+    if resolution is not None:
+        q = resolution * np.round(q / resolution)
+    t = np.concatenate([[0.0], np.cumsum(counts)]) * timestep
+    qd = np.concatenate([np.zeros((1, q.shape[1])), np.diff(q, axis=0) / np.diff(t)[:, None]])
+    return {"t": t, "q": q, "tau": np.concatenate([taus, taus[-1:]]), "qd": qd}
 
 
 def pendulum_recording(torque_seed: int = 3, noise_seed: int = 1, noise: float = 1e-3, seconds: float = 6.0):
@@ -155,7 +189,7 @@ def arm_recording(truth, nominal, seconds: float = 20.0, harmonics: int = 8, q_r
     """What a user records to identify an arm: an excitation designed on the ``nominal`` model
     (:func:`~torchdyn_arm.excitation.design_excitation` with these limits) tracked by ``truth`` in MuJoCo
     (:func:`tracking_controller`), angles at 100 Hz with ``noise`` rad. Returns a
-    :class:`~torchdyn_arm.fitting.Motion`."""
+    :class:`~torchdyn_arm.recordings.Motion`."""
     from .excitation import design_excitation
 
     ex = design_excitation(nominal, seconds=seconds, harmonics=harmonics, qd_max=qd_max, q_range=q_range,

@@ -1,7 +1,10 @@
-"""Fit a chain to recorded motion: ``python -m train.fit_params --data FILE.npz --out PARAMS.json``.
+"""Fit a chain to recorded motion: ``python -m train.fit_params --data FILE [FILE ...] --out PARAMS.json``.
 
-FILE.npz holds ``t`` (T,) s, ``q`` (T, n) rad (possibly noisy), ``tau`` (T, n) N·m held over each interval and
-optionally ``qd``. The chain's kinematics come from one of
+Each FILE is a recording, ``.npz`` with ``t`` (T,) s, ``q`` (T, n) rad (possibly noisy), ``tau`` (T, n) N·m held
+over each interval and optionally measured velocities ``qd``, or a CSV with the columns ``t, q1..qn, tau1..taun``
+(optionally ``qd1..qdn``). Jittered timestamps are put on a uniform grid (``--rate``, ``--max-gap``:
+``torchdyn_arm.recordings``); several recordings are fitted together, each cut into its own windows. The chain's
+kinematics come from one of
 
 - ``--urdf robot.urdf [--end-link L]``: a URDF arm (its inertials are the initial guess);
 - ``--chain C.json``: a chain saved by ``torchdyn_arm.fitting.save_chain`` (planar or spatial);
@@ -41,12 +44,24 @@ def _template(args, n: int):
     return chain
 
 
+def _integer(text: str, flag: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"{flag} must be an integer or 'auto', got {text!r}") from None
+
+
 def main(argv=None) -> dict:
-    from torchdyn_arm import SpatialChain, fitting, to_urdf
+    from torchdyn_arm import SpatialChain, fitting, recordings, to_urdf
     from torchdyn_arm.identification import ExcitationWarning
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", required=True, help=".npz with t, q, tau (and optionally qd)")
+    ap.add_argument("--data", required=True, nargs="+", help="recordings: .npz with t, q, tau (and optionally qd) "
+                    "or .csv with columns t, q1..qn, tau1..taun (and optionally qd1..qdn)")
+    ap.add_argument("--rate", type=float, default=None, help="resample the recordings at this rate, Hz (default: "
+                    "their own where uniform, else one over the median interval)")
+    ap.add_argument("--max-gap", type=float, default=None, help="longest sample interval accepted, s (default: "
+                    "five median intervals)")
     ap.add_argument("--out", required=True, help="output JSON")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--urdf", default=None, help="URDF of the arm (kinematics and initial inertials)")
@@ -55,8 +70,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--end-link", default=None, help="URDF link the chain ends at (default: the only leaf)")
     ap.add_argument("--gravity", type=float, default=9.81, help="planar chains: gravity along -y, m/s²")
     ap.add_argument("--windows", type=int, nargs="+", default=None,
-                    help="shooting window lengths (samples) of the successive stages (default: 10 25 50 100 for lm, "
-                         "10 25 50 for lbfgs)")
+                    help="shooting window lengths (samples) of the successive stages (default: 0.1, 0.25, 0.5 and "
+                         "1 s of samples for lm, the first three for lbfgs: 10 25 50 100 at 100 Hz)")
     ap.add_argument("--iters", type=int, default=None, help="optimizer iterations per stage (default: 30 for lm, "
                     "60 for lbfgs)")
     ap.add_argument("--method", choices=["lm", "lbfgs"], default=None,
@@ -65,7 +80,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-compile", action="store_true",
                     help="do not compile the fused kernels (a 7-joint arm's take ~7 minutes, once per machine): "
                          "L-BFGS on the general code")
-    ap.add_argument("--substeps", type=int, default=2, help="integrator steps per data sample")
+    ap.add_argument("--substeps", default="auto", help="integrator steps per data sample, or 'auto' (default: the "
+                    "fewest of 2, 4, 8, 16 whose integration error stays below the angle noise)")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
     args = ap.parse_args(argv)
@@ -77,20 +93,28 @@ def main(argv=None) -> dict:
     if args.end_link is not None and args.urdf is None:
         sys.exit("error: --end-link needs --urdf")
     try:
-        motion = fitting.load_motion(args.data)
+        motions = recordings.load_motions(args.data, rate=args.rate, max_gap=args.max_gap)
+        if args.substeps != "auto":
+            args.substeps = _integer(args.substeps, "--substeps")
         fitting.check_fit_settings(windows=args.windows, iters=args.iters, holdout=args.holdout,
-                                   substeps=args.substeps, gravity=args.gravity)
-        template = _template(args, motion.q.shape[1])
+                                   substeps=2 if args.substeps == "auto" else args.substeps, gravity=args.gravity)
+        widths = {m.q.shape[1] for m in motions}
+        if len(widths) > 1:
+            raise ValueError(f"the recordings have different joint counts: {[m.q.shape[1] for m in motions]}")
+        template = _template(args, motions[0].q.shape[1])
     except ValueError as e:
         sys.exit(f"error: {e}")
     if args.out_urdf and not isinstance(template, SpatialChain):
         sys.exit("error: --out-urdf needs a spatial chain (--urdf or a SpatialChain --chain)")
-    n = motion.q.shape[1]
-    print(f"fitting a {n}-joint {type(template).__name__} to {motion.q.shape[0]} samples at {1 / motion.dt:.0f} Hz")
+    n = motions[0].q.shape[1]
+    samples = sum(m.q.shape[0] for m in motions)
+    print(f"fitting a {n}-joint {type(template).__name__} to {samples} samples at {1 / motions[0].dt:.0f} Hz "
+          f"({len(motions)} recording{'s' if len(motions) > 1 else ''})")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExcitationWarning)
+        warnings.simplefilter("always", fitting.ModelMismatchWarning)
         try:
-            res = fitting.fit_chain(motion, template, windows=args.windows and tuple(args.windows),
+            res = fitting.fit_chain(motions, template, windows=args.windows and tuple(args.windows),
                                     iters=args.iters, holdout=args.holdout, substeps=args.substeps,
                                     method=args.method, compile=not args.no_compile)
         except ValueError as e:
@@ -99,7 +123,9 @@ def main(argv=None) -> dict:
         print(f"warning: {w.message}", file=sys.stderr)
     base = {name: {"value": float(b), "std": float(s) if math.isfinite(s) else None}  # None: at a bound
             for name, b, s in zip(res.base.names, res.beta, res.beta_std, strict=True)}
-    fit = {"loss_rad2": res.loss, "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout,
+    fit = {"loss_rad2": res.loss, "noise_rad2": res.noise if math.isfinite(res.noise) else None,
+           "substeps": res.substeps,
+           "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout, "recordings": args.data,
            "wall_time_s": round(res.wall_time, 1), "base_parameters": base, "unexcited": res.unexcited,
            "identifiable": "joint-space data determine only the base parameters (independent combinations of "
                            "the links' masses, first moments and inertias, and the dampings); the individual "
