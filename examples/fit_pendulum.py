@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import fitting
+from torchdyn_arm import fitting, shooting
 from torchdyn_arm.identification import dynamics_errors
 
 
@@ -47,8 +47,8 @@ def main(argv=None) -> dict:
     n = min(100, len(motion.t) - 1)
     q = torch.as_tensor(motion.q, dtype=torch.float64)
     with torch.no_grad():
-        replay, _ = fitting.held_rollout(result.chain, q[0], (q[1] - q[0]) / motion.dt,
-                                         torch.as_tensor(motion.tau[:n], dtype=torch.float64), dt=motion.dt)
+        replay, _ = shooting.held_rollout(result.chain, q[0], (q[1] - q[0]) / motion.dt,
+                                          torch.as_tensor(motion.tau[:n], dtype=torch.float64), dt=motion.dt)
     t = np.asarray(motion.t)
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for k in range(2):

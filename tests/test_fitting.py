@@ -10,6 +10,7 @@ import torch
 
 import torchdyn_arm as tda
 from torchdyn_arm import fitting as F
+from torchdyn_arm import shooting as S
 
 TRUTH = dict(lengths=[1.0, 0.8], mass=torch.tensor([1.2, 0.7]), com=torch.tensor([[0.02, -0.45], [-0.03, -0.35]]),
              inertia=torch.tensor([0.1, 0.05]), damping=torch.tensor([0.05, 0.03]))
@@ -135,8 +136,8 @@ def test_levenberg_marquardt_rejects_steps_that_cannot_be_simulated():
             raise ValueError("overflow")
         return theta**2 - 2.0
 
-    theta, loss = F._levenberg_marquardt(torch.tensor([0.01]), residual,
-                                         lambda t, r: F._DenseNormal(2 * t[:, None], r), iters=100, lam=1e-12)
+    theta, loss = S.levenberg_marquardt(torch.tensor([0.01]), residual,
+                                         lambda t, r: S.DenseNormal(2 * t[:, None], r), iters=100, lam=1e-12)
     assert abs(float(theta) - 2**0.5) < 1e-8 and loss < 1e-15
 
 
@@ -150,19 +151,19 @@ def test_levenberg_marquardt_jacobian_matches_forward_mode_ad():
 
     truth, m = tda.testing.pendulum_recording(seconds=0.5)
     template = F.planar_guess([1.0, 0.8])
-    physics = F._Physics(template, PhysicalParameters(template))
+    physics = S.Physics(template, PhysicalParameters(template))
     q, tau = torch.as_tensor(m.q), torch.as_tensor(m.tau)
     seg = torch.arange(0, 30, 15)[:, None] + torch.arange(16)
-    rollout = functools.partial(F.held_rollout, dt=m.dt)
-    shoot = F._Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], F._KernelRollout(template, m.dt, 2, False))
-    general = F._Shooting(physics, rollout, q[seg], tau[seg[:, :-1]])
+    rollout = functools.partial(S.held_rollout, dt=m.dt)
+    shoot = S.Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], S.KernelRollout(template, m.dt, 2, False))
+    general = S.Shooting(physics, rollout, q[seg], tau[seg[:, :-1]])
     theta = torch.cat([physics.vector(), torch.linspace(-1, 1, 4, dtype=torch.float64), q[seg[:, 0]].reshape(-1)])
     with torch.no_grad():
         J = shoot.jacobian(theta)
         r = shoot.residual(theta)
         torch.testing.assert_close(r, general.residual(theta), atol=1e-11, rtol=0)
         for lam in (1e-3, 1.0):
-            torch.testing.assert_close(shoot.normal(theta, r).solve(lam), F._DenseNormal(J, r).solve(lam),
+            torch.testing.assert_close(shoot.normal(theta, r).solve(lam), S.DenseNormal(J, r).solve(lam),
                                        atol=1e-9, rtol=1e-7)
     assert J.shape == (2 * 16 * 2, theta.numel())
     for j in [0, 3, 7, 12, physics.vector().numel() + 1, theta.numel() - 2]:
@@ -216,17 +217,17 @@ def test_kernel_rollout_simulates_many_models_in_one_batch():
     g = torch.Generator().manual_seed(0)
     q0, qd0 = torch.randn(2, 3, 2, 2, generator=g, dtype=torch.float64)  # (K, W, n)
     tau = torch.randn(2, 4, 2, generator=g, dtype=torch.float64)  # (W, L, n)
-    Q, _ = F._KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau)
+    Q, _ = S.KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau)
     assert Q.shape == (3, 2, 5, 2)
-    far = F._KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau, shared=True)[0]  # the split step's
+    far = S.KernelRollout(chains[0], 0.01, 2, False)(chains, q0, qd0, tau, shared=True)[0]  # the split step's
     torch.testing.assert_close(far, Q, atol=1e-12, rtol=0)  # fallback: models too far apart to share a Jacobian
     for k, chain in enumerate(chains):
-        ref = F.held_rollout(chain, q0[k], qd0[k], tau, dt=0.01, compile=False)[0]
+        ref = S.held_rollout(chain, q0[k], qd0[k], tau, dt=0.01, compile=False)[0]
         torch.testing.assert_close(Q[k], ref, atol=1e-12, rtol=0)
     # a Jacobian's models (perturbations of the first) share the first one's Newton Jacobian: the same roots
     near = [tda.SpatialChain(c.axes, c.a, c.b, c.mass * (1 + 1e-5 * k), c.inertia, rotations=c.rotations, base=c.base,
                              gravity=c.gravity, damping=c.damping + 1e-5 * k) for k in range(3)]
     q0, qd0 = (x[:1] + 1e-5 * torch.arange(3.0)[:, None, None] for x in (q0, qd0))
-    roll = F._KernelRollout(c, 0.01, 2, False)
+    roll = S.KernelRollout(c, 0.01, 2, False)
     torch.testing.assert_close(roll(near, q0, qd0, tau, shared=True)[0], roll(near, q0, qd0, tau)[0], atol=1e-12,
                                rtol=0)

@@ -10,6 +10,7 @@ import torch
 import torchdyn_arm as tda
 from torchdyn_arm import fitting as F
 from torchdyn_arm import recordings as R
+from torchdyn_arm import shooting as S
 
 
 def test_csv_and_npz_round_trip(tmp_path):
@@ -73,7 +74,7 @@ def test_noise_level_reads_the_noise_of_irregular_samples_of_smooth_motion():
 
 
 def test_windows_never_cross_from_one_recording_to_the_next():
-    idx = F._windows([10, 20], [10, 15], 4)
+    idx = S.windows([10, 20], [10, 15], 4)
     assert idx.tolist() == [0, 4, 10, 14, 18]  # windows [0, 4], [4, 8] | [10, 14], [14, 18], [18, 22]
 
 
@@ -86,9 +87,9 @@ def test_substeps_are_the_fewest_whose_error_is_below_the_noise():
         calls.append(s)
         return exact + 0.01 / s**2
 
-    s, err = F.choose_substeps(simulate, q, q, q, torch.tensor([0]), 10, noise=1e-3)
+    s, err = S.choose_substeps(simulate, q, q, q, torch.tensor([0]), 10, noise=1e-3)
     assert s == 8 and np.isclose(err, 0.01 / 64) and calls == [2, 4, 8, 16]
-    assert F.choose_substeps(simulate, q, q, q, torch.tensor([0]), 10, noise=0.1)[0] == 2
+    assert S.choose_substeps(simulate, q, q, q, torch.tensor([0]), 10, noise=0.1)[0] == 2
 
 
 def test_fits_two_jittered_logs_with_measured_velocities(tmp_path, monkeypatch):

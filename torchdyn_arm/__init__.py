@@ -11,6 +11,8 @@ from . import (
     fitting,  # noqa: E402  (after the classes it uses)
     identification,
     quaternion,
+    recordings,
+    shooting,
     testing,
 )
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
@@ -65,6 +67,8 @@ __all__ = [
     "ConvergenceError",
     "to_urdf",
     "fitting",
+    "recordings",
+    "shooting",
     "identification",
     "excitation",
     "load_chain",

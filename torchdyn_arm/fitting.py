@@ -36,20 +36,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
-from torch.func import functional_call
 
-from . import aot, fused_core, kernels, structure
+from . import fused_core, structure
 from . import identification as ident
-from ._batch import check_number, spd_solve
+from . import shooting as S
+from ._batch import check_number
 from .chain import PlanarChain, SerialChain, SpatialChain
 from .integrators import VariationalIntegrator
 from .recordings import Motion, load_motion, load_motions  # noqa: F401  (fitting.load_motion stays importable)
-from .solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["fit_chain", "fit_planar_chain", "FitResult", "ModelMismatchWarning", "save_chain", "load_chain",
-           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "held_rollout",
-           "choose_substeps", "WINDOW_SECONDS", "MISMATCH_RATIO", "NOISE_FLOOR"]
+           "hanging_chain", "planar_guess", "simulate_motion", "check_fit_settings", "WINDOW_SECONDS",
+           "MISMATCH_RATIO"]
 
 
 def hanging_chain(lengths, mass, com, inertia, damping=None, gravity=9.81) -> PlanarChain:
@@ -127,62 +125,6 @@ class ModelMismatchWarning(UserWarning):
 MISMATCH_RATIO = 10.0
 #: the default shooting stages' window durations (s) per method, turned into samples at the data's rate
 WINDOW_SECONDS = {"lm": (0.1, 0.25, 0.5, 1.0), "lbfgs": (0.1, 0.25, 0.5)}
-#: the noise level (rad) below which the substep choice does not go, as noise-free data would ask for any accuracy
-NOISE_FLOOR = 1e-4
-
-
-def _windows(lengths, train, L: int) -> torch.Tensor:
-    """Start indices (into the recordings laid end to end) of the windows of ``L`` intervals that fit in each
-    recording's training part (``train[r]`` samples of ``lengths[r]``): no window crosses from one recording to
-    the next."""
-    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    return torch.as_tensor(np.concatenate([o + np.arange(0, tr - L, L) for o, tr in zip(offsets, train,
-                                                                                         strict=True)]))
-
-
-def _fastest(idx: torch.Tensor, qd: torch.Tensor, L: int, count: int) -> torch.Tensor:
-    """The ``count`` windows (of ``idx``) with the largest recorded speeds."""
-    speed = torch.stack([qd[int(i) : int(i) + L].abs().max() for i in idx])
-    return idx[speed.argsort(descending=True)[:count]]
-
-
-def choose_substeps(simulate, q, qd, tau, idx, L: int, noise: float, candidates=(2, 4, 8, 16),
-                    tolerance: float = 0.3):
-    """The fewest integrator substeps per sample (of ``candidates``) whose integration error over windows of ``L``
-    samples stays within ``tolerance`` times the angle noise ``noise`` (rad, floored at :data:`NOISE_FLOOR`), and
-    that error (rad RMS).
-
-    The error of ``s`` substeps is estimated by Richardson extrapolation of the midpoint rule's second order,
-    ``e = (4/3) (q_s − q_2s)``, over the windows starting at ``idx`` (rollouts ``simulate(s, q0, qd0, tau)`` of
-    the template model from the recorded states, ``q0, qd0 (W, n)``, ``tau (W, L, n)``, returning ``(W, L+1, n)``).
-    What counts is the part of ``e`` that the fit cannot absorb into the windows' start states (it fits them):
-    ``e`` minus its least-squares projection on the trajectory's sensitivities to ``(q0, q̇0)`` (central
-    differences). The last candidate is returned if none is within the tolerance."""
-    seg = idx[:, None] + torch.arange(L)
-    q0, qd0, taus = q[idx], qd[idx], tau[seg]
-    W, n = q0.shape
-    limit = tolerance * max(noise, NOISE_FLOOR)
-    eps = 1e-6
-    # every window from its start state and from each start-state component moved by ±eps (1 + 4n copies)
-    moves = torch.cat([torch.zeros(1, 2 * n, dtype=q0.dtype), eps * torch.eye(2 * n, dtype=q0.dtype),
-                       -eps * torch.eye(2 * n, dtype=q0.dtype)])
-    q0s = (q0[None] + moves[:, None, :n]).reshape(-1, n)
-    qd0s = (qd0[None] + moves[:, None, n:]).reshape(-1, n)
-    batch = taus.repeat(len(moves), 1, 1)
-
-    def run(s):
-        x = simulate(s, q0s, qd0s, batch).reshape(len(moves), W, -1)
-        return x[0], ((x[1 : 1 + 2 * n] - x[1 + 2 * n :]) / (2 * eps)).permute(1, 2, 0)  # (W, R), (W, R, 2n)
-
-    coarse, sens = run(candidates[0])
-    for s in candidates:
-        fine, fine_sens = run(2 * s)
-        e = (4 / 3 * (coarse - fine))[..., None]
-        absorbed = sens @ torch.linalg.lstsq(sens, e).solution
-        err = float(torch.sqrt(((e - absorbed) ** 2).mean()))
-        if err <= limit or s == candidates[-1]:
-            return s, err
-        coarse, sens = fine, fine_sens
 
 
 def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None = None,
@@ -204,8 +146,8 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
         iters: iterations per stage, default 30 (``"lm"``) / 60 (``"lbfgs"``);
         substeps: integrator steps per data sample: the midpoint rule's O(h²) error at the data's rate is a
             model error that would bias the parameters. ``"auto"`` (default): the fewest of 2, 4, 8, 16 whose
-            error over the longest windows, estimated on the template (:func:`choose_substeps`), stays within 0.3
-            of the angle noise;
+            error over the longest windows, estimated on the template
+            (:func:`~torchdyn_arm.shooting.choose_substeps`), stays within 0.3 of the angle noise;
         method: the optimizer of each stage (module docstring): ``"lm"``, Levenberg–Marquardt over the
             parameters and every window's start state, with a Jacobian by differences of rollouts of all the
             perturbed models in one batch on the fused DEL kernels; ``"lbfgs"``, L-BFGS with implicit
@@ -256,7 +198,7 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
     lengths = [len(m.t) for m in motions]
     train = lengths[:-1] + [lengths[-1] - round(holdout / dt)]
     t_train = T - round(holdout / dt)  # the held-out samples are the last ones
-    if len(_windows(lengths, train, windows[-1])) < 2 or train[-1] - 1 < windows[-1]:
+    if len(S.windows(lengths, train, windows[-1])) < 2 or train[-1] - 1 < windows[-1]:
         raise ValueError(f"data too short: {T} samples ({holdout} s held out) leave fewer than 2 windows of "
                          f"{windows[-1]} samples for fitting (or none in the last recording, whose last "
                          f"{holdout} s are held out)")
@@ -280,33 +222,33 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
         def simulate(s, q0, qd0, taus):  # the template's rollouts as the fit will run them, at s substeps
             with torch.no_grad():
                 if method == "lm":
-                    return _KernelRollout(template, dt, s, compiled)([template], q0[None], qd0[None], taus)[0][0]
-                return held_rollout(template, q0, qd0, taus, dt=dt, substeps=s, compile=None if compile else False)[0]
+                    return S.KernelRollout(template, dt, s, compiled)([template], q0[None], qd0[None], taus)[0][0]
+                return S.held_rollout(template, q0, qd0, taus, dt=dt, substeps=s, compile=None if compile else False)[0]
 
-        fast = _fastest(_windows(lengths, train, windows[-1]), qd_known, windows[-1], 8)
-        substeps, err = choose_substeps(simulate, q, qd_known, tau, fast, windows[-1],
+        fast = S.fastest_windows(S.windows(lengths, train, windows[-1]), qd_known, windows[-1], 8)
+        substeps, err = S.choose_substeps(simulate, q, qd_known, tau, fast, windows[-1],
                                         math.sqrt(noise2) if noise else 0.0)
         say(f"{substeps} integrator steps per sample (integration error ~{err:.1e} rad over {windows[-1]} samples)")
     # L-BFGS's rollouts: VariationalIntegrator's default policy (its gradients are the integrator's)
-    rollout = functools.partial(held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
-    kernels = _KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
+    rollout = functools.partial(S.held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
+    kernels = S.KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
-    physics = _Physics(template, model)
+    physics = S.Physics(template, model)
     theta_m = physics.vector()
     # window continuation: each stage starts from the previous one's parameters and fitted start states, so
     # the longer (better informed, less convex) windows start close to their optimum
     qd_est, q_est = qd_known, q
     for stage, length in enumerate(windows):
-        idx = _windows(lengths, train, length)
+        idx = S.windows(lengths, train, length)
         seg = idx[:, None] + torch.arange(length + 1)
-        shoot = _Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], kernels)
+        shoot = S.Shooting(physics, rollout, q[seg], tau[seg[:, :-1]], kernels)
         if method == "lm":
             with torch.no_grad():
                 start = torch.cat([theta_m, qd_est[idx].reshape(-1), q_est[idx].reshape(-1)])
-                theta, loss = _levenberg_marquardt(start, shoot.residual, shoot.normal, iters, say=say)
+                theta, loss = S.levenberg_marquardt(start, shoot.residual, shoot.normal, iters, say=say)
         else:  # the start angles stay at the recorded samples (L-BFGS fits them poorly: docs, Model fitting)
             start = torch.cat([theta_m, qd_est[idx].reshape(-1), q[idx].reshape(-1)])
-            theta, loss = _lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
+            theta, loss = S.lbfgs(start, shoot.residual, iters, free=shoot.pm + len(idx) * n)
         theta_m, qd0, q0 = shoot.split(theta)
         history.append(loss)
         say(f"windows of {length:3d} samples: loss {loss:.3e} rad²")
@@ -324,11 +266,11 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
         # one sample: the general code is quicker than compiling batch-1 kernels, for the step (compile=False) and
         # for the core calls the rollout's velocities use (general_code)
         with fused_core.general_code():
-            pred = held_rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], dt=dt, substeps=substeps, compile=False)[0]
+            pred = S.held_rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], dt=dt, substeps=substeps, compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
         beta = ls.base.of(ident.inertial_parameters(chain))
-        beta_std = _base_std(shoot, theta, ls.base) if method == "lm" else ls.std
+        beta_std = S.base_std(shoot, theta, ls.base) if method == "lm" else ls.std
     if history[-1] > MISMATCH_RATIO * noise2:
         warnings.warn(f"the fit's final loss {history[-1]:.2e} rad² is {history[-1] / noise2:.0f} times the "
                       f"recordings' angle noise variance {noise2:.2e} rad² (estimated from the angles): the model "
@@ -337,273 +279,6 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
                       ModelMismatchWarning, stacklevel=2)
     return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, beta_std,
                      ls.unexcited, noise2, substeps)
-
-
-def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int = 2, compile: bool | None = None):
-    """``(q, q̇)`` at the data's samples ``(..., T + 1, n)`` of a DEL rollout from ``(q0, qd0)`` under the torques
-    ``tau (..., T, n)`` held over each sample interval ``dt``, at ``substeps`` integrator steps per sample
-    (``compile``: :class:`~torchdyn_arm.VariationalIntegrator`'s)."""
-    vi = VariationalIntegrator(chain, dt / substeps, on_failure="flag", compile=compile)
-    traj = vi.rollout(q0, qd0, tau.repeat_interleave(substeps, dim=-2))
-    return traj.q[..., ::substeps, :], traj.qd[..., ::substeps, :]
-
-
-class _Physics:
-    """The chain of a flat vector ``θ_m`` of :class:`~torchdyn_arm.identification.PhysicalParameters`' unconstrained
-    values (every ``θ_m`` is a physical chain)."""
-
-    def __init__(self, template, model):
-        self.template, self.model = template, model
-        self.names, self.shapes = zip(*[(k, p.shape) for k, p in model.named_parameters()], strict=True)
-        self.sizes = [math.prod(s) for s in self.shapes]
-
-    def vector(self) -> torch.Tensor:
-        return torch.cat([p.detach().reshape(-1) for p in self.model.parameters()])
-
-    def __call__(self, theta_m) -> SerialChain:
-        parts = {k: t.view(s) for k, t, s in zip(self.names, theta_m.split(self.sizes), self.shapes, strict=True)}
-        return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
-
-
-class _KernelRollout:
-    """Rollouts of many models at once on the fused DEL kernels (compiled or eager): the Levenberg–Marquardt
-    fit's residuals and Jacobian columns, ``K`` models × ``W`` windows in one batch
-    (:func:`torchdyn_arm.kernels.parameter_batch`).
-    Only angles and momenta come back; a sample that misses the step tolerance after the kernels' iterations
-    keeps its iterate (a non-finite one makes the residual non-finite: the trial step is rejected)."""
-
-    ITERS = DEFAULT_ITERS
-
-    def __init__(self, template: SerialChain, dt: float, substeps: int, compile: bool):
-        self.st = structure.structure_of(template, (), tau=True)
-        self.h, self.substeps, self.compile = dt / substeps, substeps, compile
-        self.tol = default_tolerance(torch.float64)
-
-    def __call__(self, chains, q0, qd0, tau, shared: bool = False):
-        """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
-        under the held torques ``tau (W, L, n)``. ``shared``: every model is a small perturbation of the first
-        (a Jacobian's columns), so a split step's Newton iteration runs on the first model's ``W`` samples only
-        and every sample iterates with their Jacobian (:func:`torchdyn_arm.kernels.shared_split_step`)."""
-        K, W, n = q0.shape
-        B = K * W
-        P = kernels.parameter_batch(chains, q0, W)
-        run = lambda fn, *a: aot.call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=self.compile, batch=B)
-        q = q0.reshape(B, n).t().contiguous()
-        sm = self.st._replace(has_tau=False)
-        M = run(fused_core.mass_kernel, sm, P, (q,), ())
-        p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
-        taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
-        shared = shared and K > 1 and structure.split(self.st)
-        P0 = None
-        if shared:  # the first model's parameters
-            P0 = tuple(x[..., :W] if b else x for x, b in zip(P, kernels.batched_entries(P), strict=True))
-        qs, ps = [q], [p]
-        for k in range(tau.shape[1]):
-            tk = taus[:, k].contiguous()
-            for _ in range(self.substeps):
-                if shared:
-                    q, p = kernels.shared_split_step(self.st, self.h, self.ITERS, P, P0, q, p, tk, self.tol, K,
-                                                     compile=self.compile)
-                else:
-                    q, p, _, _ = kernels.del_step_call(self.st, self.h, self.ITERS, P, q, p, tk, (), self.tol,
-                                                     compile=self.compile, batch=B)
-            qs.append(q)
-            ps.append(p)
-        back = lambda xs: torch.stack(xs, 1).reshape(n, -1, K, W).permute(2, 3, 1, 0)
-        return back(qs), back(ps)
-
-
-class _Shooting:
-    """One multiple-shooting stage: ``W`` windows of recorded angles ``q_seg (W, L+1, n)`` under held torques
-    ``tau (W, L, n)``, each simulated from its own start state. The unknowns
-    ``θ = [θ_m, q̇_0 (W n), q_0 (W n)]``: the model's parameters and every window's start velocity and angle (the
-    start angles are fitted too: pinning them to noisy samples biases the parameters: docs, Model fitting). ``kernels``
-    (:class:`_KernelRollout`) simulates many models in one batch: the residuals and Jacobian of
-    Levenberg–Marquardt; without it (L-BFGS) ``rollout`` simulates one, with gradients."""
-
-    def __init__(self, physics: _Physics, rollout, q_seg, tau, kernels: _KernelRollout | None = None):
-        self.physics, self.rollout, self.q_seg, self.tau, self.kernels = physics, rollout, q_seg, tau, kernels
-        self.W, self.n, self.pm = q_seg.shape[0], q_seg.shape[-1], sum(physics.sizes)
-
-    def split(self, theta):
-        """``(θ_m, q̇_0 (W, n), q_0 (W, n))``."""
-        pm, W, n = self.pm, self.W, self.n
-        return theta[:pm], theta[pm : pm + W * n].view(W, n), theta[pm + W * n :].view(W, n)
-
-    def simulate(self, theta_m, q0, qd0):
-        """``(W, L+1, n)``: the windows' angles at the data's samples."""
-        if self.kernels is not None:
-            return self.kernels([self.physics(theta_m)], q0[None], qd0[None], self.tau)[0][0]
-        return self.rollout(self.physics(theta_m), q0, qd0, self.tau)[0]
-
-    def states(self, theta_m, q0, qd0):
-        """``(q, q̇)`` ``(W, L+1, n)`` at the data's samples (the next stage's start states)."""
-        if self.kernels is None:
-            return self.rollout(self.physics(theta_m), q0, qd0, self.tau)
-        chain = self.physics(theta_m)
-        q, p = (x[0] for x in self.kernels([chain], q0[None], qd0[None], self.tau))
-        with fused_core.general_code():  # the chain's own mass-matrix package would be one more compile
-            return q, spd_solve(chain.mass_matrix(q), p)
-
-    def residual(self, theta):
-        """Simulated minus recorded angles, flat ``(W (L+1) n,)`` (rad)."""
-        tm, qd0, q0 = self.split(theta)
-        return (self.simulate(tm, q0, qd0) - self.q_seg).reshape(-1)
-
-    def blocks(self, theta):
-        """The Jacobian ``∂r/∂θ`` by window: ``(J_m (W, R, pm), J_s (W, R, 2n))`` with ``R = (L+1) n`` rows per
-        window, ``J_m`` along the model's parameters and ``J_s`` along the window's own start velocity and angle
-        (the rest of its row is zero: a window depends only on its own start). Central differences, all in one
-        batched rollout of ``1 + 2 pm + 4 n`` models (the unperturbed one, two per model parameter, four per
-        start-state component: component j of every window at once; ``shared``: the perturbed ones iterate with
-        the unperturbed one's Newton Jacobian), because a batched fused rollout costs about what one does and
-        the Jacobian needs a column per unknown (tested against forward-mode AD through the integrator).
-        Forward differences would halve the batch; tried on the 7-joint arm, the fit stalled above the noise
-        floor."""
-        tm, qd0, q0 = self.split(theta)
-        pm, W, n = self.pm, self.W, self.n
-        h = torch.finfo(theta.dtype).eps ** (1 / 3) * (1 + theta.abs())
-        E = torch.diag(h[:pm])
-        hv, hq = h[pm : pm + W * n].view(W, n), h[pm + W * n :].view(W, n)
-        I = torch.eye(n, dtype=theta.dtype)[:, None, :]
-        Ev, Eq, Z = I * hv, I * hq, torch.zeros_like(I * hq)  # (n, W, n): row j perturbs component j
-        # the unperturbed model first: its samples give the split step's Jacobian for all (shared)
-        none = torch.zeros(2 * pm + 1, W, n, dtype=theta.dtype)
-        chains = [self.physics(t) for t in (tm, *(tm + E), *(tm - E))] + [self.physics(tm)] * (4 * n)
-        out = self.kernels(chains, q0 + torch.cat([none, Z, Z, Eq, -Eq]), qd0 + torch.cat([none, Ev, -Ev, Z, Z]),
-                           self.tau, shared=True)[0]
-        out = out[1:].reshape(-1, W, self.q_seg[0].numel())  # (2 pm + 4 n, W, R)
-        Jm = ((out[:pm] - out[pm : 2 * pm]) / (2 * h[:pm, None, None])).permute(1, 2, 0)
-        s = out[2 * pm :]
-        Jv = (s[:n] - s[n : 2 * n]) / (2 * hv.t()[:, :, None])
-        Jq = (s[2 * n : 3 * n] - s[3 * n :]) / (2 * hq.t()[:, :, None])
-        return Jm, torch.cat([Jv, Jq]).permute(1, 2, 0)
-
-    def jacobian(self, theta):
-        """The dense ``∂r/∂θ`` ``(W R, pm + 2 W n)`` of :meth:`blocks` (for small problems and tests)."""
-        Jm, Js = self.blocks(theta)
-        W, R, n = self.W, Jm.shape[1], self.n
-        eye = torch.eye(W, dtype=theta.dtype)
-        dense = lambda X: torch.einsum("wrj,wv->wrvj", X, eye).reshape(W * R, W * n)
-        return torch.cat([Jm.reshape(W * R, -1), dense(Js[..., :n]), dense(Js[..., n:])], -1)
-
-    def normal(self, theta, r):
-        """The Gauss–Newton system at ``θ`` with residual ``r`` (:class:`_ShootingNormal`)."""
-        return _ShootingNormal(*self.blocks(theta), r.view(self.W, -1))
-
-
-class _DenseNormal:
-    """The Gauss–Newton normal equations ``JᵀJ δ = -Jᵀr`` of a dense Jacobian ``J (N, P)``, with Marquardt's
-    diagonal damping: :meth:`solve` gives the Levenberg–Marquardt step at ``λ``."""
-
-    def __init__(self, J, r):
-        self.A, self.g = J.t() @ J, J.t() @ r
-        d = torch.diagonal(self.A)
-        self.d = d.clamp_min(1e-12 * float(d.max()))
-
-    def solve(self, lam: float):
-        return torch.linalg.solve(self.A + lam * torch.diag(self.d), -self.g)
-
-
-class _ShootingNormal:
-    """The normal equations of a shooting stage, kept in their arrow structure: the model's block ``A_mm``
-    ``(pm, pm)``, each window's coupling ``A_ms (W, pm, 2n)`` and start-state block ``A_ss (W, 2n, 2n)``.
-    :meth:`solve` eliminates the start states (the Schur complement, as in bundle adjustment): O(W (pm² n))
-    instead of the dense system's O((pm + 2 W n)³), and nothing of size (W n)² is formed (a 7-link arm's 190
-    windows would make it 2700 × 2700)."""
-
-    def __init__(self, Jm, Js, r):
-        self.Amm = torch.einsum("wrp,wrq->pq", Jm, Jm)
-        self.Ams = torch.einsum("wrp,wrs->wps", Jm, Js)
-        self.Ass = torch.einsum("wrs,wrt->wst", Js, Js)
-        self.gm, self.gs = torch.einsum("wrp,wr->p", Jm, r), torch.einsum("wrs,wr->ws", Js, r)
-        dm, ds = torch.diagonal(self.Amm), torch.diagonal(self.Ass, dim1=-2, dim2=-1)
-        floor = 1e-12 * float(torch.maximum(dm.max(), ds.max()))
-        self.dm, self.ds = dm.clamp_min(floor), ds.clamp_min(floor)
-
-    def solve(self, lam: float):
-        """The step ``[δθ_m, δq̇_0 (W n), δq_0 (W n)]`` at damping ``λ``."""
-        pm, n = self.Amm.shape[0], self.Ass.shape[-1] // 2
-        S = self.Ass + lam * torch.diag_embed(self.ds)
-        X = torch.linalg.solve(S, torch.cat([self.Ams.transpose(1, 2), self.gs[..., None]], -1))  # (W, 2n, pm+1)
-        Sm = self.Amm + lam * torch.diag(self.dm) - torch.einsum("wps,wsq->pq", self.Ams, X[..., :pm])
-        dm = torch.linalg.solve(Sm, -self.gm + torch.einsum("wps,ws->p", self.Ams, X[..., pm]))
-        ds = -(X[..., pm] + torch.einsum("wsp,p->ws", X[..., :pm], dm))
-        return torch.cat([dm, ds[:, :n].reshape(-1), ds[:, n:].reshape(-1)])
-
-    def model_covariance(self):
-        """``[(JᵀJ)⁻¹]_mm``, the model block of the inverse: the inverse of the Schur complement (pseudo-inverse
-        in the diagonal scaling, so an unexcited direction gets no variance instead of overflowing)."""
-        X = torch.linalg.solve(self.Ass, self.Ams.transpose(1, 2))
-        Sm = self.Amm - torch.einsum("wps,wsq->pq", self.Ams, X)
-        d = torch.diagonal(Sm).clamp_min(1e-300).sqrt()
-        D = d[:, None] * d[None, :]
-        return torch.linalg.pinv(Sm / D, rtol=1e-10, hermitian=True) / D
-
-
-def _base_std(shoot: _Shooting, theta, base: ident.BaseParameters) -> torch.Tensor:
-    """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance
-    ``σ̂² (JᵀJ)⁻¹`` (angle noise estimated from the residual), mapped through ``β(θ_m)`` to first order."""
-    with torch.no_grad():
-        r = shoot.residual(theta)
-        cov = shoot.normal(theta, r).model_covariance() * float(r @ r) / max(r.numel() - theta.numel(), 1)
-    G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm))),
-                                           theta[: shoot.pm].clone())
-    return torch.sqrt(torch.diagonal(G @ cov @ G.t()).clamp_min(0))
-
-
-def _levenberg_marquardt(theta, residual, normal, iters: int, lam: float = 1e-3, say=None):
-    """Minimize ``|r(θ)|²`` by Levenberg–Marquardt (Marquardt's diagonal scaling) for at most ``iters``
-    iterations; ``normal(θ, r)`` gives the
-    Gauss–Newton system (:class:`_DenseNormal`, :class:`_ShootingNormal`); returns ``(θ, mean r²)``. A trial
-    step whose residual is not finite, or at which ``residual`` raises ``ValueError`` (parameters so far out
-    that they overflow: no chain to simulate), is rejected like one that raises the loss. ``say``: a progress
-    printer, called after every iteration."""
-    r = residual(theta)
-    loss = float(r @ r)
-    for it in range(iters):
-        system = normal(theta, r)
-        while lam < 1e12:
-            step = system.solve(lam)
-            try:
-                r_new = residual(theta + step)
-                new = float(r_new @ r_new)
-            except ValueError:
-                new = float("nan")
-            if new < loss:  # NaN compares False: a diverged trial is rejected
-                break
-            lam *= 4.0
-        else:
-            break
-        # a looser test (the sum of squares falling by < 0.01 of the noise variance) stopped the 7-joint arm's
-        # first stage at a damped, slow stretch 2.5 % above its optimum: only a loss that stopped changing
-        theta, r, done = theta + step, r_new, (loss - new) <= 1e-10 * loss
-        loss, lam = new, max(lam / 3.0, 1e-12)
-        if say is not None:
-            say(f"    iteration {it + 1}: loss {loss / r.numel():.4e} rad², λ {lam:.1e}")
-        if done:
-            break
-    return theta, loss / r.numel()
-
-
-def _lbfgs(theta, residual, iters: int, free: int):
-    """``iters`` strong-Wolfe L-BFGS iterations on ``mean r(θ)²`` over the first ``free`` entries of ``θ`` (the
-    rest held), with implicit gradients through the rollouts; returns ``(θ, mean r²)``. The loss sits at the
-    noise floor (~1e-6 rad²): the default tolerances (1e-9 change) would stop it at once."""
-    x, rest = nn.Parameter(theta[:free].clone()), theta[free:]
-    loss_fn = lambda: (residual(torch.cat([x, rest])) ** 2).mean()
-    lb = torch.optim.LBFGS([x], lr=1.0, max_iter=iters, history_size=20, line_search_fn="strong_wolfe",
-                           tolerance_grad=1e-14, tolerance_change=1e-16)
-
-    def closure():
-        lb.zero_grad()
-        loss = loss_fn()
-        loss.backward()
-        return loss
-
-    lb.step(closure)
-    with torch.no_grad():
-        return torch.cat([x.detach(), rest]), loss_fn().item()
 
 
 def planar_guess(lengths, n: int | None = None, gravity: float = 9.81, name: str = "lengths") -> PlanarChain:
