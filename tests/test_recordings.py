@@ -145,3 +145,26 @@ def test_fit_cli_takes_several_csv_and_npz_recordings(tmp_path):
     with pytest.raises(SystemExit, match="b.npz is missing key 'tau'"):
         np.savez(files[1], t=np.arange(5.0), q=np.zeros((5, 2)))
         fit_params.main(["--data", *files, "--out", str(out)])
+
+
+def test_fits_a_torque_sensors_bias(monkeypatch):
+    """The recorded torques read 0.15 and -0.1 N·m below what the joints received: the fit with offsets finds the
+    bias (within its own standard deviations) and the dynamics; without them the bias goes into gravity."""
+    from torchdyn_arm.identification import dynamics_errors
+
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    truth, m = tda.testing.pendulum_recording()
+    bias = np.array([0.15, -0.1])
+    m = R.Motion(m.t, m.q, m.tau - bias)
+    qd_max = np.abs(np.diff(m.q, axis=0)).max(0) / m.dt
+    errors = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for offsets in (True, False):
+            res = F.fit_planar_chain(m, [1.0, 0.8], log=None, offsets=offsets)
+            errors[offsets] = dynamics_errors(truth, res.chain, truth, *tda.testing.whole_space(2, qd_max))
+            if offsets:
+                found, std = res.torque_offset.numpy(), res.torque_offset_std.numpy()
+    assert (np.abs(found - bias) < 4 * std).all() and (np.abs(found - bias) < 0.01).all(), (found, std)
+    assert errors[True]["gravity"] < 0.01 and errors[True]["mass_matrix"] < 0.01, errors[True]
+    assert errors[False]["gravity"] > 3 * errors[True]["gravity"], errors

@@ -18,8 +18,10 @@ from . import (
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
 from .fitting import load_chain  # noqa: E402
 from .floating import FloatingBaseChain, RigidBody
-from .integrators import RK4, ConvergenceError, StepInfo, Trajectory, VariationalIntegrator
+from .integrators import VariationalIntegrator
 from .kinematics import Kinematics
+from .rk4 import RK4
+from .stepping import ConvergenceError, StepInfo, Trajectory
 from .urdf import to_urdf
 from .wrench import Wrench
 

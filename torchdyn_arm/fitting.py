@@ -101,7 +101,11 @@ class FitResult:
     deviations (the Gauss–Newton covariance of the Levenberg–Marquardt fit, or the least-squares regression's on
     the same data under L-BFGS: an estimate of their uncertainty from the noise, not from model error; NaN for
     a parameter at its bound, such as a damping fitted to 0);
-    unexcited: names of the base parameters the data leave poorly determined (also warned about).
+    unexcited: names of the base parameters the data leave poorly determined (also warned about);
+    noise: the recordings' angle noise variance (rad², mean over the joints;
+    :func:`~torchdyn_arm.recordings.noise_level`); substeps: the integrator steps per sample used;
+    torque_offset, torque_offset_std: the fitted torque offsets ``(n,)`` (N·m) and their standard deviations
+    (Levenberg–Marquardt), with ``offsets=True``.
     """
 
     chain: SerialChain
@@ -115,6 +119,8 @@ class FitResult:
     unexcited: list = field(default_factory=list)
     noise: float = float("nan")
     substeps: int = 2
+    torque_offset: torch.Tensor | None = None
+    torque_offset_std: torch.Tensor | None = None
 
 
 class ModelMismatchWarning(UserWarning):
@@ -129,7 +135,7 @@ WINDOW_SECONDS = {"lm": (0.1, 0.25, 0.5, 1.0), "lbfgs": (0.1, 0.25, 0.5)}
 
 def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None = None,
               holdout: float = 1.0, substeps: int | str = "auto", method: str | None = None, compile: bool = True,
-              log=print) -> FitResult:
+              offsets: bool = False, log=print) -> FitResult:
     """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to recorded motion.
 
     Args:
@@ -158,6 +164,8 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
             True: a fit is a long job, and its kernels compile once per machine, where an L-BFGS fit of a 7-link
             arm is slower and less accurate: docs, Model fitting); ``False``: L-BFGS on the general
             code (no compiler needed). ``TORCHDYN_ARM_COMPILE=0`` turns compiling off as everywhere;
+        offsets: also fit a constant torque offset per joint (N·m, added to the recorded torques: a torque
+            sensor's bias, or a motor's current offset), reported in ``FitResult.torque_offset``;
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
     triangle inequalities, damping ≥ 0). The excitation warning
@@ -233,7 +241,9 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
     rollout = functools.partial(S.held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
     kernels = S.KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
-    physics = S.Physics(template, model)
+    if offsets not in (True, False):
+        raise ValueError(f"offsets must be True or False, got {offsets!r}")
+    physics = S.Physics(template, model, offsets)
     theta_m = physics.vector()
     # window continuation: each stage starts from the previous one's parameters and fitted start states, so
     # the longer (better informed, less convex) windows start close to their optimum
@@ -261,8 +271,10 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
             qd_est[covered] = fitted_qd[:, :-1].reshape(-1, n)
             q_est[covered] = fitted_q[:, :-1].reshape(-1, n)
     k = int(idx[-1])  # the last window: in the last recording, just before the held-out samples
+    offset = physics.offsets(theta_m)
     with torch.no_grad():
         chain = physics(theta_m)
+        tau = tau if offset is None else tau + offset
         # one sample: the general code is quicker than compiling batch-1 kernels, for the step (compile=False) and
         # for the core calls the rollout's velocities use (general_code)
         with fused_core.general_code():
@@ -270,7 +282,11 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
         beta = ls.base.of(ident.inertial_parameters(chain))
-        beta_std = S.base_std(shoot, theta, ls.base) if method == "lm" else ls.std
+        cov = S.model_covariance(shoot, theta) if method == "lm" else None
+    beta_std = S.base_std(shoot, theta, ls.base, cov) if method == "lm" else ls.std
+    offset_std = None
+    if offset is not None and cov is not None:
+        offset_std = torch.sqrt(torch.diagonal(cov)[-n:].clamp_min(0))
     if history[-1] > MISMATCH_RATIO * noise2:
         warnings.warn(f"the fit's final loss {history[-1]:.2e} rad² is {history[-1] / noise2:.0f} times the "
                       f"recordings' angle noise variance {noise2:.2e} rad² (estimated from the angles): the model "
@@ -278,7 +294,7 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
                       f"template), or the integration is too coarse (substeps {substeps}; try more)",
                       ModelMismatchWarning, stacklevel=2)
     return FitResult(chain, history[-1], rms, history, time.perf_counter() - t0, ls.base, beta, beta_std,
-                     ls.unexcited, noise2, substeps)
+                     ls.unexcited, noise2, substeps, None if offset is None else offset.detach(), offset_std)
 
 
 def planar_guess(lengths, n: int | None = None, gravity: float = 9.81, name: str = "lengths") -> PlanarChain:

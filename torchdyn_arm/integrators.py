@@ -1,196 +1,31 @@
-"""Time steppers: the variational integrator (DEL + Newton + implicit gradients) and the classic RK4 baseline.
+"""The variational integrator: the DEL equations solved by Newton's method, with implicit gradients.
 
-Both share one interface: ``step`` advances a batch by one step of ``dt`` with controls held constant, and
-``rollout(q0, qd0, tau=None, steps=None, wrenches=())`` returns a :class:`Trajectory`.
+It shares :class:`~torchdyn_arm.stepping.Stepper`'s interface with :class:`~torchdyn_arm.RK4`: ``step`` advances a
+batch by one step of ``dt`` with controls held constant, and ``rollout(q0, qd0, tau=None, steps=None,
+wrenches=())`` returns a :class:`~torchdyn_arm.stepping.Trajectory`.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import torch
 import torch.autograd.forward_ad as fwAD
 
 from . import aot, fused, fused_core, kernels, newton, structure
-from ._batch import check_number, module_requires_grad, spd_solve, trusted
+from ._batch import module_requires_grad, spd_solve, trusted
 from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
 from .chain import SerialChain
 from .floating import FloatingBaseChain, RigidBody
+from .rk4 import RK4  # noqa: F401  (integrators.RK4 stays importable)
 from .solver import DEFAULT_ITERS, default_tolerance
+from .stepping import ConvergenceError, StepInfo, Stepper, Trajectory, broadcast, subset_wrench
 from .wrench import Wrench
 
-__all__ = ["VariationalIntegrator", "RK4", "Trajectory", "StepInfo", "ConvergenceError"]
+__all__ = ["VariationalIntegrator"]
 
 
-class ConvergenceError(RuntimeError):
-    """Newton's method on the DEL equations did not converge for some samples of the batch."""
-
-
-@dataclass
-class StepInfo:
-    """Per-sample solver report of one step: ``converged (...)`` bool, ``residual (...)`` final ‖r‖∞,
-    ``iterations`` (int, Newton iterations used by the slowest sample)."""
-
-    converged: torch.Tensor
-    residual: torch.Tensor
-    iterations: int
-
-
-@dataclass
-class Trajectory:
-    """A rollout: ``q``, ``qd``, ``p`` each ``(..., T + 1, n)``; ``converged (..., T)`` per step (all True for RK4).
-
-    ``t`` is ``(T + 1,)`` times from 0, s.
-    """
-
-    q: torch.Tensor
-    qd: torch.Tensor
-    p: torch.Tensor
-    converged: torch.Tensor
-    t: torch.Tensor
-
-
-def _broadcast(*shapes):
-    """``torch.broadcast_shapes``, with the common case of equal shapes answered without it (µs at batch 1)."""
-    shapes = [s for s in shapes if len(s)] or [()]
-    if all(s == shapes[0] for s in shapes[1:]):
-        return shapes[0]
-    return torch.broadcast_shapes(*shapes)
-
-
-def _subset_wrench(w: Wrench, batch, idx) -> Wrench:
-    """The wrench restricted to the samples ``idx`` of the flattened ``batch`` (unbatched fields stay)."""
-    flat = structure.flat_wrench(w, batch)
-    return Wrench(w.link, *(t if t is None or t is g else t[idx]
-                            for t, g in zip((flat.force, flat.torque, flat.point), (w.force, w.torque, w.point),
-                                            strict=True)))
-
-
-def _check_dt(dt) -> float:
-    return check_number(dt, "dt", minimum=0.0, strict=True)
-
-
-class _Stepper:
-    """Shared validation and the rollout loop."""
-
-    def __init__(self, chain, dt):
-        self.chain = chain
-        self.dt = _check_dt(dt)
-        self._plans: dict = {}  # step signature -> its memoized kernel call (see _plan_key)
-
-    # -- the planned step: a signature's validated dispatch, memoized -----------------------------------------
-
-    _MAX_PLANS = 8
-
-    def __getstate__(self):  # plans are closures over loaded packages: rebuilt after unpickling, not pickled
-        return {**self.__dict__, "_plans": {}}
-
-    def _plan_key(self, q, x, tau):
-        """The signature of a no-gradient step on plain tensors (None when a gradient, a forward-mode level or
-        a tensor subclass rules the plan out): everything the validation and the dispatch of ``step`` depend
-        on — the inputs' types, shapes, dtypes and devices and the integrator's settings — so that a step with
-        a known key can skip them (values are checked by the plan's acceptance test instead)."""
-        if type(q) is not torch.Tensor or type(x) is not torch.Tensor or not (tau is None or type(tau) is torch.Tensor):
-            return None
-        if fwAD._current_level >= 0 or (torch.is_grad_enabled() and (
-                q.requires_grad or x.requires_grad or (tau is not None and tau.requires_grad)
-                or module_requires_grad(self.chain))):
-            return None
-        tk = None if tau is None else (tau.shape, tau.dtype, tau.device)
-        settings = tuple(getattr(self, k, None) for k in ("dt", "compile", "fast_iters", "tol"))
-        return (q.shape, q.dtype, q.device, x.shape, x.dtype, x.device, tk, settings)
-
-    def _planned(self, key, q, x, tau):
-        """The step from the plan of ``key``, or None (no plan, or the plan hands this call to the full path)."""
-        plan = None if key is None else self._plans.get(key)
-        return None if plan is None else plan(q, x, tau)
-
-    def _remember_plan(self, key, q, x, tau, kernel, label, static: tuple, accept):
-        """After a full step of signature ``key`` on a compiled fused kernel ``kernel(st, dt, *static, P, q, x,
-        tau, wv)`` (column layout; outputs ``q'``, ``x'``, ...): keep its kernel call, so that the next step of
-        that signature is the kernel parameters' cache check, the runner and ``accept(outputs, B)`` (at batch 1
-        the validation and dispatch around the runner took ~75 % of the step). A step whose outputs fail
-        ``accept`` (a sample missing the tolerance, a non-finite value) goes to the full path, which solves,
-        reports or raises as always. Inputs whose batch shapes differ (a broadcast) keep the full path (their
-        key maps to None, so that it is not tried again; with compiling off nothing is kept)."""
-        if not aot.compile_enabled():
-            return
-        if len(self._plans) >= self._MAX_PLANS:
-            self._plans.clear()
-        self._plans[key] = None
-        if x.shape[:-1] != q.shape[:-1] or (tau is not None and tau.shape[:-1] != q.shape[:-1]):
-            return
-        chain = self.chain
-        nq, nv, B = chain.nq, chain.nv, math.prod(q.shape[:-1])
-        cols = lambda t, k: None if t is None else t.reshape(B, k).t().contiguous()
-        st, P = structure.structure_of(chain, (), tau), kernels.kernel_params(chain, q)
-        run = aot.compiled(kernel, (label, st, q.dtype), st, self.dt, *static, P, cols(q, nq), cols(x, nv),
-                           cols(tau, nv), (), batch=B)
-        if run is None:
-            return
-        dt = torch.tensor(self.dt, dtype=torch.float64, device=q.device)  # as aot.call passes a Python float
-        shapes = [t.shape for t in P]
-        qs, xs = tuple(q.shape), tuple(x.shape)  # ints: reshape(torch.Size) costs twice reshape(*ints)
-        # a fixed-base chain's q is valid by its signature; a rigid body's also needs a unit quaternion (a value)
-        check_q = None if isinstance(chain, SerialChain) else chain._check_config
-
-        if B == 1:  # (1, k) and (k, 1) share their layout: reshapes only, cheaper than the transposes
-            into, back = (lambda t, k: t.reshape(k, 1).contiguous()), (lambda y, s: y.reshape(*s))
-        else:
-            into, back = cols, (lambda y, s: y.t().reshape(*s))
-
-        def plan(q, x, tau):
-            nonlocal P
-            P_now = kernels.kernel_params(chain, q)  # cached while the chain's tensors are unchanged
-            if not aot.compile_enabled() or (P_now is not P and [t.shape for t in P_now] != shapes):
-                return None  # compiling was turned off, or the parameters changed shape: the full path
-            P = P_now
-            if check_q is not None:
-                check_q(q, "q", finite=False)
-            out = run([dt, *P, into(q, nq), into(x, nv)] + ([] if tau is None else [into(tau, nv)]))
-            return (back(out[0], qs), back(out[1], xs)) if accept(out, B) else None
-
-        self._plans[key] = plan
-
-    @property
-    def n(self) -> int:
-        """Velocity (tangent) size ``nv`` of the system (= number of joints for a fixed-base chain)."""
-        return self.chain.nv
-
-    def _controls(self, tau):
-        """The per-step list of controls of a sequence ``tau`` (..., T, n) (rollout with steps None)."""
-        if tau is None:
-            raise ValueError("rollout needs steps, or a control sequence tau of shape (..., T, n)")
-        if not isinstance(tau, torch.Tensor) or tau.dim() < 2:
-            got = tuple(tau.shape) if isinstance(tau, torch.Tensor) else type(tau).__name__
-            raise ValueError(f"tau must have shape (..., T, n) when steps is None, got {got}")
-        return list(self.chain._check_force(tau, "tau").unbind(-2))
-
-    def rollout(self, q0, qd0, tau=None, steps: int | None = None, wrenches: Sequence[Wrench] = ()):
-        """Simulate from ``(q0, qd0)``.
-
-        Args:
-            q0, qd0: ``(..., n)`` initial configuration (rad) and velocity (rad/s).
-            tau: with ``steps`` given, ``(..., n)`` torques held over every step (or None); with ``steps``
-                None, ``(..., T, n)``, one torque per step.
-            steps: number of steps T, or None (then T = tau.shape[-2]).
-            wrenches: external wrenches held constant over the rollout.
-        Returns: :class:`Trajectory` with ``q``, ``qd``, ``p`` ``(..., T + 1, n)``.
-        """
-        steps = None if steps is None else check_number(steps, "steps", integer=True, minimum=0)
-        tau_n = tau  # the first control stands for a sequence in the dtype/device/broadcast check
-        if steps is None and isinstance(tau, torch.Tensor) and tau.dim() >= 2:
-            tau_n = tau.select(-2, 0) if tau.shape[-2] > 0 else None
-        (q0, qd0, tau_n), wrenches = self.chain._validate([("q0", q0, "config"), ("qd0", qd0, "state"),
-                                                           ("tau", tau_n, "force")], wrenches)
-        controls = [tau_n] * steps if steps is not None else self._controls(tau)  # held tau: validated above
-        with trusted():  # validated above; a sample that blows up is flagged in ``converged``
-            return self._rollout(q0, qd0, controls, wrenches)
-
-
-class VariationalIntegrator(_Stepper):
+class VariationalIntegrator(Stepper):
     """Batched variational integrator of a chain's midpoint discrete Lagrangian (DESIGN.md §2).
 
     The state is ``(q_k, p_k)``; each step solves the forced DEL equations (``torchdyn_arm.discrete``) for
@@ -208,8 +43,8 @@ class VariationalIntegrator(_Stepper):
             (2.2e-13 in float64). A sample whose Newton update has shrunk to the rounding level of ``q`` also
             counts as converged (large ``|q|`` after many revolutions limits the attainable residual).
         max_iters: Newton iteration cap.
-        on_failure: ``"raise"`` (:class:`ConvergenceError`) or ``"flag"`` (return the best iterate and report
-            ``converged=False`` through ``return_info``).
+        on_failure: ``"raise"`` (:class:`~torchdyn_arm.stepping.ConvergenceError`) or ``"flag"`` (return the best
+            iterate and report ``converged=False`` through ``return_info``).
         newton_jacobian: how Newton gets ``∂r/∂q_{k+1}``: ``"autograd"`` (exact, one reverse pass per row),
             ``"differences"`` (central differences evaluated in the same batched call as the residual; the root
             is the same, fixed by the residual tolerance) or ``"auto"`` (differences up to 2048 samples, where
@@ -325,7 +160,8 @@ class VariationalIntegrator(_Stepper):
     # -- one step ---------------------------------------------------------------------------------------------
 
     def step(self, q, p, tau=None, wrenches: Sequence[Wrench] = (), return_info: bool = False):
-        """Advance ``(q_k, p_k)`` by one step: returns ``(q_{k+1}, p_{k+1})`` (and a :class:`StepInfo`).
+        """Advance ``(q_k, p_k)`` by one step: returns ``(q_{k+1}, p_{k+1})`` (and a
+        :class:`~torchdyn_arm.stepping.StepInfo`).
 
         Args:
             q, p: ``(..., nq)`` configuration (rad; a floating base adds [r, Q]) and ``(..., nv)`` discrete
@@ -364,11 +200,8 @@ class VariationalIntegrator(_Stepper):
         """The convergence threshold: ``tol``, default ``1000 · eps`` of the state's dtype."""
         return self.tol if self.tol is not None else default_tolerance(dtype)
 
-    def _needs_grad(self, tensors, wrenches) -> bool:
-        return fused_core.needs_grad(self.chain, tensors, wrenches)
-
     def _step(self, q, p, tau, wrenches, return_info=False, on_failure=None, general=False):
-        batch = _broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
+        batch = broadcast(q.shape[:-1], p.shape[:-1], () if tau is None else tau.shape[:-1])
         q0, p0 = q.expand(*batch, q.shape[-1]), p.expand(*batch, p.shape[-1])
         tol = self._tolerance(q.dtype)
         needs_grad = self._needs_grad((q, p, tau), wrenches)
@@ -434,7 +267,7 @@ class VariationalIntegrator(_Stepper):
         if not bool(converged.all()):
             bad = (~converged).reshape(-1).nonzero().squeeze(-1)
             flat = lambda x: x.reshape(-1, x.shape[-1])[bad]
-            wsub = [_subset_wrench(w, batch, bad) for w in wrenches]
+            wsub = [subset_wrench(w, batch, bad) for w in wrenches]
             zb, pb, cb, eb, it_b, _ = self._general_solve(flat(q0), flat(p0), None if tau is None else flat(tau),
                                                           wsub, tol, False)
             z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, nv).clone()
@@ -560,7 +393,7 @@ class VariationalIntegrator(_Stepper):
                 bad = (~C.all(0)).nonzero().squeeze(-1)
                 first = int((~C[:, bad]).any(1).nonzero()[0])
                 qb, pb = Q[:, first, bad].t(), Pm[:, first, bad].t()
-                wb = [_subset_wrench(w, batch, bad) for w in wd]
+                wb = [subset_wrench(w, batch, bad) for w in wd]
                 for k in range(first, len(controls)):
                     tau = controls[k]
                     tb = None if tau is None else tau.expand(*batch, nv).reshape(-1, nv)[bad]
@@ -574,102 +407,3 @@ class VariationalIntegrator(_Stepper):
             back = lambda X: X.reshape(X.shape[0], T1, -1).permute(2, 1, 0).reshape(*batch, T1, X.shape[0])
             return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
                               t=self._times(T1, q0))
-
-
-class RK4(_Stepper):
-    """The classic explicit 4th-order Runge–Kutta integrator of ``forward_dynamics``; state ``(q, q̇)``.
-
-    The baseline users know; it has no energy or momentum guarantees. Same ``step``/``rollout`` interface.
-    Vector-space configurations only (``q + h q̇``); floating bases step with :class:`VariationalIntegrator`.
-    ``compile``: as for :class:`VariationalIntegrator`: without gradients, fixed-base chains step on the fused
-    compiled kernel by default (same numbers as the general code, to rounding).
-    """
-
-    def __init__(self, chain, dt, compile: bool | None = None):
-        if chain.nq != chain.nv:
-            raise ValueError(f"RK4 integrates vector-space configurations (nq == nv), got nq={chain.nq}, "
-                             f"nv={chain.nv}; use VariationalIntegrator for a floating base")
-        if compile not in (None, True, False):
-            raise ValueError(f"compile must be None, True or False, got {compile!r}")
-        super().__init__(chain, dt)
-        self.compile = compile
-
-    def _fused(self, tensors, wrenches) -> bool:
-        return (isinstance(self.chain, SerialChain)
-                and structure.worth_compiling(structure.structure_of(self.chain, wrenches), self.compile)
-                and not VariationalIntegrator._needs_grad(self, tensors, wrenches))
-
-    def step(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
-        """Advance ``(q, qd)`` by one step of ``dt`` with ``tau`` and ``wrenches`` held: ``(q_next, qd_next)``.
-
-        A repeated signature (no gradient, no wrench) on the compiled kernel reuses its kernel call, as
-        :meth:`VariationalIntegrator.step` does (a non-finite result goes to the full path, which names a
-        non-finite input)."""
-        key = None if wrenches else self._plan_key(q, qd, tau)
-        out = self._planned(key, q, qd, tau)
-        if out is not None:
-            return out
-        (q, qd, tau), wrenches = self.chain._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
-                                                      wrenches)
-        if not self._fused((q, qd, tau), wrenches):
-            with trusted():
-                return self._step(q, qd, tau, wrenches)
-        batch = _broadcast(q.shape[:-1], qd.shape[:-1], () if tau is None else tau.shape[:-1])
-        out = self._fused_steps(q, qd, [tau], wrenches, batch)
-        if key is not None and key not in self._plans:
-            finite = lambda out, B: bool(torch.isfinite(out[0]).all() & torch.isfinite(out[1]).all())
-            self._remember_plan(key, q, qd, tau, kernels.rk4_kernel, "rk4", (), finite)
-        return out[0][..., -1, :], out[1][..., -1, :]
-
-    def _fused_steps(self, q, qd, controls, wrenches, batch):
-        """Steps on the fused RK4 kernel in column layout: ``(Q, V)`` each ``(*batch, T + 1, n)``."""
-        n = self.chain.nq
-        with torch.no_grad():
-            cols = lambda t: None if t is None else t.expand(*batch, n).reshape(-1, n).t().contiguous()
-            st = structure.structure_of(self.chain, wrenches, controls[0] if controls else None)
-            P, wv = kernels.kernel_params(self.chain, q), structure.wrench_values(wrenches, batch, q)
-            x, v = cols(q), cols(qd)
-            xs, vs = [x], [v]
-            for tau in controls:
-                x, v = aot.call(kernels.rk4_kernel, ("rk4", st, q.dtype), st, self.dt, P, x, v, cols(tau), wv,
-                                  batch=x.shape[-1])
-                xs.append(x)
-                vs.append(v)
-            back = lambda X: X.permute(2, 1, 0).reshape(*batch, len(xs), n)
-            return back(torch.stack(xs, 1)), back(torch.stack(vs, 1))
-
-    def _step(self, q, qd, tau, wrenches):
-        with fused_core.general_code():  # the oracle of the fused RK4 step
-            return self._general_step(q, qd, tau, wrenches)
-
-    def _general_step(self, q, qd, tau, wrenches):
-        h, f = self.dt, lambda q, v: self.chain.forward_dynamics(q, v, tau, wrenches)
-        a1 = f(q, qd)
-        a2 = f(q + 0.5 * h * qd, qd + 0.5 * h * a1)
-        v2 = qd + 0.5 * h * a1
-        a3 = f(q + 0.5 * h * v2, qd + 0.5 * h * a2)
-        v3 = qd + 0.5 * h * a2
-        a4 = f(q + h * v3, qd + h * a3)
-        v4 = qd + h * a3
-        return (q + h / 6 * (qd + 2 * v2 + 2 * v3 + v4),
-                qd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
-
-    def _rollout(self, q0, qd0, controls, wrenches):
-        if controls and self._fused((q0, qd0, *controls), wrenches):
-            batch = torch.broadcast_shapes(q0.shape[:-1], qd0.shape[:-1],
-                                           *(() if t is None else t.shape[:-1] for t in controls))
-            Q, V = self._fused_steps(q0, qd0, controls, wrenches, batch)
-        else:
-            q, qd = q0, qd0
-            qs, vs = [q], [qd]
-            for tau in controls:
-                q, qd = self._step(q, qd, tau, wrenches)
-                qs.append(q)
-                vs.append(qd)
-            Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
-            V = torch.stack(torch.broadcast_tensors(*vs), dim=-2)
-        ok = torch.isfinite(Q[..., 1:, :]).all(-1) & torch.isfinite(V[..., 1:, :]).all(-1)
-        converged = torch.cumprod(ok.to(torch.uint8), -1).bool()  # a blown-up sample stays flagged from then on
-        P = self.chain.mass_matrix(Q) @ V.unsqueeze(-1)  # (trusted: the states may be non-finite once blown up)
-        t = self.dt * torch.arange(Q.shape[-2], dtype=q0.dtype, device=q0.device)
-        return Trajectory(q=Q, qd=V, p=P.squeeze(-1), converged=converged, t=t)

@@ -74,7 +74,8 @@ def precompile(targets=("pendulum", "env"), dtype: torch.dtype = torch.float64, 
     for name in targets:
         before = set(os.listdir(aot.cache_dir()))
         t0 = time.perf_counter()
-        TARGETS[name](dtype)
+        with aot.foreground():  # built here, not by background workers
+            TARGETS[name](dtype)
         built = len(set(os.listdir(aot.cache_dir())) - before)
         report[name] = (time.perf_counter() - t0, built)
         if log:

@@ -29,8 +29,8 @@ from .integrators import VariationalIntegrator
 from .solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["windows", "fastest_windows", "choose_substeps", "NOISE_FLOOR", "held_rollout", "Physics",
-           "KernelRollout", "Shooting", "DenseNormal", "ShootingNormal", "base_std", "levenberg_marquardt",
-           "lbfgs"]
+           "KernelRollout", "Shooting", "DenseNormal", "ShootingNormal", "model_covariance", "base_std",
+           "levenberg_marquardt", "lbfgs"]
 
 #: the noise level (rad) below which the substep choice does not go, as noise-free data would ask for any accuracy
 NOISE_FLOOR = 1e-4
@@ -100,21 +100,34 @@ def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int =
 
 
 class Physics:
-    """The chain of a flat vector ``θ_m`` of :class:`~torchdyn_arm.identification.PhysicalParameters`' unconstrained
-    values (every ``θ_m`` is a physical chain)."""
+    """The model of a flat vector ``θ_m``: the chain of :class:`~torchdyn_arm.identification.PhysicalParameters`'
+    unconstrained values (every ``θ_m`` is a physical chain), followed, with ``offsets``, by a constant torque
+    offset per joint (N·m: the torque the joint receives is the recorded one plus it, a torque sensor's bias)."""
 
-    def __init__(self, template, model):
+    def __init__(self, template, model, offsets: bool = False):
         self.template, self.model = template, model
         self.names, self.shapes = zip(*[(k, p.shape) for k, p in model.named_parameters()], strict=True)
         self.sizes = [math.prod(s) for s in self.shapes]
+        self.n_offsets = template.num_dof if offsets else 0
+
+    @property
+    def size(self) -> int:
+        """Length of ``θ_m``."""
+        return sum(self.sizes) + self.n_offsets
 
     def vector(self) -> torch.Tensor:
-        """The current parameters as the flat vector ``θ_m`` (detached)."""
-        return torch.cat([p.detach().reshape(-1) for p in self.model.parameters()])
+        """The current parameters as the flat vector ``θ_m`` (detached; offsets start at zero)."""
+        params = [p.detach().reshape(-1) for p in self.model.parameters()]
+        return torch.cat(params + [params[0].new_zeros(self.n_offsets)])
 
     def __call__(self, theta_m) -> SerialChain:
+        theta_m = theta_m[: sum(self.sizes)]
         parts = {k: t.view(s) for k, t, s in zip(self.names, theta_m.split(self.sizes), self.shapes, strict=True)}
         return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
+
+    def offsets(self, theta_m) -> torch.Tensor | None:
+        """The torque offsets ``(n,)`` N·m of ``θ_m``, or None (no offsets fitted)."""
+        return theta_m[sum(self.sizes) :] if self.n_offsets else None
 
 
 class KernelRollout:
@@ -131,11 +144,17 @@ class KernelRollout:
         self.h, self.substeps, self.compile = dt / substeps, substeps, compile
         self.tol = default_tolerance(torch.float64)
 
-    def __call__(self, chains, q0, qd0, tau, shared: bool = False):
+    def __call__(self, chains, q0, qd0, tau, shared: bool = False, offsets=None):
         """Angles and momenta ``(K, W, L+1, n)`` at the data's samples of ``K`` chains from ``q0, qd0 (K, W, n)``
-        under the held torques ``tau (W, L, n)``. ``shared``: every model is a small perturbation of the first
-        (a Jacobian's columns), so a split step's Newton iteration runs on the first model's ``W`` samples only
-        and every sample iterates with their Jacobian (:func:`torchdyn_arm.kernels.shared_split_step`)."""
+        under the held torques ``tau (W, L, n)``, plus each model's torque offsets ``offsets (K, n)`` if given.
+        ``shared``: every model is a small perturbation of the first (a Jacobian's columns), so a split step's
+        Newton iteration runs on the first model's ``W`` samples only and every sample iterates with their
+        Jacobian (:func:`torchdyn_arm.kernels.shared_split_step`)."""
+        # a fit is a long job: it waits for its packages (aot.foreground) rather than run ~100x slower eagerly
+        with aot.foreground():
+            return self._rollout(chains, q0, qd0, tau, shared, offsets)
+
+    def _rollout(self, chains, q0, qd0, tau, shared: bool, offsets):
         K, W, n = q0.shape
         B = K * W
         P = kernels.parameter_batch(chains, q0, W)
@@ -145,6 +164,8 @@ class KernelRollout:
         M = run(fused_core.mass_kernel, sm, P, (q,), ())
         p = torch.einsum("bij,jb->ib", M, qd0.reshape(B, n).t()).contiguous()
         taus = tau.permute(2, 1, 0).repeat(1, 1, K)  # (n, L, K W): window w of every model
+        if offsets is not None:
+            taus = (taus.view(n, -1, K, W) + offsets.t()[:, None, :, None]).view(n, -1, K * W)
         shared = shared and K > 1 and structure.split(self.st)
         P0 = None
         if shared:  # the first model's parameters
@@ -175,25 +196,36 @@ class Shooting:
 
     def __init__(self, physics: Physics, rollout, q_seg, tau, kernels: KernelRollout | None = None):
         self.physics, self.rollout, self.q_seg, self.tau, self.kernels = physics, rollout, q_seg, tau, kernels
-        self.W, self.n, self.pm = q_seg.shape[0], q_seg.shape[-1], sum(physics.sizes)
+        self.W, self.n, self.pm = q_seg.shape[0], q_seg.shape[-1], physics.size
 
     def split(self, theta):
         """``(θ_m, q̇_0 (W, n), q_0 (W, n))``."""
         pm, W, n = self.pm, self.W, self.n
         return theta[:pm], theta[pm : pm + W * n].view(W, n), theta[pm + W * n :].view(W, n)
 
+    def _offsets(self, thetas):
+        """``(K, n)`` torque offsets of the models ``thetas``, or None."""
+        return None if not self.physics.n_offsets else torch.stack([self.physics.offsets(t) for t in thetas])
+
+    def _torques(self, theta_m):
+        """The held torques the model ``θ_m`` receives (recorded plus its offsets)."""
+        b = self.physics.offsets(theta_m)
+        return self.tau if b is None else self.tau + b
+
     def simulate(self, theta_m, q0, qd0):
         """``(W, L+1, n)``: the windows' angles at the data's samples."""
         if self.kernels is not None:
-            return self.kernels([self.physics(theta_m)], q0[None], qd0[None], self.tau)[0][0]
-        return self.rollout(self.physics(theta_m), q0, qd0, self.tau)[0]
+            return self.kernels([self.physics(theta_m)], q0[None], qd0[None], self.tau,
+                                offsets=self._offsets([theta_m]))[0][0]
+        return self.rollout(self.physics(theta_m), q0, qd0, self._torques(theta_m))[0]
 
     def states(self, theta_m, q0, qd0):
         """``(q, q̇)`` ``(W, L+1, n)`` at the data's samples (the next stage's start states)."""
         if self.kernels is None:
-            return self.rollout(self.physics(theta_m), q0, qd0, self.tau)
+            return self.rollout(self.physics(theta_m), q0, qd0, self._torques(theta_m))
         chain = self.physics(theta_m)
-        q, p = (x[0] for x in self.kernels([chain], q0[None], qd0[None], self.tau))
+        q, p = (x[0] for x in self.kernels([chain], q0[None], qd0[None], self.tau,
+                                           offsets=self._offsets([theta_m])))
         with fused_core.general_code():  # the chain's own mass-matrix package would be one more compile
             return q, spd_solve(chain.mass_matrix(q), p)
 
@@ -221,9 +253,10 @@ class Shooting:
         Ev, Eq, Z = I * hv, I * hq, torch.zeros_like(I * hq)  # (n, W, n): row j perturbs component j
         # the unperturbed model first: its samples give the split step's Jacobian for all (shared)
         none = torch.zeros(2 * pm + 1, W, n, dtype=theta.dtype)
-        chains = [self.physics(t) for t in (tm, *(tm + E), *(tm - E))] + [self.physics(tm)] * (4 * n)
+        models = [tm, *(tm + E), *(tm - E)] + [tm] * (4 * n)
+        chains = [self.physics(t) for t in models[: 2 * pm + 1]] + [self.physics(tm)] * (4 * n)
         out = self.kernels(chains, q0 + torch.cat([none, Z, Z, Eq, -Eq]), qd0 + torch.cat([none, Ev, -Ev, Z, Z]),
-                           self.tau, shared=True)[0]
+                           self.tau, shared=True, offsets=self._offsets(models))[0]
         out = out[1:].reshape(-1, W, self.q_seg[0].numel())  # (2 pm + 4 n, W, R)
         Jm = ((out[:pm] - out[pm : 2 * pm]) / (2 * h[:pm, None, None])).permute(1, 2, 0)
         s = out[2 * pm :]
@@ -294,12 +327,18 @@ class ShootingNormal:
         return torch.linalg.pinv(Sm / D, rtol=1e-10, hermitian=True) / D
 
 
-def base_std(shoot: Shooting, theta, base: ident.BaseParameters) -> torch.Tensor:
-    """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance
-    ``σ̂² (JᵀJ)⁻¹`` (angle noise estimated from the residual), mapped through ``β(θ_m)`` to first order."""
+def model_covariance(shoot: Shooting, theta) -> torch.Tensor:
+    """The Gauss–Newton covariance ``σ̂² [(JᵀJ)⁻¹]_mm`` of the model's parameters ``θ_m`` at the fit ``θ`` (the
+    angle noise ``σ̂²`` estimated from the residual)."""
     with torch.no_grad():
         r = shoot.residual(theta)
-        cov = shoot.normal(theta, r).model_covariance() * float(r @ r) / max(r.numel() - theta.numel(), 1)
+        return shoot.normal(theta, r).model_covariance() * float(r @ r) / max(r.numel() - theta.numel(), 1)
+
+
+def base_std(shoot: Shooting, theta, base: ident.BaseParameters, cov=None) -> torch.Tensor:
+    """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance ``cov``
+    (default :func:`model_covariance`), mapped through ``β(θ_m)`` to first order."""
+    cov = model_covariance(shoot, theta) if cov is None else cov
     G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm))),
                                            theta[: shoot.pm].clone())
     return torch.sqrt(torch.diagonal(G @ cov @ G.t()).clamp_min(0))

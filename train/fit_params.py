@@ -82,6 +82,8 @@ def main(argv=None) -> dict:
                          "L-BFGS on the general code")
     ap.add_argument("--substeps", default="auto", help="integrator steps per data sample, or 'auto' (default: the "
                     "fewest of 2, 4, 8, 16 whose integration error stays below the angle noise)")
+    ap.add_argument("--torque-offset", action="store_true",
+                    help="also fit a constant torque offset per joint (a torque sensor's bias), N·m")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
     args = ap.parse_args(argv)
@@ -116,7 +118,7 @@ def main(argv=None) -> dict:
         try:
             res = fitting.fit_chain(motions, template, windows=args.windows and tuple(args.windows),
                                     iters=args.iters, holdout=args.holdout, substeps=args.substeps,
-                                    method=args.method, compile=not args.no_compile)
+                                    method=args.method, compile=not args.no_compile, offsets=args.torque_offset)
         except ValueError as e:
             sys.exit(f"error: {e}")
     for w in caught:
@@ -126,6 +128,8 @@ def main(argv=None) -> dict:
     fit = {"loss_rad2": res.loss, "noise_rad2": res.noise if math.isfinite(res.noise) else None,
            "substeps": res.substeps,
            "holdout_rms_rad": res.holdout_rms, "holdout_s": args.holdout, "recordings": args.data,
+           "torque_offset_Nm": None if res.torque_offset is None else res.torque_offset.tolist(),
+           "torque_offset_std_Nm": None if res.torque_offset_std is None else res.torque_offset_std.tolist(),
            "wall_time_s": round(res.wall_time, 1), "base_parameters": base, "unexcited": res.unexcited,
            "identifiable": "joint-space data determine only the base parameters (independent combinations of "
                            "the links' masses, first moments and inertias, and the dampings); the individual "
