@@ -274,9 +274,17 @@ def _lock_holder(lock: str) -> int | None:
     """The pid of the live process that holds ``lock``, or None (no lock, or its process is gone)."""
     try:
         with open(lock) as fh:
-            pid = int(fh.read().strip() or 0)
-        os.kill(pid, 0)
-        return pid
+            text = fh.read().strip()
+    except OSError:
+        return None
+    if not text:  # being written by the process that just created it, unless that was long ago
+        with contextlib.suppress(OSError):
+            if time.time() - os.path.getmtime(lock) < 10.0:
+                return os.getpid()
+        return None
+    try:
+        os.kill(int(text), 0)
+        return int(text)
     except (OSError, ValueError):
         return None
 
@@ -296,8 +304,14 @@ def _start_build(fn, template, tensors: list, path: str, label, options) -> None
         return
     os.makedirs(os.path.dirname(path), exist_ok=True)
     lock = f"{path[:-4]}.lock"
-    if _lock_holder(lock) is not None:
-        _BUILDS[path] = None
+    try:  # created exclusively: of two processes starting at once, one builds
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        if _lock_holder(lock) is not None:
+            _BUILDS[path] = None
+            return
+        with contextlib.suppress(OSError):
+            os.remove(lock)  # its holder is gone: the next call takes the lock over
         return
     job = f"{path[:-4]}.{os.getpid()}.job"
     torch.save({"module": fn.__module__, "qualname": fn.__qualname__, "template": template, "label": label,
@@ -309,7 +323,7 @@ def _start_build(fn, template, tensors: list, path: str, label, options) -> None
     with open(f"{path[:-4]}.log", "w") as log:
         worker = subprocess.Popen([sys.executable, "-m", "torchdyn_arm.aot", job], stdout=log, stderr=log,
                                   stdin=subprocess.DEVNULL, start_new_session=True, env=env)
-    with open(lock, "w") as fh:
+    with os.fdopen(fd, "w") as fh:
         fh.write(str(worker.pid))
     _BUILDS[path] = worker
 
