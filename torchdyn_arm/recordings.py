@@ -116,19 +116,19 @@ def _read_csv(path: Path) -> dict:
     return out
 
 
-def _read(source) -> tuple[dict, str]:
+def _read(source) -> tuple[dict, str, np.ndarray | None]:
+    """``(arrays, where, noise)`` of a recording: ``noise`` is a Motion's own estimate, else None."""
     if isinstance(source, Motion):
-        data = {"t": source.t, "q": source.q, "tau": source.tau, "qd": source.qd, "noise": source.noise}
-        return data, source.source
+        return {"t": source.t, "q": source.q, "tau": source.tau, "qd": source.qd}, source.source, source.noise
     if isinstance(source, (str, Path)):
         path = Path(source)
         if not path.exists():
             raise ValueError(f"data file {str(path)!r} does not exist")
         if path.suffix.lower() == ".csv":
-            return _read_csv(path), str(path)
-        return _read_npz(path), str(path)
+            return _read_csv(path), str(path), None
+        return _read_npz(path), str(path), None
     if isinstance(source, dict):
-        return dict(source), "data"
+        return dict(source), "data", None
     raise ValueError(f"a recording must be a path (.npz or .csv), a dict or a Motion, got {type(source).__name__}")
 
 
@@ -239,17 +239,19 @@ def resample(t, q, tau, qd=None, *, rate: float | None = None, max_gap: float | 
     tau_g = np.concatenate([np.diff(at, axis=0) / dt, tau[-1:]])
     q_g = _lagrange4(t, q, tg)
     qd_g = None if qd is None else _lagrange4(t, qd, tg)
-    noise = noise_level(t, q) if t.shape[0] >= 9 else None
-    return Motion(tg, q_g, tau_g, qd_g, noise, source)
+    return Motion(tg, q_g, tau_g, qd_g, _noise(t, q), source)
 
 
-def _load(data: dict, where: str, rate, max_gap) -> Motion:
+def _noise(t, q):
+    """:func:`noise_level` where there are enough samples for it, else None."""
+    return noise_level(t, q) if t.shape[0] >= 9 else None
+
+
+def _load(data: dict, where: str, noise, rate, max_gap) -> Motion:
     t, q, tau, qd = _validated(data, where)
     if not _uniform(np.diff(t)) or (rate is not None and abs(1.0 / rate - (t[1] - t[0])) > 1e-9 * (t[1] - t[0])):
         return resample(t, q, tau, qd, rate=rate, max_gap=max_gap, source=where)
-    noise = data.get("noise")  # a Motion's own estimate, from its samples as recorded
-    noise = noise_level(t, q) if noise is None and t.shape[0] >= 9 else noise
-    return Motion(t, q, tau, qd, noise, where)
+    return Motion(t, q, tau, qd, _noise(t, q) if noise is None else noise, where)
 
 
 def load_motion(source, *, rate: float | None = None, max_gap: float | None = None) -> Motion:
@@ -274,11 +276,11 @@ def load_motions(sources, *, rate: float | None = None, max_gap: float | None = 
     if not raw:
         raise ValueError("no recording given")
     if rate is None:
-        steps = [np.diff(_validated(d, w)[0]) for d, w in raw]
+        steps = [np.diff(_validated(d, w)[0]) for d, w, _ in raw]
         means = [s.mean() for s in steps]
         if not all(_uniform(s) for s in steps) or max(means) - min(means) > 1e-9 * min(means):
             rate = 1.0 / float(np.median(np.concatenate(steps)))
-    return [_load(d, w, rate, max_gap) for d, w in raw]
+    return [_load(d, w, noise, rate, max_gap) for d, w, noise in raw]
 
 
 def save_motion(motion: Motion, path) -> None:
