@@ -1,0 +1,318 @@
+"""The RealAIGym robustness protocol v2, every simulation of it in one batch.
+
+The lab's protocol (``leaderboard/<robot>/robustness_v2/benchmark_controller.py`` and
+``double_pendulum.analysis.benchmark`` of ``dfki-ric-underactuated-lab/double_pendulum``) swings the robot up
+from hanging at rest for 10 s (RK4 at dt = 2 ms, the controller called every step) under six kinds of
+disturbance, one at a time; a run succeeds when its final state is within ``EPSILON`` of the upright goal
+(angles wrapped as the lab wraps them). The six tests, each a success fraction:
+
+- ``model``: ten parameters of the plant varied one at a time over 21 values (motor inertia, ``m1 r1``, ``I1``,
+  viscous and Coulomb friction of joint 1, ``m2 r2``, ``m2``, ``I2``, the frictions of joint 2);
+- ``measurement_noise``: Gaussian noise on the measured velocities, σ over 21 values, 10 runs each;
+- ``u_noise``: Gaussian noise on the active joint's torque, σ over 21 values, 10 runs each;
+- ``u_responsiveness``: the motor follows ``u ← u_last + k (u_cmd - u_last)``, k over 21 values;
+- ``delay``: the measured state ``d`` seconds old, d over 21 values;
+- ``perturbation``: 50 random profiles of Gaussian torque pulses (3 per joint).
+
+For the two noise tests a value passes where more than half of its runs succeed. The robustness score is the
+mean of the six fractions. All 722 runs are one batch of :func:`simulate`: the plant's rigid-body dynamics are
+the library's kernels (:mod:`torchdyn_arm.fused_core`) with one set of parameters per run
+(:func:`torchdyn_arm.kernels.parameter_batch`); the lab's motor inertia and friction laws, which its plant adds,
+are written here as the protocol defines them. Noise is drawn from a seeded generator, so a run is reproducible
+but its noise is not the lab's (theirs comes from NumPy's global state).
+
+A controller is ``u = controller(t, x)`` on a batch: ``x (N, 4)`` the measured states ``(q1, q2, q̇1, q̇2)``
+(q = 0 hanging down), ``u (N, 2)`` the commanded torques (N·m), ``t`` the time (s); an optional ``reset()`` is
+called before the batch starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchdyn_arm import aot, fused_core, kernels, structure
+
+from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT
+
+__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "Cases", "protocol_cases", "applied_limits", "plant_chains",
+           "simulate", "success", "scores", "run_protocol"]
+
+GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
+EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
+VALUES = 21  # values per varied quantity
+REPETITIONS = 10  # runs per value of the noise tests
+PERTURBATIONS = 50  # random perturbation profiles
+TESTS = ("model", "measurement_noise", "u_noise", "u_responsiveness", "delay", "perturbation")
+_MODEL_VARIATIONS = ("Ir", "m1r1", "I1", "b1", "cf1", "m2r2", "m2", "I2", "b2", "cf2")
+
+
+def _relative(x0: float) -> np.ndarray:
+    """The lab's ``get_par_list(x0, 0.75, 1.25, 21)``."""
+    return np.linspace(0.75, 1.25, VALUES) * x0
+
+
+@dataclass
+class Cases:
+    """The runs of the protocol, one row each (``N`` rows).
+
+    ``test (N,)`` the test's name; ``value (N,)`` the index of the varied value within the test (runs of a noise
+    test that share it are its repetitions); ``mass, com, inertia (N, 2)`` kg, m, kg·m² (inertia about the joint
+    axis, the lab's convention); ``damping, coulomb (N, 2)`` N·m·s/rad and N·m; ``motor_inertia (N,)`` kg·m²;
+    ``velocity_noise, torque_noise, response (N,)``; ``delay (N,)`` s; ``perturbation (N, 2, steps)`` N·m per
+    step on each joint.
+    """
+
+    test: np.ndarray
+    value: np.ndarray
+    mass: np.ndarray
+    com: np.ndarray
+    inertia: np.ndarray
+    damping: np.ndarray
+    coulomb: np.ndarray
+    motor_inertia: np.ndarray
+    velocity_noise: np.ndarray
+    torque_noise: np.ndarray
+    response: np.ndarray
+    delay: np.ndarray
+    perturbation: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.test)
+
+    def select(self, rows) -> Cases:
+        """The runs ``rows`` (an index array or a boolean mask)."""
+        return Cases(**{k: v[rows] for k, v in self.__dict__.items()})
+
+
+def _times(dt: float = DT, t_final: float = T_FINAL) -> list[float]:
+    """The lab's loop times: ``t`` starts at 0 and grows by ``dt`` while below ``t_final`` (floating point
+    decides the count, as in its ``while self.t < tf``)."""
+    ts, t = [], 0.0
+    while t < t_final:
+        ts.append(t)
+        t += dt
+    return ts
+
+
+def _perturbations(rng: np.random.Generator, dt: float, t_final: float) -> np.ndarray:
+    """One profile ``(2, steps)`` of the lab's ``get_random_gauss_perturbation_array`` (3 pulses per joint, at
+    least 1 s apart, widths 0.05–0.1 s, amplitudes ±(0.5–5) N·m)."""
+    per_joint, gap, sigma_range, amplitude_range = 3, 1.0, (0.05, 0.1), (0.5, 5.0)
+    n = 2 * per_joint
+    wiggle = (t_final - (n + 1) * gap) / n
+    mu = np.cumsum(gap + rng.random(n) * wiggle)
+    rng.shuffle(mu)
+    mu = mu.reshape(2, per_joint)
+    sigma = sigma_range[0] + rng.random((2, per_joint)) * (sigma_range[1] - sigma_range[0])
+    span = amplitude_range[1] - amplitude_range[0]
+    amplitude = rng.uniform(-span, span, size=(2, per_joint))
+    amplitude += amplitude_range[0] * np.sign(amplitude)
+    t = np.arange(0.0, t_final, dt)
+    pulses = amplitude[..., None] * np.exp(-((t - mu[..., None]) ** 2) / (2 * sigma[..., None] ** 2))
+    return pulses.sum(1)
+
+
+def protocol_cases(seed: int = 0, dt: float = DT, t_final: float = T_FINAL) -> Cases:
+    """All 722 runs of the protocol for the robot of :data:`train.realaigym.ROBOT` (no friction, damping or motor
+    inertia in the nominal plant); ``seed`` draws the perturbation profiles."""
+    m, r, inertia = (np.array(ROBOT[k], dtype=np.float64) for k in ("mass", "com", "inertia"))
+    steps = len(np.arange(0.0, t_final, dt))  # the lab's perturbation arrays: one entry per step start
+    rows: list[dict] = []
+
+    def add(test, value, **change):
+        row = {"test": test, "value": value, "mass": m.copy(), "com": r.copy(), "inertia": inertia.copy(),
+               "damping": np.zeros(2), "coulomb": np.zeros(2), "motor_inertia": 0.0, "velocity_noise": 0.0,
+               "torque_noise": 0.0, "response": 1.0, "delay": 0.0, "perturbation": None}
+        for key, v in change.items():
+            if isinstance(v, tuple):  # (joint, value)
+                row[key][v[0]] = v[1]
+            else:
+                row[key] = v
+        rows.append(row)
+
+    variations = {"Ir": np.linspace(0.0, 1e-4, VALUES), "m1r1": _relative(m[0] * r[0]), "I1": _relative(inertia[0]),
+                  "b1": np.linspace(-0.1, 0.1, VALUES), "cf1": np.linspace(-0.2, 0.2, VALUES),
+                  "m2r2": _relative(m[1] * r[1]), "m2": _relative(m[1]), "I2": _relative(inertia[1]),
+                  "b2": np.linspace(-0.1, 0.1, VALUES), "cf2": np.linspace(-0.2, 0.2, VALUES)}
+    value = 0
+    for name in _MODEL_VARIATIONS:
+        for v in variations[name]:
+            j = int(name[-1]) - 1 if name != "Ir" else 0
+            change = {"Ir": {"motor_inertia": v}, "m1r1": {"com": (0, v / m[0])}, "m2r2": {"com": (1, v / m[1])},
+                      "I1": {"inertia": (0, v)}, "I2": {"inertia": (1, v)}, "m2": {"mass": (1, v)},
+                      "b1": {"damping": (j, v)}, "b2": {"damping": (j, v)}, "cf1": {"coulomb": (j, v)},
+                      "cf2": {"coulomb": (j, v)}}[name]
+            add("model", value, **change)
+            value += 1
+    for k, sigma in enumerate(np.linspace(0.0, 0.5, VALUES)):
+        for _ in range(REPETITIONS):
+            add("measurement_noise", k, velocity_noise=sigma)
+    for k, sigma in enumerate(np.linspace(0.0, 1.1, VALUES)):
+        for _ in range(REPETITIONS):
+            add("u_noise", k, torque_noise=sigma)
+    for k, response in enumerate(np.linspace(0.1, 2.0, VALUES)):
+        add("u_responsiveness", k, response=response)
+    for k, delay in enumerate(np.linspace(0.0, 0.04, VALUES)):
+        add("delay", k, delay=delay)
+    rng = np.random.default_rng(seed)
+    for k in range(PERTURBATIONS):
+        add("perturbation", k, perturbation=_perturbations(rng, dt, t_final))
+    zero = np.zeros((2, steps))
+    columns = {key: np.array([row[key] if row[key] is not None else zero for row in rows]) for key in rows[0]}
+    return Cases(**columns)
+
+
+def applied_limits(robot: str) -> tuple:
+    """The torque limits ``(joint 1, joint 2)`` of ``robot`` (N·m): :data:`~train.realaigym.TORQUE_LIMIT` on the
+    active joint, 0 on the passive one."""
+    if robot not in ("acrobot", "pendubot"):
+        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
+    return (0.0, TORQUE_LIMIT) if robot == "acrobot" else (TORQUE_LIMIT, 0.0)
+
+
+def plant_chains(cases: Cases):
+    """One :class:`~torchdyn_arm.PlanarChain` per run with that run's rigid-body dynamics.
+
+    A double pendulum's joint-space dynamics depend on its inertial parameters only through four base parameters
+    ``(I1 + m2 l1², m1 r1 + m2 l1, I2, m2 r2)`` (inertias about the joints). Some varied runs (``m1 r1``, ``m2 r2``
+    or ``m2`` raised, ``I2`` lowered) have no positive inertia about the COM for the link masses they name, so each
+    chain is the physical one with the same base parameters: link 2's mass raised where needed (to 1.25
+    ``(m2 r2)² / I2``), the difference moved to the tip of link 1, and link 1's mass raised likewise."""
+    import torchdyn_arm as tda
+
+    l1 = ROBOT["length"][0]
+    chains = []
+    for m, r, inertia in zip(cases.mass, cases.com, cases.inertia, strict=True):
+        theta1, theta2 = inertia[0] + m[1] * l1**2, m[0] * r[0] + m[1] * l1
+        theta3, theta4 = inertia[1], m[1] * r[1]
+        m2 = max(m[1], 1.25 * theta4**2 / theta3)
+        i1, h1 = theta1 - m2 * l1**2, theta2 - m2 * l1
+        m1 = max(m[0], 1.25 * h1**2 / i1)
+        com = (h1 / m1, theta4 / m2)
+        com_inertia = (i1 - m1 * com[0] ** 2, theta3 - m2 * com[1] ** 2)
+        chains.append(tda.double_pendulum(masses=(m1, m2), lengths=ROBOT["length"], com=com, inertia=com_inertia,
+                                          gravity=ROBOT["gravity"]))
+    return chains
+
+
+class _Plant:
+    """``ẍ`` of the protocol's plant for a batch of runs: ``q̈ = (M + M_r)⁻¹ (B u - c - b q̇ - c_f atan(100 q̇))``
+    with ``M`` and ``c = C q̇ + G`` the library's kernels on each run's chain, ``M_r`` the lab's motor-inertia
+    term and ``B`` zeroing the passive joint (so a perturbation on it has no effect, as in the lab's plant)."""
+
+    def __init__(self, cases: Cases, limits: tuple, like: torch.Tensor):
+        chains = plant_chains(cases)
+        self.st = structure.structure_of(chains[0])
+        self.P = kernels.parameter_batch(chains, like, 1)
+        t = lambda a: torch.as_tensor(a, dtype=like.dtype, device=like.device)
+        ir, gr = t(cases.motor_inertia), GEAR_RATIO
+        self.motor = torch.stack([torch.stack([ir * (gr**2 + 1), -ir * gr], -1),
+                                  torch.stack([-ir * gr, ir * gr**2], -1)], -2)
+        self.damping, self.coulomb = t(cases.damping), t(cases.coulomb)
+        self.actuated = t([float(lim != 0.0) for lim in limits])
+
+    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        q, v = x[:, :2], x[:, 2:]
+        B = x.shape[0]
+        cols = q.t().contiguous(), v.t().contiguous()
+        M = aot.call(fused_core.mass_kernel, "mass of the RealAIGym plants", self.st, self.P, cols[:1], (),
+                     batch=B)
+        c = aot.call(fused_core.inverse_dynamics_kernel, "bias of the RealAIGym plants", self.st, self.P,
+                     (*cols, None), (), False, batch=B)
+        rhs = u * self.actuated - c - self.damping * v - self.coulomb * torch.atan(100.0 * v)
+        return torch.cat([v, torch.linalg.solve(M + self.motor, rhs)], -1)
+
+    def rk4(self, x: torch.Tensor, u: torch.Tensor, h: float) -> torch.Tensor:
+        k1 = self(x, u)
+        k2 = self(x + 0.5 * h * k1, u)
+        k3 = self(x + 0.5 * h * k2, u)
+        k4 = self(x + h * k3, u)
+        return x + h * (k1 + 2.0 * (k2 + k3) + k4) / 6.0
+
+
+def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT, t_final: float = T_FINAL,
+             progress=None) -> np.ndarray:
+    """Every run of ``cases`` at once under ``controller`` (module docstring), the lab's simulator step by step:
+    the measurement (the state ``int(d / dt) + 1`` records back, velocity noise), the controller, the applied
+    torque (responsiveness, torque noise on the active joint, the torque limits, then the perturbation), an RK4
+    step. ``seed`` seeds the noise: each step draws ``(2, N, 2)`` standard normals, the measurement's then the
+    torque's. Returns the final states ``(N, 4)`` (``inf`` for a run whose state stopped being finite);
+    ``progress(k, steps)`` is called every 100 steps."""
+    if len(cases) == 0:
+        raise ValueError("cases must hold at least one run, got none")
+    limits = applied_limits(robot)
+    like = torch.zeros((), dtype=torch.float64)
+    plant = _Plant(cases, limits, like)
+    ts = _times(dt, t_final)
+    N, steps = len(cases), len(ts)
+    rng = np.random.default_rng(seed)
+    back = np.array([int(d / dt) + 1 for d in cases.delay])  # the lab's n_delay: 1 is the current state
+    history = np.zeros((back.max(), N, 4))  # ring of the last states, newest at index k % len
+    x = torch.zeros(N, 4, dtype=torch.float64)
+    lim = np.array(limits)
+    active = lim != 0.0
+    last = np.zeros((N, 2))
+    rows = np.arange(N)
+    blown = np.zeros(N, dtype=bool)
+    if hasattr(controller, "reset"):
+        controller.reset()
+    for k, t in enumerate(ts):
+        history[k % len(history)] = x.numpy()
+        measured = history[np.maximum(k + 1 - back, 0) % len(history), rows].copy()
+        noise = rng.standard_normal((2, N, 2))
+        measured[:, 2:] += cases.velocity_noise[:, None] * noise[0]
+        u = np.asarray(controller(t, measured), dtype=np.float64).reshape(N, 2)
+        nu = last + cases.response[:, None] * (u - last)
+        nu = nu + (cases.torque_noise[:, None] * active) * noise[1]
+        nu = np.clip(nu, -lim, lim)
+        index = int(t / dt)
+        if index < cases.perturbation.shape[-1]:
+            nu = nu + cases.perturbation[:, :, index]
+        last = nu
+        x = plant.rk4(x, torch.from_numpy(nu), dt)
+        bad = ~torch.isfinite(x).all(-1)
+        if bad.any():  # a run that blew up has failed; it rests at the bottom so the controller sees numbers
+            blown |= bad.numpy()
+            x[bad] = 0.0
+        if progress is not None and k % 100 == 0:
+            progress(k, steps)
+    final = x.numpy()
+    final[blown] = np.inf
+    return final
+
+
+def success(final: np.ndarray) -> np.ndarray:
+    """Whether each final state ``(N, 4)`` is within :data:`EPSILON` of the goal ``(π, 0, 0, 0)``, with
+    ``q1 mod 2π`` and ``q2`` wrapped to [-π, π) (the lab's ``wrap_angles_top``)."""
+    finite = np.isfinite(final).all(-1)
+    final = np.where(finite[:, None], final, 0.0)
+    q1 = np.mod(final[:, 0], 2 * np.pi)
+    q2 = np.mod(final[:, 1] + np.pi, 2 * np.pi) - np.pi
+    error = np.abs(np.stack([q1 - np.pi, q2, final[:, 2], final[:, 3]], -1))
+    return finite & (error < np.array(EPSILON)).all(-1)
+
+
+def scores(cases: Cases, succeeded: np.ndarray) -> dict:
+    """The protocol's scores from each run's success: per test the fraction of values that pass (the noise
+    tests: a value passes where more than half of its runs succeed), and ``"robustness"``, their mean."""
+    out = {}
+    for test in TESTS:
+        mask = cases.test == test
+        if not mask.any():
+            continue
+        values = cases.value[mask]
+        rate = np.array([succeeded[mask][values == v].mean() for v in np.unique(values)])
+        out[test] = float((rate > 0.5).mean() if test in ("measurement_noise", "u_noise") else rate.mean())
+    out["robustness"] = float(np.mean([out[t] for t in TESTS if t in out]))
+    return out
+
+
+def run_protocol(controller, robot: str, seed: int = 0, progress=None) -> dict:
+    """The whole protocol for ``controller`` on ``robot``: ``{"scores": ..., "success": (722,) bools, "cases":
+    Cases}``."""
+    cases = protocol_cases(seed)
+    ok = success(simulate(controller, cases, robot, seed, progress=progress))
+    return {"scores": scores(cases, ok), "success": ok, "cases": cases}
