@@ -158,3 +158,19 @@ def test_bad_inputs_are_clear_errors():
         robustness.simulate(pumping, cases.select([0]), "cartpole")
     with pytest.raises(ValueError, match="cases must hold at least one run"):
         robustness.simulate(pumping, cases.select([]), "acrobot")
+
+
+def test_cli_scores_a_training_run(tmp_path, float32_default):
+    import json
+
+    from train import robustness, sac
+
+    out = tmp_path / "pendubot"
+    sac.main(["--timesteps", "100", "--out", str(out), "--actuation", "pendubot", "--num-envs", "4",
+              "--max-episode-steps", "10", "--eval-every", "40", "--eval-episodes", "2", "--no-progress",
+              "--no-compile"])
+    scores = robustness.main([str(out), "--seconds", "0.05"])
+    saved = json.loads((out / "robustness.json").read_text())
+    assert saved["robot"] == "pendubot" and saved["scores"] == scores and len(saved["runs"]) == 722
+    assert set(scores) == {*robustness.TESTS, "robustness"} and all(0 <= v <= 1 for v in scores.values())
+    assert scores["robustness"] == 0.0  # 50 ms from hanging down is not a swing-up

@@ -4,15 +4,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
-
-
-@pytest.fixture
-def float32_default():
-    torch.set_default_dtype(torch.float32)  # SB3 policies are float32; the suite's default is float64
-    yield
-    torch.set_default_dtype(torch.float64)
-
 
 SMALL = ["--num-envs", "4", "--max-episode-steps", "10", "--eval-every", "40", "--eval-episodes", "3", "--no-progress",
          "--no-compile"]
@@ -138,7 +129,19 @@ def test_controller_holds_its_output_for_the_control_period_and_checks_its_input
     assert Policy.calls == 2
     c(0.5, [0.5, 0, 0, 0])
     np.testing.assert_array_equal(c(0.52, [-0.5, 0, 0, 0]), [0.0, 6.0])  # a skipped stretch: periods re-align
-    with pytest.raises(ValueError, match=r"x must be 4 finite numbers"):
+    with pytest.raises(ValueError, match=r"x must be 4 finite numbers .* got non-finite values"):
         c(0.6, [0.0, 0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match=r"or a batch \(N, 4\) of them, got shape \(3,\)"):
+        c(0.6, [0.0, 0.0, 0.0])
+
+    class BatchPolicy:  # as an SB3 policy acts on a batch of observations: one action row per row
+        def predict(self, obs, deterministic):
+            return np.sign(obs[..., 1:2]), None
+
+    batch = PolicyController(BatchPolicy(), joints=(0,), torque_limit=6.0, dt=0.05)  # the pendubot: shoulder
+    x = np.array([[0.5, 0, 0, 0], [-0.5, 0, 0, 0], [0.2, 0, 0, 0]])
+    np.testing.assert_array_equal(batch(0.0, x), [[6.0, 0.0], [-6.0, 0.0], [6.0, 0.0]])
+    np.testing.assert_array_equal(batch(0.02, -x), [[6.0, 0.0], [-6.0, 0.0], [6.0, 0.0]])  # held
+    np.testing.assert_array_equal(batch(0.05, -x), [[-6.0, 0.0], [6.0, 0.0], [-6.0, 0.0]])
     with pytest.raises(ValueError, match="config.json and model.zip"):
         load_controller(tmp_path)

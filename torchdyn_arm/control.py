@@ -51,17 +51,21 @@ class PolicyController:
         self._next, self._u = -math.inf, np.zeros(2)
 
     def __call__(self, t, x) -> np.ndarray:
-        """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``."""
+        """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``; or, for a batch of runs that share
+        the clock, ``(N, 2)`` for states ``x (N, 4)``."""
         x = np.asarray(x, dtype=np.float64)
-        if x.shape != (4,) or not np.isfinite(x).all():
-            raise ValueError(f"x must be 4 finite numbers (q1, q2, q̇1, q̇2), got {x!r}")
+        if x.ndim not in (1, 2) or x.shape[-1] != 4 or not np.isfinite(x).all():
+            got = f"shape {x.shape}" if x.ndim not in (1, 2) or x.shape[-1] != 4 else "non-finite values"
+            raise ValueError(f"x must be 4 finite numbers (q1, q2, q̇1, q̇2) or a batch (N, 4) of them, got {got}")
         t = 0.0 if t is None else float(t)
-        if t + 1e-9 >= self._next:  # a new control period: act
-            v = np.clip(x[2:], -self.max_speed, self.max_speed)
-            obs = np.array([np.cos(x[0]), np.sin(x[0]), np.cos(x[1]), np.sin(x[1]), v[0], v[1]], dtype=np.float32)
+        if t + 1e-9 >= self._next or self._u.shape[:-1] != x.shape[:-1]:  # a new control period: act
+            v = np.clip(x[..., 2:], -self.max_speed, self.max_speed)
+            obs = np.stack([np.cos(x[..., 0]), np.sin(x[..., 0]), np.cos(x[..., 1]), np.sin(x[..., 1]),
+                            v[..., 0], v[..., 1]], -1).astype(np.float32)
             action, _ = self.model.predict(obs, deterministic=True)
-            u = np.zeros(2)
-            u[list(self.joints)] = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+            u = np.zeros(x.shape[:-1] + (2,))
+            u[..., list(self.joints)] = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0).reshape(
+                *x.shape[:-1], len(self.joints))
             self._u = u * self.torque_limit
             self._next = (t if self._next == -math.inf else self._next) + self.dt
             while self._next <= t + 1e-9:  # a caller that skipped periods
@@ -88,5 +92,12 @@ def load_controller(run_dir) -> PolicyController:
     env = config.get("env_kwargs", {})
     actuation = env.get("actuation", "full")
     limit = env.get("torque_limit", MODE_DEFAULTS[actuation]["torque_limit"])
-    model = algos[config["algo"]].load(str(model_path), device="cpu")
+    import torch
+
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)  # the policy's layers are built in the default dtype: SB3's float32
+    try:
+        model = algos[config["algo"]].load(str(model_path), device="cpu")
+    finally:
+        torch.set_default_dtype(default)
     return PolicyController(model, ACTUATION[actuation], limit, env.get("dt", 0.05))

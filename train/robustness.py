@@ -21,6 +21,10 @@ the library's kernels (:mod:`torchdyn_arm.fused_core`) with one set of parameter
 are written here as the protocol defines them. Noise is drawn from a seeded generator, so a run is reproducible
 but its noise is not the lab's (theirs comes from NumPy's global state).
 
+From a shell, for a training run of the acrobot or pendubot mode (its ``config.json`` names the robot)::
+
+    python -m train.robustness runs/<name>      # writes runs/<name>/robustness.json
+
 A controller is ``u = controller(t, x)`` on a batch: ``x (N, 4)`` the measured states ``(q1, q2, q̇1, q̇2)``
 (q = 0 hanging down), ``u (N, 2)`` the commanded torques (N·m), ``t`` the time (s); an optional ``reset()`` is
 called before the batch starts.
@@ -28,7 +32,10 @@ called before the batch starts.
 
 from __future__ import annotations
 
+import argparse
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -38,7 +45,7 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT
 
 __all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "Cases", "protocol_cases", "applied_limits", "plant_chains",
-           "simulate", "success", "scores", "run_protocol"]
+           "simulate", "success", "scores", "run_protocol", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -310,9 +317,46 @@ def scores(cases: Cases, succeeded: np.ndarray) -> dict:
     return out
 
 
-def run_protocol(controller, robot: str, seed: int = 0, progress=None) -> dict:
+def run_protocol(controller, robot: str, seed: int = 0, progress=None, t_final: float = T_FINAL) -> dict:
     """The whole protocol for ``controller`` on ``robot``: ``{"scores": ..., "success": (722,) bools, "cases":
-    Cases}``."""
-    cases = protocol_cases(seed)
-    ok = success(simulate(controller, cases, robot, seed, progress=progress))
+    Cases}`` (``t_final`` other than 10 s: a quick check, not the protocol's scores)."""
+    cases = protocol_cases(seed, t_final=t_final)
+    ok = success(simulate(controller, cases, robot, seed, t_final=t_final, progress=progress))
     return {"scores": scores(cases, ok), "success": ok, "cases": cases}
+
+
+def main(argv=None) -> dict:
+    """``python -m train.robustness RUN [--seed S]``: the protocol for a training run's policy
+    (:func:`torchdyn_arm.control.load_controller`); the robot is the run's actuation. Writes
+    ``RUN/robustness.json`` (the scores and each run's success) and prints the scores."""
+    from tqdm import tqdm
+
+    from torchdyn_arm.control import load_controller
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path, help="a training run directory (config.json, model.zip)")
+    ap.add_argument("--seed", type=int, default=0, help="seeds the perturbation profiles and the noise")
+    ap.add_argument("--seconds", type=float, default=T_FINAL, help="episode length (the protocol's: 10 s; shorter "
+                    "runs are a quick check of the command, not scores)")
+    args = ap.parse_args(argv)
+    controller = load_controller(args.run)
+    robot = json.loads((args.run / "config.json").read_text()).get("env_kwargs", {}).get("actuation", "full")
+    if robot not in ("acrobot", "pendubot"):
+        raise SystemExit(f"error: the protocol is for the acrobot or pendubot; {args.run} trained {robot!r}")
+    bar = tqdm(total=len(_times(t_final=args.seconds)), unit="step", desc=f"{robot}: 722 runs")
+    out = run_protocol(controller, robot, args.seed, progress=lambda k, steps: bar.update(k - bar.n),
+                       t_final=args.seconds)
+    bar.update(bar.total - bar.n)
+    bar.close()
+    cases = out["cases"]
+    record = {"robot": robot, "seed": args.seed, "seconds": args.seconds, "scores": out["scores"],
+              "runs": [{"test": str(t), "value": int(v), "success": bool(ok)}
+                       for t, v, ok in zip(cases.test, cases.value, out["success"], strict=True)]}
+    (args.run / "robustness.json").write_text(json.dumps(record, indent=1))
+    for name, score in out["scores"].items():
+        print(f"{name:>18}: {score:.3f}")
+    return out["scores"]
+
+
+if __name__ == "__main__":
+    main()
