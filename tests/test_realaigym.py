@@ -1,4 +1,5 @@
-"""The RealAIGym performance score v2 against hand-computed cases and the lab's published scores."""
+"""The RealAIGym performance score v2 against hand-computed cases and the lab's published scores (real hardware
+and simulation)."""
 
 import json
 import math
@@ -58,6 +59,16 @@ def test_reproduces_the_published_real_hardware_scores(name):
     for column, key in KEYS.items():
         if column in published:
             assert out[key] == pytest.approx(published[column], rel=1e-9, abs=1e-12), key
+    assert round(out["score"], 3) == round(published["RealAI Score"], 3)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (DATA / "simulation").glob("*.npz")))
+def test_reproduces_the_published_simulation_scores(name):
+    published = json.loads((DATA / "simulation" / "published_scores_v2.json").read_text())[name]
+    d = dict(np.load(DATA / "simulation" / f"{name}.npz"))
+    out = realaigym.performance_score(d["t"], d["x"], d["u"], realaigym.SIMULATION_V2)
+    for column, key in KEYS.items():
+        assert out[key] == pytest.approx(published[column], rel=1e-9, abs=1e-12), key
     assert round(out["score"], 3) == round(published["RealAI Score"], 3)
 
 
