@@ -25,7 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PolicyController", "load_controller"]
+__all__ = ["PolicyController", "TVLQRController", "SHIPPED", "load_controller"]
+
+#: the controllers that ship with the package, by name, and their files under ``torchdyn_arm/controllers/``
+SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz"}
+
+
+def _states(x) -> np.ndarray:
+    """``x`` as a finite float64 array of shape ``(4,)`` or ``(N, 4)``, else a ``ValueError``."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim not in (1, 2) or x.shape[-1] != 4 or not np.isfinite(x).all():
+        got = f"shape {x.shape}" if x.ndim not in (1, 2) or x.shape[-1] != 4 else "non-finite values"
+        raise ValueError(f"x must be 4 finite numbers (q1, q2, q̇1, q̇2) or a batch (N, 4) of them, got {got}")
+    return x
 
 
 class PolicyController:
@@ -53,10 +65,7 @@ class PolicyController:
     def __call__(self, t, x) -> np.ndarray:
         """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``; or, for a batch of runs that share
         the clock, ``(N, 2)`` for states ``x (N, 4)``."""
-        x = np.asarray(x, dtype=np.float64)
-        if x.ndim not in (1, 2) or x.shape[-1] != 4 or not np.isfinite(x).all():
-            got = f"shape {x.shape}" if x.ndim not in (1, 2) or x.shape[-1] != 4 else "non-finite values"
-            raise ValueError(f"x must be 4 finite numbers (q1, q2, q̇1, q̇2) or a batch (N, 4) of them, got {got}")
+        x = _states(x)
         t = 0.0 if t is None else float(t)
         if t + 1e-9 >= self._next or self._u.shape[:-1] != x.shape[:-1]:  # a new control period: act
             v = np.clip(x[..., 2:], -self.max_speed, self.max_speed)
@@ -73,9 +82,70 @@ class PolicyController:
         return self._u.copy()
 
 
-def load_controller(run_dir) -> PolicyController:
-    """The policy of a training run (``runs/<name>/`` as ``python -m train.sac`` writes it: ``config.json`` and
-    ``model.zip``) as a :class:`PolicyController` with the run's actuation, torque limit and control period."""
+class TVLQRController:
+    """A swing-up trajectory tracked by time-varying LQR, then LQR at the top (``python -m train.tvlqr`` makes
+    them), as ``u = c(t, x)``.
+
+    Along the trajectory ``u_j = u*(t) + K(t) (x - x*(t))`` on the active joint ``j``, with the knot states
+    ``x*``, torques ``u*`` and gains ``K`` (every ``knot`` seconds) interpolated linearly in time, so that the
+    torque changes smoothly from call to call; after its end ``u_j = K_top (x - (π, 0, 0, 0))`` with both
+    angle errors wrapped to [-π, π). Clipped to ``±torque_limit``. Every call acts (no hold).
+
+    Args:
+        joint: the active joint (0: shoulder, the pendubot; 1: elbow, the acrobot).
+        x: knot states ``(T + 1, 4)``; u: knot torques ``(T,)`` (N·m); K: gains ``(T, 4)``; K_top ``(4,)``.
+        knot: s; torque_limit: N·m.
+    """
+
+    def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float):
+        self.joint, self.knot, self.torque_limit = int(joint), float(knot), float(torque_limit)
+        self.x, self.u, self.K, self.K_top = (np.asarray(a, dtype=np.float64) for a in (x, u, K, K_top))
+        self.reset()
+
+    def reset(self) -> None:
+        """Nothing to forget: the controller has no state (the protocol's interface)."""
+
+    def __call__(self, t, x) -> np.ndarray:
+        """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``, or ``(N, 2)`` for ``x (N, 4)``."""
+        x = _states(x)
+        X, u = np.atleast_2d(x), np.zeros((len(np.atleast_2d(x)), 2))
+        s = (0.0 if t is None else float(t)) / self.knot
+        k = int(s + 1e-9)
+        if k < len(self.u):
+            w = min(max(s - k, 0.0), 1.0)  # between knots k and k + 1: the reference and gains interpolated
+            nxt = min(k + 1, len(self.u) - 1)
+            x_ref = (1 - w) * self.x[k] + w * self.x[k + 1]
+            u_ref = (1 - w) * self.u[k] + w * self.u[nxt]
+            u[:, self.joint] = u_ref + (X - x_ref) @ ((1 - w) * self.K[k] + w * self.K[nxt])
+        else:
+            e = X - np.array([math.pi, 0.0, 0.0, 0.0])
+            e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
+            u[:, self.joint] = e @ self.K_top
+        u = np.clip(u, -self.torque_limit, self.torque_limit)
+        return u[0] if x.ndim == 1 else u
+
+    def save(self, path) -> None:
+        """Write the controller to an ``.npz`` file (:meth:`load` reads it)."""
+        np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
+                 torque_limit=self.torque_limit)
+
+    @classmethod
+    def load(cls, path) -> TVLQRController:
+        """The controller :meth:`save` wrote to ``path``."""
+        d = np.load(path)
+        return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]))
+
+
+def load_controller(run_dir):
+    """A shipped controller by name (:data:`SHIPPED`: ``"realaigym-acrobot"``, ``"realaigym-pendubot"``, each a
+    :class:`TVLQRController` made by ``python -m train.tvlqr``),
+    or the policy of a training run (``runs/<name>/`` as ``python -m train.sac`` writes it: ``config.json``
+    and ``model.zip``) as a :class:`PolicyController` with the run's actuation, torque limit and control
+    period."""
+    if isinstance(run_dir, str) and run_dir in SHIPPED:
+        return TVLQRController.load(Path(__file__).parent / "controllers" / SHIPPED[run_dir])
+    if isinstance(run_dir, str) and run_dir.startswith("realaigym-"):
+        raise ValueError(f"run_dir: no shipped controller named {run_dir!r}; shipped: {sorted(SHIPPED)}")
     run_dir = Path(run_dir)
     config_path, model_path = run_dir / "config.json", run_dir / "model.zip"
     for path in (config_path, model_path):

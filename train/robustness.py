@@ -241,13 +241,15 @@ class _Plant:
 
 
 def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT, t_final: float = T_FINAL,
-             progress=None) -> np.ndarray:
+             progress=None, record: bool = False):
     """Every run of ``cases`` at once under ``controller`` (module docstring), the lab's simulator step by step:
     the measurement (the state ``int(d / dt) + 1`` records back, velocity noise), the controller, the applied
     torque (responsiveness, torque noise on the active joint, the torque limits, then the perturbation), an RK4
     step. ``seed`` seeds the noise: each step draws ``(2, N, 2)`` standard normals, the measurement's then the
     torque's. Returns the final states ``(N, 4)`` (``inf`` for a run whose state stopped being finite);
-    ``progress(k, steps)`` is called every 100 steps."""
+    ``progress(k, steps)`` is called every 100 steps. ``record``: also the trajectories, ``(final, t (steps,),
+    x (N, steps, 4), u (N, steps, 2))`` with ``x`` the state at each step's start and ``u`` the torque applied
+    during it (the rows of the lab's ``sim_swingup.csv``)."""
     if len(cases) == 0:
         raise ValueError("cases must hold at least one run, got none")
     limits = applied_limits(robot)
@@ -266,6 +268,7 @@ def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT
     blown = np.zeros(N, dtype=bool)
     if hasattr(controller, "reset"):
         controller.reset()
+    xs, us = (np.zeros((N, steps, 4)), np.zeros((N, steps, 2))) if record else (None, None)
     for k, t in enumerate(ts):
         history[k % len(history)] = x.numpy()
         measured = history[np.maximum(k + 1 - back, 0) % len(history), rows].copy()
@@ -279,6 +282,8 @@ def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT
         if index < cases.perturbation.shape[-1]:
             nu = nu + cases.perturbation[:, :, index]
         last = nu
+        if record:
+            xs[:, k], us[:, k] = history[k % len(history)], nu
         x = plant.rk4(x, torch.from_numpy(nu), dt)
         bad = ~torch.isfinite(x).all(-1)
         if bad.any():  # a run that blew up has failed; it rests at the bottom so the controller sees numbers
@@ -288,7 +293,7 @@ def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT
             progress(k, steps)
     final = x.numpy()
     final[blown] = np.inf
-    return final
+    return (final, np.array(ts), xs, us) if record else final
 
 
 def success(final: np.ndarray) -> np.ndarray:

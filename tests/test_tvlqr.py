@@ -1,0 +1,86 @@
+"""The model-based RealAIGym entry's parts: finite-difference linearizations, the Riccati recursion, the
+iLQR's descent, the controller's interpolation, hand-over and clipping, and the shipped controllers' swing-ups."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from train import realaigym, tvlqr
+
+
+def test_linearize_recovers_a_linear_system():
+    rng = np.random.default_rng(0)
+    A, b = rng.standard_normal((4, 4)), rng.standard_normal(4)
+    f = lambda X, U: X @ torch.from_numpy(A).T + U[:, None] * torch.from_numpy(b)
+    At, Bt = tvlqr.linearize(f, rng.standard_normal((7, 4)), rng.standard_normal(7))
+    np.testing.assert_allclose(At, np.broadcast_to(A, (7, 4, 4)), atol=1e-8)
+    np.testing.assert_allclose(Bt[..., 0], np.broadcast_to(b, (7, 4)), atol=1e-8)
+
+
+def test_riccati_recursion_converges_to_scipys_lqr():
+    from scipy.linalg import solve_discrete_are
+
+    A, b = tvlqr.linearize(tvlqr.step_model("pendubot"), tvlqr.GOAL[None], np.zeros(1))
+    Q, R = np.diag([10.0, 10.0, 0.5, 0.5]), 0.1
+    P = solve_discrete_are(A[0], b[0], Q, np.array([[R]]))
+    K_inf = -(b[0].T @ P @ A[0]) / (R + b[0].T @ P @ b[0])
+    K = tvlqr.tvlqr_gains(np.repeat(A, 400, 0), np.repeat(b, 400, 0), np.zeros((4, 4)))
+    np.testing.assert_allclose(K[0], K_inf[0], rtol=1e-8)
+    K_top, _ = tvlqr.lqr_top("pendubot", tvlqr.KNOT)
+    np.testing.assert_allclose(K_top, K_inf[0], rtol=1e-8)
+    assert np.abs(np.linalg.eigvals(A[0] + np.outer(b[0, :, 0], K_top))).max() < 1  # it stabilizes the top
+
+
+def test_ilqr_lowers_its_cost_on_a_trajectory_of_the_model():
+    costs = []
+    xs, us, J = tvlqr.ilqr("acrobot", horizon=0.3, iterations=4, progress=lambda it, c: costs.append(c))
+    assert costs == sorted(costs, reverse=True) and J == costs[-1]
+    f = tvlqr.step_model("acrobot")
+    x = torch.zeros(1, 4)
+    for k in range(len(us)):  # the returned knots are the model's rollout of the returned torques
+        x = f(x, torch.tensor([us[k]]))
+        np.testing.assert_allclose(x[0].numpy(), xs[k + 1], atol=1e-12)
+    assert np.abs(us).max() <= realaigym.TORQUE_LIMIT
+
+
+def test_controller_interpolates_between_knots_hands_over_to_lqr_and_clips():
+    from torchdyn_arm.control import TVLQRController
+
+    T = 3
+    c = TVLQRController(1, np.zeros((T + 1, 4)), np.array([1.0, 2.0, 3.0]), np.tile([1.0, 0, 0, 0], (T, 1)),
+                        np.array([-100.0, 0, 0, 0]), knot=0.01, torque_limit=6.0)
+    x = np.array([[0.5, 0, 0, 0], [0.0, 0, 0, 0]])
+    np.testing.assert_allclose(c(0.0, x), [[0, 1.5], [0, 1.0]])
+    np.testing.assert_allclose(c(0.004, 2 * x), [[0, 2.4], [0, 1.4]])  # 0.4 of the way to the next knot
+    np.testing.assert_allclose(c(0.01, x), [[0, 2.5], [0, 2.0]])
+    np.testing.assert_allclose(c(0.025, x), [[0, 3.5], [0, 3.0]])  # past the last knot's torque: held
+    top = np.array([[math.pi + 0.01, 0, 0, 0], [-math.pi + 0.01, 0, 0, 0], [math.pi + 0.5, 0, 0, 0]])
+    np.testing.assert_allclose(c(0.03, top), [[0, -1.0], [0, -1.0], [0, -6.0]])  # wrapped, then clipped
+    np.testing.assert_allclose(c(0.03, top[0]), [0, -1.0])  # one state in, one torque pair out
+    with pytest.raises(ValueError, match="x must be 4 finite numbers"):
+        c(0.03, [0.0, np.nan, 0.0, 0.0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["acrobot", "pendubot"])
+def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
+    from torchdyn_arm.control import SHIPPED, TVLQRController, load_controller
+    from train import robustness
+
+    c = load_controller(f"realaigym-{robot}")
+    assert isinstance(c, TVLQRController) and c.joint == {"acrobot": 1, "pendubot": 0}[robot]
+    c.save(tmp_path / "c.npz")
+    again = TVLQRController.load(tmp_path / "c.npz")
+    np.testing.assert_array_equal(again.K, c.K)
+    with pytest.raises(ValueError, match=r"no shipped controller named 'realaigym-cartpole'; shipped: "):
+        load_controller("realaigym-cartpole")
+    assert sorted(SHIPPED) == ["realaigym-acrobot", "realaigym-pendubot"]
+    cases = robustness.protocol_cases()
+    nominal = cases.select(np.flatnonzero(cases.test == "delay")[:1])
+    _, t, x, u = robustness.simulate(c, nominal, robot, record=True)
+    out = realaigym.performance_score(t, x[0], u[0])
+    # the scores python -m train.tvlqr measured for them (the same simulation, to rounding)
+    assert out["success"] == 1.0
+    assert out["score"] == pytest.approx({"acrobot": 0.3254, "pendubot": 0.3910}[robot], abs=2e-3)

@@ -1,0 +1,247 @@
+"""A model-based RealAIGym entry: an iLQR swing-up, TVLQR tracking of it, LQR at the top.
+
+``python -m train.tvlqr --robot pendubot`` computes the swing-up of the RealAIGym robot
+(:data:`train.realaigym.ROBOT`, 6 N·m on the active joint) from hanging at rest, scores it with the leaderboard's
+performance score v2 (the lab's simulation: RK4 at 2 ms, 10 s) and its robustness protocol v2
+(:mod:`train.robustness`), and writes ``runs/tvlqr_<robot>/``: ``controller.npz``
+(:meth:`torchdyn_arm.control.TVLQRController.load` reads it), ``scores.json`` and ``swingup.png`` (angles and
+torque of the nominal swing-up).
+
+- **iLQR** (Li & Todorov 2004; Tassa et al. 2012) optimizes the active joint's torque, held over knots of
+  :data:`KNOT` = 10 ms, of the library's model stepped by :class:`torchdyn_arm.RK4` at 2 ms (the benchmark's
+  integration), for the cost ``Σ (eᵀ Q e + R u²) Δt + e_Tᵀ Q_f e_T`` with ``e = x - (π, 0, 0, 0)``. The
+  linearizations come from central differences of the step, all knots in one batch. Controls are clipped to the
+  limit; a clipped knot gets no feedback.
+- **TVLQR** along the optimized trajectory (the discrete Riccati recursion of its linearizations, ending in the
+  top's LQR cost-to-go) gives the feedback ``u = u*_k + K_k (x - x*_k)``, computed at each knot and held over it.
+- **LQR** at the top (the 2 ms discretization) takes over at the end of the trajectory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchdyn_arm.control import TVLQRController
+
+from .realaigym import DT, TORQUE_LIMIT, chain, performance_score
+
+__all__ = ["KNOT", "RECIPES", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains", "lqr_top", "controller", "main"]
+
+KNOT = 0.01  # s: the torque is held over a knot
+#: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
+#: from a sinusoid, then a longer horizon (so the trajectory ends at rest on top) with a larger torque cost
+RECIPES = {
+    "pendubot": ({"horizon": 1.5, "iterations": 100, "Q": (0.0, 0.0, 0.02, 0.02), "R": 1.0, "guess": (2.0, 0.6, 0.6)},
+                 {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5}),
+    "acrobot": ({"horizon": 1.5, "iterations": 100, "Q": (0.0, 0.0, 0.02, 0.02), "R": 1.0, "guess": (2.0, 0.6, 0.6)},
+                {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5}),
+}
+GOAL = np.array([math.pi, 0.0, 0.0, 0.0])
+_ACTIVE = {"acrobot": 1, "pendubot": 0}
+
+
+def _active(robot: str) -> int:
+    if robot not in _ACTIVE:
+        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
+    return _ACTIVE[robot]
+
+
+def step_model(robot: str, dt: float = KNOT, substep: float = DT):
+    """``f(X (B, 4), U (B,)) -> X (B, 4)``: the robot's state after ``dt`` with the active joint's torque ``U``
+    (N·m) held, ``dt / substep`` steps of :class:`torchdyn_arm.RK4`."""
+    import torchdyn_arm as tda
+
+    j, model = _active(robot), tda.RK4(chain(), substep)
+    n = round(dt / substep)
+
+    def f(X: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+        q, v = X[:, :2], X[:, 2:]
+        tau = torch.zeros_like(q)
+        tau[:, j] = U
+        for _ in range(n):
+            q, v = model.step(q, v, tau)
+        return torch.cat([q, v], -1)
+
+    return f
+
+
+def linearize(f, xs: np.ndarray, us: np.ndarray, eps: float = 1e-6):
+    """``A (T, 4, 4)``, ``B (T, 4, 1)`` of ``x' = f(x, u)`` at the knots ``xs (T, 4)``, ``us (T,)`` by central
+    differences, all ``10 T`` evaluations in one batch."""
+    T = len(us)
+    X, U = np.repeat(xs[:, None], 10, 1), np.repeat(us[:, None], 10, 1)
+    for i in range(4):
+        X[:, 2 * i, i] += eps
+        X[:, 2 * i + 1, i] -= eps
+    U[:, 8] += eps
+    U[:, 9] -= eps
+    with torch.no_grad():
+        out = f(torch.from_numpy(X.reshape(-1, 4)), torch.from_numpy(U.reshape(-1))).numpy().reshape(T, 10, 4)
+    A = np.stack([(out[:, 2 * i] - out[:, 2 * i + 1]) / (2 * eps) for i in range(4)], -1)
+    return A, ((out[:, 8] - out[:, 9]) / (2 * eps))[:, :, None]
+
+
+def _rollout(f, us, limit, ref=None, k=None, K=None, alpha=1.0):
+    x = torch.zeros(1, 4, dtype=torch.float64)
+    xs, applied = [x[0].numpy()], np.zeros(len(us))
+    with torch.no_grad():
+        for t in range(len(us)):
+            u = us[t] if k is None else us[t] + alpha * k[t] + K[t] @ (xs[t] - ref[t])
+            applied[t] = min(max(u, -limit), limit)
+            x = f(x, torch.tensor([applied[t]], dtype=torch.float64))
+            xs.append(x[0].numpy())
+    return np.array(xs), applied
+
+
+def ilqr(robot: str, horizon: float = 3.0, iterations: int = 150, Q=(1.0, 1.0, 0.05, 0.05), R: float = 0.05,
+         Qf=(2000.0, 2000.0, 100.0, 100.0), guess=(2.0, 0.9, 1.5), init=None, progress=None):
+    """The iLQR swing-up from rest (module docstring) over ``horizon`` seconds: ``(x (T + 1, 4), u (T,),
+    cost)``. The first guess is a sinusoid ``guess = (amplitude N·m, period s, duration s)`` (rest is a
+    stationary point: no gradient leaves it), or the torques ``init`` (N·m per knot; cut or padded with zeros to
+    the horizon). ``progress(iteration, cost)`` after each iteration."""
+    f, T, limit = step_model(robot), round(horizon / KNOT), TORQUE_LIMIT
+    Qm, Qfm = np.diag(Q), np.diag(Qf)
+    t = np.arange(T) * KNOT
+
+    def cost(xs, us):
+        e = xs - GOAL
+        return float(KNOT * (np.einsum("ti,ij,tj->", e[:-1], Qm, e[:-1]) + R * (us**2).sum()) + e[-1] @ Qfm @ e[-1])
+
+    if init is None:
+        amplitude, period, duration = guess
+        first = amplitude * np.sin(2 * math.pi * t / period) * (t < duration)
+    else:
+        first = np.zeros(T)
+        first[: min(T, len(init))] = np.asarray(init, dtype=np.float64)[:T]
+    xs, us = _rollout(f, first, limit)
+    J, mu = cost(xs, us), 1e-2
+    for it in range(iterations):
+        A, B = linearize(f, xs[:-1], us)
+        Vx, Vxx = 2 * Qfm @ (xs[-1] - GOAL), 2 * Qfm
+        k, K = np.zeros(T), np.zeros((T, 4))
+        for n in reversed(range(T)):
+            Qx = 2 * KNOT * Qm @ (xs[n] - GOAL) + A[n].T @ Vx
+            Qu = 2 * KNOT * R * us[n] + B[n, :, 0] @ Vx
+            Qxx = 2 * KNOT * Qm + A[n].T @ Vxx @ A[n]
+            Quu = 2 * KNOT * R + B[n, :, 0] @ Vxx @ B[n, :, 0] + mu  # Levenberg–Marquardt on the control
+            Qux = B[n, :, 0] @ Vxx @ A[n]
+            k[n], K[n] = -Qu / Quu, -Qux / Quu
+            if abs(us[n]) >= limit - 1e-9 and np.sign(us[n] + k[n]) == np.sign(us[n]):  # pushing into the clip
+                k[n], K[n] = 0.0, 0.0
+            Vx = Qx + K[n] * Quu * k[n] + K[n] * Qu + Qux * k[n]
+            Vxx = Qxx + Quu * np.outer(K[n], K[n]) + np.outer(K[n], Qux) + np.outer(Qux, K[n])
+            Vxx = 0.5 * (Vxx + Vxx.T)
+        for alpha in (1.0, 0.5, 0.25, 0.1, 0.03):
+            xn, un = _rollout(f, us, limit, xs, k, K, alpha)
+            if (Jn := cost(xn, un)) < J:
+                xs, us, J = xn, un, Jn
+                mu = max(mu / 3, 1e-4)
+                break
+        else:
+            mu *= 4
+        if progress is not None:
+            progress(it, J)
+        if mu > 1e8:
+            break
+    return xs, us, J
+
+
+def tvlqr_gains(A, B, P_final, Q=(10.0, 10.0, 0.5, 0.5), R: float = 0.1) -> np.ndarray:
+    """``K (T, 4)`` of the discrete Riccati recursion ``P ← Q + Aᵀ P A - Aᵀ P B (R + Bᵀ P B)⁻¹ Bᵀ P A``
+    backwards from ``P_final``, with ``u = u* + K (x - x*)``; ``A (T, 4, 4)``, ``B (T, 4, 1)``."""
+    P, Qm, K = P_final, np.diag(Q), np.zeros((len(A), 4))
+    for n in reversed(range(len(A))):
+        b = B[n, :, 0]
+        K[n] = -(b @ P @ A[n]) / (R + b @ P @ b)
+        Acl = A[n] + np.outer(b, K[n])
+        P = Qm + R * np.outer(K[n], K[n]) + Acl.T @ P @ Acl
+    return K
+
+
+def lqr_top(robot: str, dt: float, Q=(10.0, 10.0, 0.5, 0.5), R: float = 0.1):
+    """The discrete LQR at the top for a torque held over ``dt``: ``(K (4,), P (4, 4))`` with ``u = K (x - x_top)``."""
+    from scipy.linalg import solve_discrete_are
+
+    A, B = linearize(step_model(robot, dt, min(dt, DT)), GOAL[None], np.zeros(1))
+    A, b = A[0], B[0]
+    P = solve_discrete_are(A, b, np.diag(Q), np.array([[R]]))
+    return -((b.T @ P @ A) / (R + b.T @ P @ b))[0], P
+
+
+def controller(robot: str, xs: np.ndarray, us: np.ndarray) -> TVLQRController:
+    """The :class:`~torchdyn_arm.control.TVLQRController` of a swing-up ``xs (T + 1, 4)``, ``us (T,)`` on knots
+    of :data:`KNOT`: TVLQR gains along it (ending in the top's LQR cost-to-go at the knot's hold) and the top's
+    LQR at 2 ms."""
+    A, B = linearize(step_model(robot), xs[:-1], us)
+    K_top, _ = lqr_top(robot, DT)
+    _, P_knot = lqr_top(robot, KNOT)
+    return TVLQRController(_active(robot), xs, us, tvlqr_gains(A, B, P_knot), K_top, KNOT, TORQUE_LIMIT)
+
+
+def _plot(path, t, x, u, robot):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+    ax[0].plot(t, x[:, 0], label="q1")
+    ax[0].plot(t, x[:, 1], label="q2")
+    ax[0].axhline(math.pi, color="gray", lw=0.5)
+    ax[0].set_ylabel("angle (rad)")
+    ax[0].legend(loc="lower right")
+    ax[1].plot(t, u[:, _active(robot)], color="C3")
+    ax[1].set_ylabel("torque (N·m)")
+    ax[1].set_xlabel("time (s)")
+    ax[0].set_title(f"RealAIGym {robot}: iLQR swing-up, TVLQR, LQR (nominal plant, 2 ms RK4)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    """``python -m train.tvlqr --robot R [--out DIR] [--no-robustness]``: module docstring (the stages of
+    :data:`RECIPES`)."""
+    from tqdm import tqdm
+
+    from . import robustness
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot", choices=sorted(_ACTIVE), default="pendubot")
+    ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/tvlqr_<robot>)")
+    ap.add_argument("--no-robustness", action="store_true", help="only the performance score")
+    args = ap.parse_args(argv)
+    out = args.out or Path("runs") / f"tvlqr_{args.robot}"
+    out.mkdir(parents=True, exist_ok=True)
+    us, J = None, None
+    for n, stage in enumerate(RECIPES[args.robot]):
+        bar = tqdm(total=stage["iterations"], desc=f"iLQR {args.robot}, stage {n + 1}")
+        xs, us, J = ilqr(args.robot, **stage, init=us,
+                         progress=lambda it, cost, bar=bar: (bar.update(1), bar.set_postfix(cost=f"{cost:.4g}")))
+        bar.close()
+    policy = controller(args.robot, xs, us)
+    policy.save(out / "controller.npz")
+    cases = robustness.protocol_cases()
+    nominal = cases.select(np.flatnonzero(cases.test == "delay")[:1])  # delay 0: the nominal plant
+    _, t, x, u = robustness.simulate(policy, nominal, args.robot, record=True)
+    performance = performance_score(t, x[0], u[0])
+    _plot(out / "swingup.png", t, x[0], u[0], args.robot)
+    result = {"robot": args.robot, "ilqr_cost": J, "performance": performance}
+    if not args.no_robustness:
+        bar = tqdm(total=5000, unit="step", desc=f"robustness {args.robot}: 722 runs")
+        rob = robustness.run_protocol(policy, args.robot, progress=lambda k, steps: bar.update(k - bar.n))
+        bar.close()
+        result["robustness"] = rob["scores"]
+    (out / "scores.json").write_text(json.dumps(result, indent=1))
+    print(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
