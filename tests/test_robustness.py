@@ -172,5 +172,6 @@ def test_cli_scores_a_training_run(tmp_path, float32_default):
     scores = robustness.main([str(out), "--seconds", "0.05"])
     saved = json.loads((out / "robustness.json").read_text())
     assert saved["robot"] == "pendubot" and saved["scores"] == scores and len(saved["runs"]) == 722
+    assert (out / "robustness.png").stat().st_size > 10_000
     assert set(scores) == {*robustness.TESTS, "robustness"} and all(0 <= v <= 1 for v in scores.values())
     assert scores["robustness"] == 0.0  # 50 ms from hanging down is not a swing-up

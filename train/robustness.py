@@ -23,7 +23,7 @@ but its noise is not the lab's (theirs comes from NumPy's global state).
 
 From a shell, for a training run of the acrobot or pendubot mode (its ``config.json`` names the robot)::
 
-    python -m train.robustness runs/<name>      # writes runs/<name>/robustness.json
+    python -m train.robustness runs/<name>      # writes runs/<name>/robustness.json and robustness.png
 
 A controller is ``u = controller(t, x)`` on a batch: ``x (N, 4)`` the measured states ``(q1, q2, q̇1, q̇2)``
 (q = 0 hanging down), ``u (N, 2)`` the commanded torques (N·m), ``t`` the time (s); an optional ``reset()`` is
@@ -45,7 +45,7 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT
 
 __all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "Cases", "protocol_cases", "applied_limits", "plant_chains",
-           "simulate", "success", "scores", "run_protocol", "main"]
+           "simulate", "success", "scores", "run_protocol", "plot", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -330,10 +330,54 @@ def run_protocol(controller, robot: str, seed: int = 0, progress=None, t_final: 
     return {"scores": scores(cases, ok), "success": ok, "cases": cases}
 
 
+_VALUE_AXES = {"measurement_noise": ("velocity noise σ (rad/s)", np.linspace(0.0, 0.5, VALUES)),
+               "u_noise": ("torque noise σ (N·m)", np.linspace(0.0, 1.1, VALUES)),
+               "u_responsiveness": ("responsiveness k", np.linspace(0.1, 2.0, VALUES)),
+               "delay": ("delay (s)", np.linspace(0.0, 0.04, VALUES))}
+
+
+def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
+    """Write a figure of the protocol's outcome to ``path``: per varied quantity the success rate over its 21
+    values (model parameters: one row each; perturbations: each profile's outcome)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
+    model = cases.test == "model"
+    grid = succeeded[model].reshape(len(_MODEL_VARIATIONS), VALUES).astype(float)
+    ax = axes[0, 0]
+    ax.imshow(grid, aspect="auto", cmap="RdYlGn", vmin=0, vmax=1, extent=(0.75, 1.25, len(grid) - 0.5, -0.5))
+    ax.set_yticks(range(len(grid)), _MODEL_VARIATIONS)
+    ax.set_xlabel("value / nominal (Ir: 0 to 1e-4 kg·m²; b, cf: −max to +max)")
+    ax.set_title(f"model: {scores(cases, succeeded)['model']:.2f}")
+    for ax, test in zip(axes.flat[1:5], _VALUE_AXES, strict=True):
+        label, values = _VALUE_AXES[test]
+        mask = cases.test == test
+        rate = [succeeded[mask][cases.value[mask] == v].mean() for v in range(VALUES)]
+        ax.plot(values, rate, "o-")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_xlabel(label)
+        ax.set_ylabel("success rate")
+        ax.set_title(f"{test}: {scores(cases, succeeded)[test]:.2f}")
+    ax = axes[1, 2]
+    ok = succeeded[cases.test == "perturbation"]
+    ax.bar(range(len(ok)), ok.astype(float), color=np.where(ok, "tab:green", "tab:red"))
+    ax.set_xlabel("perturbation profile")
+    ax.set_yticks([0, 1], ["fail", "success"])
+    ax.set_title(f"perturbation: {ok.mean():.2f}")
+    fig.suptitle(f"{title} RealAIGym robustness v2: {scores(cases, succeeded)['robustness']:.3f}".strip())
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main(argv=None) -> dict:
     """``python -m train.robustness RUN [--seed S]``: the protocol for a training run's policy
     (:func:`torchdyn_arm.control.load_controller`); the robot is the run's actuation. Writes
-    ``RUN/robustness.json`` (the scores and each run's success) and prints the scores."""
+    ``RUN/robustness.json`` (the scores and each run's success) and ``RUN/robustness.png`` (:func:`plot`), and
+    prints the scores."""
     from tqdm import tqdm
 
     from torchdyn_arm.control import load_controller
@@ -358,6 +402,7 @@ def main(argv=None) -> dict:
               "runs": [{"test": str(t), "value": int(v), "success": bool(ok)}
                        for t, v, ok in zip(cases.test, cases.value, out["success"], strict=True)]}
     (args.run / "robustness.json").write_text(json.dumps(record, indent=1))
+    plot(args.run / "robustness.png", cases, out["success"], title=robot)
     for name, score in out["scores"].items():
         print(f"{name:>18}: {score:.3f}")
     return out["scores"]

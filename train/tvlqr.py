@@ -5,7 +5,7 @@
 performance score v2 (the lab's simulation: RK4 at 2 ms, 10 s) and its robustness protocol v2
 (:mod:`train.robustness`), and writes ``runs/tvlqr_<robot>/``: ``controller.npz``
 (:meth:`torchdyn_arm.control.TVLQRController.load` reads it), ``scores.json`` and ``swingup.png`` (angles and
-torque of the nominal swing-up).
+torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.plot`).
 
 - **iLQR** (Li & Todorov 2004; Tassa et al. 2012) optimizes the active joint's torque, held over knots of
   :data:`KNOT` = 10 ms, of the library's model stepped by :class:`torchdyn_arm.RK4` at 2 ms (the benchmark's
@@ -238,6 +238,7 @@ def main(argv=None) -> dict:
         rob = robustness.run_protocol(policy, args.robot, progress=lambda k, steps: bar.update(k - bar.n))
         bar.close()
         result["robustness"] = rob["scores"]
+        robustness.plot(out / "robustness.png", rob["cases"], rob["success"], title=args.robot)
     (out / "scores.json").write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))
     return result
