@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["ROBOT", "TORQUE_LIMIT", "DT", "T_FINAL", "Normalization", "SIMULATION_V2", "REAL_HARDWARE_V2",
-           "chain", "env_kwargs", "tip_height", "swingup_time", "costs", "performance_score"]
+           "chain", "active_joint", "env_kwargs", "tip_height", "swingup_time", "costs", "performance_score"]
 
 #: design C.1, model 1.1 (the leaderboards' simulation: no damping, friction or motor inertia): masses (kg),
 #: lengths (m), joint → COM distances (m), inertias about the joint axes (kg·m²), gravity (m/s²)
@@ -46,12 +46,19 @@ def chain():
     return tda.double_pendulum(**_model())
 
 
+def active_joint(robot: str) -> int:
+    """The actuated joint of ``robot``: 1 (the elbow) for ``"acrobot"``, 0 (the shoulder) for ``"pendubot"``;
+    any other name is a ``ValueError``."""
+    if robot not in ("acrobot", "pendubot"):
+        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
+    return 1 if robot == "acrobot" else 0
+
+
 def env_kwargs(robot: str, dt: float = DT) -> dict:
     """Arguments of ``ForcedDoublePendulum-v1`` for the benchmark's ``robot`` (``"acrobot"`` or ``"pendubot"``):
     its model, 6 N·m on the active joint, no pushes, a 10 s episode at control period ``dt`` (s), one DEL
     step per control step."""
-    if robot not in ("acrobot", "pendubot"):
-        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
+    active_joint(robot)
     return {"actuation": robot, **_model(), "torque_limit": TORQUE_LIMIT, "push_magnitude": 0.0, "dt": dt,
             "substeps": 1, "max_episode_steps": round(T_FINAL / dt)}
 

@@ -42,10 +42,10 @@ import torch
 
 from torchdyn_arm import aot, fused_core, kernels, structure
 
-from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT
+from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT, active_joint
 
-__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "Cases", "protocol_cases", "applied_limits", "plant_chains",
-           "simulate", "success", "scores", "run_protocol", "plot", "main"]
+__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "applied_limits",
+           "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -54,6 +54,10 @@ REPETITIONS = 10  # runs per value of the noise tests
 PERTURBATIONS = 50  # random perturbation profiles
 TESTS = ("model", "measurement_noise", "u_noise", "u_responsiveness", "delay", "perturbation")
 _MODEL_VARIATIONS = ("Ir", "m1r1", "I1", "b1", "cf1", "m2r2", "m2", "I2", "b2", "cf2")
+#: the values of the other varied quantities: velocity noise σ (rad/s), torque noise σ (N·m), responsiveness,
+#: delay (s)
+SWEEPS = {"measurement_noise": np.linspace(0.0, 0.5, VALUES), "u_noise": np.linspace(0.0, 1.1, VALUES),
+          "u_responsiveness": np.linspace(0.1, 2.0, VALUES), "delay": np.linspace(0.0, 0.04, VALUES)}
 
 
 def _relative(x0: float) -> np.ndarray:
@@ -154,15 +158,15 @@ def protocol_cases(seed: int = 0, dt: float = DT, t_final: float = T_FINAL) -> C
                       "cf2": {"coulomb": (j, v)}}[name]
             add("model", value, **change)
             value += 1
-    for k, sigma in enumerate(np.linspace(0.0, 0.5, VALUES)):
+    for k, sigma in enumerate(SWEEPS["measurement_noise"]):
         for _ in range(REPETITIONS):
             add("measurement_noise", k, velocity_noise=sigma)
-    for k, sigma in enumerate(np.linspace(0.0, 1.1, VALUES)):
+    for k, sigma in enumerate(SWEEPS["u_noise"]):
         for _ in range(REPETITIONS):
             add("u_noise", k, torque_noise=sigma)
-    for k, response in enumerate(np.linspace(0.1, 2.0, VALUES)):
+    for k, response in enumerate(SWEEPS["u_responsiveness"]):
         add("u_responsiveness", k, response=response)
-    for k, delay in enumerate(np.linspace(0.0, 0.04, VALUES)):
+    for k, delay in enumerate(SWEEPS["delay"]):
         add("delay", k, delay=delay)
     rng = np.random.default_rng(seed)
     for k in range(PERTURBATIONS):
@@ -175,9 +179,9 @@ def protocol_cases(seed: int = 0, dt: float = DT, t_final: float = T_FINAL) -> C
 def applied_limits(robot: str) -> tuple:
     """The torque limits ``(joint 1, joint 2)`` of ``robot`` (N·m): :data:`~train.realaigym.TORQUE_LIMIT` on the
     active joint, 0 on the passive one."""
-    if robot not in ("acrobot", "pendubot"):
-        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
-    return (0.0, TORQUE_LIMIT) if robot == "acrobot" else (TORQUE_LIMIT, 0.0)
+    limits = [0.0, 0.0]
+    limits[active_joint(robot)] = TORQUE_LIMIT
+    return tuple(limits)
 
 
 def plant_chains(cases: Cases):
@@ -330,10 +334,8 @@ def run_protocol(controller, robot: str, seed: int = 0, progress=None, t_final: 
     return {"scores": scores(cases, ok), "success": ok, "cases": cases}
 
 
-_VALUE_AXES = {"measurement_noise": ("velocity noise σ (rad/s)", np.linspace(0.0, 0.5, VALUES)),
-               "u_noise": ("torque noise σ (N·m)", np.linspace(0.0, 1.1, VALUES)),
-               "u_responsiveness": ("responsiveness k", np.linspace(0.1, 2.0, VALUES)),
-               "delay": ("delay (s)", np.linspace(0.0, 0.04, VALUES))}
+_AXIS_LABELS = {"measurement_noise": "velocity noise σ (rad/s)", "u_noise": "torque noise σ (N·m)",
+                "u_responsiveness": "responsiveness k", "delay": "delay (s)"}
 
 
 def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
@@ -344,6 +346,7 @@ def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    score = scores(cases, succeeded)
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
     model = cases.test == "model"
     grid = succeeded[model].reshape(len(_MODEL_VARIATIONS), VALUES).astype(float)
@@ -351,23 +354,22 @@ def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
     ax.imshow(grid, aspect="auto", cmap="RdYlGn", vmin=0, vmax=1, extent=(0.75, 1.25, len(grid) - 0.5, -0.5))
     ax.set_yticks(range(len(grid)), _MODEL_VARIATIONS)
     ax.set_xlabel("value / nominal (Ir: 0 to 1e-4 kg·m²; b, cf: −max to +max)")
-    ax.set_title(f"model: {scores(cases, succeeded)['model']:.2f}")
-    for ax, test in zip(axes.flat[1:5], _VALUE_AXES, strict=True):
-        label, values = _VALUE_AXES[test]
+    ax.set_title(f"model: {score['model']:.2f}")
+    for ax, (test, values) in zip(axes.flat[1:5], SWEEPS.items(), strict=True):
         mask = cases.test == test
         rate = [succeeded[mask][cases.value[mask] == v].mean() for v in range(VALUES)]
         ax.plot(values, rate, "o-")
         ax.set_ylim(-0.05, 1.05)
-        ax.set_xlabel(label)
+        ax.set_xlabel(_AXIS_LABELS[test])
         ax.set_ylabel("success rate")
-        ax.set_title(f"{test}: {scores(cases, succeeded)[test]:.2f}")
+        ax.set_title(f"{test}: {score[test]:.2f}")
     ax = axes[1, 2]
     ok = succeeded[cases.test == "perturbation"]
     ax.bar(range(len(ok)), ok.astype(float), color=np.where(ok, "tab:green", "tab:red"))
     ax.set_xlabel("perturbation profile")
     ax.set_yticks([0, 1], ["fail", "success"])
     ax.set_title(f"perturbation: {ok.mean():.2f}")
-    fig.suptitle(f"{title} RealAIGym robustness v2: {scores(cases, succeeded)['robustness']:.3f}".strip())
+    fig.suptitle(f"{title} RealAIGym robustness v2: {score['robustness']:.3f}".strip())
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

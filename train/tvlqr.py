@@ -13,7 +13,8 @@ torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.
   linearizations come from central differences of the step, all knots in one batch. Controls are clipped to the
   limit; a clipped knot gets no feedback.
 - **TVLQR** along the optimized trajectory (the discrete Riccati recursion of its linearizations, ending in the
-  top's LQR cost-to-go) gives the feedback ``u = u*_k + K_k (x - x*_k)``, computed at each knot and held over it.
+  top's LQR cost-to-go) gives the feedback ``u = u*(t) + K(t) (x - x*(t))``, with the knots' states, torques
+  and gains interpolated linearly in time (:class:`~torchdyn_arm.control.TVLQRController`).
 - **LQR** at the top (the 2 ms discretization) takes over at the end of the trajectory.
 """
 
@@ -29,7 +30,7 @@ import torch
 
 from torchdyn_arm.control import TVLQRController
 
-from .realaigym import DT, TORQUE_LIMIT, chain, performance_score
+from .realaigym import DT, TORQUE_LIMIT, active_joint, chain, performance_score
 
 __all__ = ["KNOT", "RECIPES", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains", "lqr_top", "controller", "main"]
 
@@ -43,13 +44,6 @@ RECIPES = {
                 {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5}),
 }
 GOAL = np.array([math.pi, 0.0, 0.0, 0.0])
-_ACTIVE = {"acrobot": 1, "pendubot": 0}
-
-
-def _active(robot: str) -> int:
-    if robot not in _ACTIVE:
-        raise ValueError(f"robot must be 'acrobot' or 'pendubot', got {robot!r}")
-    return _ACTIVE[robot]
 
 
 def step_model(robot: str, dt: float = KNOT, substep: float = DT):
@@ -57,7 +51,7 @@ def step_model(robot: str, dt: float = KNOT, substep: float = DT):
     (N·m) held, ``dt / substep`` steps of :class:`torchdyn_arm.RK4`."""
     import torchdyn_arm as tda
 
-    j, model = _active(robot), tda.RK4(chain(), substep)
+    j, model = active_joint(robot), tda.RK4(chain(), substep)
     n = round(dt / substep)
 
     def f(X: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
@@ -181,7 +175,7 @@ def controller(robot: str, xs: np.ndarray, us: np.ndarray) -> TVLQRController:
     A, B = linearize(step_model(robot), xs[:-1], us)
     K_top, _ = lqr_top(robot, DT)
     _, P_knot = lqr_top(robot, KNOT)
-    return TVLQRController(_active(robot), xs, us, tvlqr_gains(A, B, P_knot), K_top, KNOT, TORQUE_LIMIT)
+    return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot), K_top, KNOT, TORQUE_LIMIT)
 
 
 def _plot(path, t, x, u, robot):
@@ -196,7 +190,7 @@ def _plot(path, t, x, u, robot):
     ax[0].axhline(math.pi, color="gray", lw=0.5)
     ax[0].set_ylabel("angle (rad)")
     ax[0].legend(loc="lower right")
-    ax[1].plot(t, u[:, _active(robot)], color="C3")
+    ax[1].plot(t, u[:, active_joint(robot)], color="C3")
     ax[1].set_ylabel("torque (N·m)")
     ax[1].set_xlabel("time (s)")
     ax[0].set_title(f"RealAIGym {robot}: iLQR swing-up, TVLQR, LQR (nominal plant, 2 ms RK4)")
@@ -213,7 +207,7 @@ def main(argv=None) -> dict:
     from . import robustness
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robot", choices=sorted(_ACTIVE), default="pendubot")
+    ap.add_argument("--robot", choices=["acrobot", "pendubot"], default="pendubot")
     ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/tvlqr_<robot>)")
     ap.add_argument("--no-robustness", action="store_true", help="only the performance score")
     args = ap.parse_args(argv)
