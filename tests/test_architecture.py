@@ -11,7 +11,7 @@ PACKAGE = Path(torchdyn_arm.__file__).parent
 # docs/architecture.md, bottom up; a module may import its own layer's modules and those below
 LAYERS = [
     {"_batch", "aot", "algebra"},
-    {"structure", "solver", "attitude", "quaternion", "wrench"},
+    {"structure", "solver", "attitude", "joints", "quaternion", "wrench"},
     {"fused", "fused_rigid", "fused_floating"},
     {"kernels"},
     {"fused_core"},

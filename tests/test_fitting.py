@@ -45,11 +45,17 @@ def test_bad_data_files_are_clear_errors(tmp_path):
 
 
 def test_save_and_load_chain_roundtrip(tmp_path):
-    for chain in (truth_chain(), tda.testing.random_spatial_chain(3, seed=1, damping=True)):
+    arm = tda.testing.random_spatial_chain(3, seed=1, damping=True)
+    arm.friction.copy_(torch.tensor([0.1, 0.0, 0.2]))
+    arm.armature.copy_(torch.tensor([0.01, 0.02, 0.0]))
+    arm.effort_limit.copy_(torch.tensor([5.0, float("inf"), 2.0]))
+    for chain in (truth_chain(), arm):
         F.save_chain(chain, tmp_path / "c.json", note="x")
         back = F.load_chain(tmp_path / "c.json")
         q, qd = torch.randn(4, chain.num_dof), torch.randn(4, chain.num_dof)
         torch.testing.assert_close(back.forward_dynamics(q, qd), chain.forward_dynamics(q, qd))
+        for a, b in zip(back.limits, chain.limits, strict=True):
+            torch.testing.assert_close(a, b)
 
 
 def test_fit_cli_end_to_end_on_small_data(tmp_path, capsys):
@@ -231,3 +237,34 @@ def test_kernel_rollout_simulates_many_models_in_one_batch():
     roll = S.KernelRollout(c, 0.01, 2, False)
     torch.testing.assert_close(roll(near, q0, qd0, tau, shared=True)[0], roll(near, q0, qd0, tau)[0], atol=1e-12,
                                rtol=0)
+
+
+def test_fits_coulomb_friction_and_rotor_inertia(monkeypatch):
+    """Data from a double pendulum with Coulomb friction (0.12, 0.08 N·m, 10-15 % of the torques) and rotor
+    inertia, simulated by RK4 at 0.5 ms: without the joint models the fit is far off and warns; with them it
+    recovers the friction, the dampings and the identifiable rotor inertia (the shoulder's adds to link 1's
+    inertia about its joint, a base-parameter combination), and M and G to 1 %."""
+    from torchdyn_arm.identification import dynamics_errors
+    from torchdyn_arm.recordings import Motion
+
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
+    base, _ = tda.testing.pendulum_recording()
+    truth = tda.PlanarChain(base.a, base.b, base.mass, base.inertia, gravity=base.gravity, damping=base.damping,
+                            friction=[0.12, 0.08], armature=[0.02, 0.01])
+    tau = torch.as_tensor(tda.testing.held_torques(600, 2, hold=10, amplitude=2.0, seed=3))
+    traj = tda.RK4(truth, 5e-4).rollout(torch.zeros(2), torch.zeros(2), tau.repeat_interleave(20, 0))
+    q = traj.q[::20].numpy() + 1e-3 * np.random.default_rng(1).standard_normal((601, 2))
+    m = Motion(np.arange(601) * 0.01, q, np.concatenate([tau.numpy(), tau.numpy()[-1:]]))
+    space = tda.testing.whole_space(2, np.abs(np.diff(m.q, axis=0)).max(0) / m.dt)
+    with pytest.warns(F.ModelMismatchWarning):
+        plain = F.fit_planar_chain(m, [1.0, 0.8], log=None)
+    err = dynamics_errors(truth, plain.chain, truth, *space)
+    assert err["gravity"] > 0.05, err  # measured: M 4 %, G 20 %, loss 100 × the noise
+    res = F.fit_planar_chain(m, [1.0, 0.8], friction=True, armature=True, log=None)
+    err = dynamics_errors(truth, res.chain, truth, *space)
+    # measured: M 0.5 %, G 0.6 %, friction 0.118 / 0.0797, dampings 0.062 / 0.020, a2 0.0108
+    assert err["mass_matrix"] < 0.01 and err["gravity"] < 0.01, err
+    assert res.loss < 2e-6 and res.holdout_rms < 0.003
+    torch.testing.assert_close(res.chain.friction, truth.friction, rtol=0.05, atol=0)
+    torch.testing.assert_close(res.chain.damping, truth.damping, rtol=0.15, atol=0)
+    assert abs(res.chain.armature[1] - 0.01) < 0.002

@@ -19,14 +19,17 @@ CASES = [("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 
 
 
 def make_case(kind, n, B=5, seed=0):
-    """A random chain with damping, joint torques and two wrenches (batched force at a point on the last link;
-    unbatched force plus pure torque on the first)."""
+    """A random chain with joint models (damping, Coulomb friction, rotor inertia), joint torques and two wrenches
+    (batched force at a point on the last link; unbatched force plus pure torque on the first)."""
     g = torch.Generator().manual_seed(100 * n + seed)
     if kind == "planar":
         chain = tda.testing.random_planar_chain(n, seed=n)
         chain.damping.copy_(0.1 * torch.rand(n, generator=g))
     else:
         chain = tda.testing.random_spatial_chain(n, seed=n, damping=True)
+    chain.friction.copy_(0.2 * torch.rand(n, generator=g))
+    chain.friction_velocity.copy_(0.2 + torch.rand(n, generator=g))
+    chain.armature.copy_(0.05 * torch.rand(n, generator=g))
     d = chain.dim
     r = lambda *s: torch.randn(*s, generator=g)
     q, v, tau = r(B, n), r(B, n), r(B, n)
@@ -440,9 +443,13 @@ def test_rigid_body_compiled_step_equals_the_general_code(monkeypatch):
 
 
 def floating_case(n=2, B=5, seed=0):
-    """A free base with full inertia carrying a damped random n-link arm, generalized forces on base and joints,
-    and wrenches: on the base (batched force at a point, pure torque), on the last link (force at a point)."""
+    """A free base with full inertia carrying a random n-link arm with joint models (damping, friction, rotor
+    inertia), generalized forces on base and joints, and wrenches: on the base (batched force at a point, pure
+    torque), on the last link (force at a point)."""
     arm = tda.testing.random_spatial_chain(n, seed=3, damping=True)
+    arm.friction.copy_(torch.linspace(0.05, 0.2, n))
+    arm.friction_velocity.fill_(0.5)
+    arm.armature.copy_(torch.linspace(0.01, 0.03, n))
     system = tda.FloatingBaseChain(tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]]), arm)
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.randn(*s, generator=g)

@@ -147,3 +147,22 @@ def test_structured_mbar_product_matches_dense_blocks():
     for chain in (random_planar_chain(3, seed=8), tda.testing.random_spatial_chain(3, seed=8)):
         K = chain.kinematics(torch.randn(4, 3)).K
         torch.testing.assert_close(chain.apply_mbar(K), chain.mbar(K) @ K)
+
+
+def test_frame_jacobian_is_the_derivative_of_the_point_and_the_link_angle():
+    chain = tda.testing.random_planar_chain(3, seed=2)
+    q = torch.randn(4, 3, generator=torch.Generator().manual_seed(1))
+    point = torch.tensor([0.2, -0.1])
+    J = chain.frame_jacobian(q, 1, point)
+    assert J.shape == (4, 3, 3)
+
+    def pose(x):
+        kin = chain.kinematics(x, jacobian=False)
+        return torch.cat([kin.com[1] + kin.rot[1] @ point, x[:2].sum(-1, keepdim=True)])
+
+    for k in range(4):
+        torch.testing.assert_close(J[k], torch.autograd.functional.jacobian(pose, q[k]))
+    with pytest.raises(ValueError, match=r"link must be an int in \[0, 2\], got 3"):
+        chain.frame_jacobian(q, 3)
+    with pytest.raises(ValueError, match="point"):
+        chain.frame_jacobian(q, 0, torch.zeros(3))

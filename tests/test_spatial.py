@@ -101,6 +101,34 @@ def test_forward_kinematics_matches_pytorch_kinematics(rotations):
         torch.testing.assert_close(T[:, :3, :3], rot[:, i], atol=tol, rtol=0)
 
 
+@pytest.mark.parametrize("link", [2, 4])
+def test_frame_jacobian_matches_pinocchio_and_pytorch_kinematics(link):
+    import pytorch_kinematics as pk
+
+    chain = random_spatial_chain(5, seed=80 + link)
+    q, _, _ = rand_state(5, seed=link, batch=(3,))
+    point = torch.tensor([0.1, -0.2, 0.3])
+    J = chain.frame_jacobian(q, link, point)
+    assert J.shape == (3, 6, 5)
+    model = to_pinocchio(chain)
+    frame = model.addFrame(pin.Frame("point", link + 1, 0, pin.SE3(np.eye(3), (chain.a[link] + point).numpy()),
+                                     pin.FrameType.OP_FRAME))
+    data = model.createData()
+    for k in range(3):
+        ref = pin.computeFrameJacobian(model, data, q[k].numpy(), frame, pin.LOCAL_WORLD_ALIGNED)
+        np.testing.assert_allclose(J[k].numpy(), ref, atol=ATOL)
+    # pytorch-kinematics (float32 geometry, as above): the chain up to the link, location in its frame
+    pkc = pk.build_serial_chain_from_urdf(tda.to_urdf(chain), f"link{link + 1}").to(dtype=torch.float64)
+    ref = pkc.jacobian(q[:, : link + 1], locations=(chain.a[link] + point).expand(3, 3))
+    torch.testing.assert_close(J[..., : link + 1], ref, atol=1e-6, rtol=0)
+    assert (J[..., link + 1:] == 0).all()
+    # the COM (no point) is the link's rows of K(q) with ω turned into world axes
+    Jc = chain.frame_jacobian(q, link)
+    K = chain.kinematics(q).K[:, link]
+    torch.testing.assert_close(Jc[:, :3], K[:, :3])
+    torch.testing.assert_close(Jc[:, 3:], chain.kinematics(q).rot[:, link] @ K[:, 3:])
+
+
 def test_kinematic_jacobian_matches_autograd_through_quaternions():
     chain = random_spatial_chain(5, seed=80)
     q = torch.randn(5)

@@ -15,7 +15,7 @@ from . import (
     shooting,
     testing,
 )
-from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
+from .chain import JointLimits, PlanarChain, SerialChain, SpatialChain, double_pendulum
 from .fitting import load_chain  # noqa: E402
 from .floating import FloatingBaseChain, RigidBody
 from .integrators import VariationalIntegrator
@@ -58,6 +58,7 @@ __all__ = [
     "SerialChain",
     "PlanarChain",
     "SpatialChain",
+    "JointLimits",
     "double_pendulum",
     "RigidBody",
     "FloatingBaseChain",

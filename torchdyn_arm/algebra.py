@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["Dual", "sin", "cos", "sqrt", "recip", "add", "sub", "scale", "dot", "cross", "perp", "matvec",
+__all__ = ["Dual", "sin", "cos", "sqrt", "recip", "tanh", "add", "sub", "scale", "dot", "cross", "perp", "matvec",
            "tmatvec", "matmul", "qmul", "qconj", "qrotate", "qexp", "solve", "max_of", "sum_of", "add_any",
            "entries", "tree", "seed"]
 
@@ -204,10 +204,20 @@ def sqrt(x: Dual) -> Dual:
     return Dual(y, None if x.t is None else tuple(None if t is None else t * (0.5 / y) for t in x.t))
 
 
-def recip(x: Dual) -> Dual:
-    """``1 / x`` of a :class:`Dual` (value and tangents)."""
+def recip(x):
+    """``1 / x`` of a :class:`Dual` (value and tangents) or of a tensor."""
+    if not isinstance(x, Dual):
+        return 1.0 / x
     y = 1.0 / x.v
     return Dual(y, None if x.t is None else tuple(None if t is None else -t * (y * y) for t in x.t))
+
+
+def tanh(x):
+    """tanh of a :class:`Dual` (value and tangents) or of a tensor."""
+    if not isinstance(x, Dual):
+        return torch.tanh(x)
+    y = torch.tanh(x.v)
+    return Dual(y, _tscale(x.t, 1.0 - y * y))
 
 
 def qexp(phi):

@@ -14,12 +14,13 @@ Units: SI (m, kg, kg·m², rad, N, N·m, s). Frames and shapes: DESIGN.md §2.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import nn
 from torch.nn.utils import parametrize
 
-from . import fused_core, kernels
+from . import fused_core, joints, kernels
 from . import quaternion as quat
 from ._batch import (
     as_tensor,
@@ -33,7 +34,8 @@ from ._batch import (
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
 from .wrench import Wrench, check_wrenches, spatial_wrench_row, wrench_fields
 
-__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
+__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "JointLimits", "double_pendulum", "mass_from_blocks",
+           "euclidean_midpoint"]
 
 
 def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
@@ -127,6 +129,47 @@ def _check_inertia(J: torch.Tensor, name: str = "inertia") -> None:
                          f"got principal moments {eig[i].tolist()}")
 
 
+class JointLimits(NamedTuple):
+    """Limits of the joints, each ``(n,)``: position ``lower`` ≤ ``upper`` (rad), ``velocity`` (rad/s) and
+    ``effort`` (N·m), positive; ``±inf`` where a joint has none. Model data (read from and written to URDF
+    ``<limit>`` and MJCF ``range`` / ``actuatorfrcrange``): the dynamics do not enforce them.
+    """
+
+    lower: torch.Tensor
+    upper: torch.Tensor
+    velocity: torch.Tensor
+    effort: torch.Tensor
+
+    @classmethod
+    def of(cls, limits, n: int) -> JointLimits:
+        """``limits`` (a :class:`JointLimits`, a mapping with any of its fields, or None: no limits) checked and
+        completed for ``n`` joints (float64 tensors). ``ValueError`` naming the field otherwise."""
+        given = {} if limits is None else dict(limits._asdict() if isinstance(limits, JointLimits) else limits)
+        unknown = sorted(set(given) - set(cls._fields))
+        if unknown:
+            raise ValueError(f"limits must have fields among {list(cls._fields)}, got {unknown}")
+        inf = float("inf")
+        default = {"lower": -inf, "upper": inf, "velocity": inf, "effort": inf}
+        out = {}
+        for name in cls._fields:
+            value = given.get(name)
+            t = torch.full((n,), default[name], dtype=torch.float64) if value is None else \
+                as_tensor(value, dtype=torch.float64).detach().clone()
+            if t.dim() == 0:
+                t = t.expand(n).clone()
+            if t.shape != (n,):
+                raise ValueError(f"limits.{name} must have shape ({n},), got {tuple(t.shape)}")
+            if bool(t.isnan().any()):
+                raise ValueError(f"limits.{name} must not be NaN, got {t.tolist()}")
+            if name in ("velocity", "effort") and bool((t <= 0).any()):
+                raise ValueError(f"limits.{name} must be positive (inf: none), got {t.tolist()}")
+            out[name] = t
+        if bool((out["lower"] > out["upper"]).any()):
+            raise ValueError(f"limits.lower must not exceed limits.upper, got {out['lower'].tolist()} and "
+                             f"{out['upper'].tolist()}")
+        return cls(**out)
+
+
 class SerialChain(nn.Module):
     """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly).
 
@@ -137,7 +180,8 @@ class SerialChain(nn.Module):
     dim: int
     width: int
 
-    def __init__(self, a, b, mass, gravity, base, damping):
+    def __init__(self, a, b, mass, gravity, base, damping, friction=None, armature=None, friction_velocity=None,
+                 limits=None):
         super().__init__()
         mass_t = as_tensor(mass, dtype=mass.dtype if isinstance(mass, torch.Tensor) else torch.float64)
         if mass_t.dim() != 1 or mass_t.numel() == 0:
@@ -151,10 +195,30 @@ class SerialChain(nn.Module):
         self._store("b", _param(b, "b", (n, d)))
         self._store("gravity", _param(gravity, "gravity", (d,)))
         self._store("base", _param(base, "base", (d,)))
-        damping = torch.zeros(n, dtype=torch.float64) if damping is None else damping
-        self._store("damping", _param(damping, "damping", (n,)))
-        if bool((self.damping.detach() < 0).any()):
-            raise ValueError(f"damping must be non-negative, got {self.damping.detach().tolist()}")
+        for name, value in (("damping", damping), ("friction", friction), ("armature", armature)):
+            self._store(name, _param(torch.zeros(n, dtype=torch.float64) if value is None else value, name, (n,)))
+            if bool((getattr(self, name).detach() < 0).any()):
+                raise ValueError(f"{name} must be non-negative, got {getattr(self, name).detach().tolist()}")
+        if friction_velocity is None:
+            friction_velocity = torch.full((n,), joints.FRICTION_VELOCITY, dtype=torch.float64)
+        self._store("friction_velocity", _param(friction_velocity, "friction_velocity", (n,)))
+        _check_positive(self.friction_velocity, "friction_velocity")
+        self._store_limits(JointLimits.of(limits, n))
+
+    def _store_limits(self, limits: JointLimits) -> None:
+        for name, t in zip(JointLimits._fields, limits, strict=True):
+            self.register_buffer(f"{name}_limit", t)
+
+    @property
+    def limits(self) -> JointLimits:
+        """The joints' :class:`JointLimits` (position, velocity, effort; ±inf where there is none)."""
+        return JointLimits(*(getattr(self, f"{name}_limit") for name in JointLimits._fields))
+
+    def joint_force(self, qd: torch.Tensor) -> torch.Tensor:
+        """The joints' own dissipative force ``-b q̇ - f tanh(q̇ / v_s)`` (damping and smoothed Coulomb
+        friction, :func:`torchdyn_arm.joints.friction_force`): ``(..., n)``, N·m."""
+        c = lambda t: self._like(qd, t)
+        return joints.friction_force(c(self.damping), c(self.friction), c(self.friction_velocity), qd)
 
     def _store(self, name: str, t: torch.Tensor) -> None:
         # nn.Parameters stay parameters; other tensors (with their autograd graph) become buffers so that
@@ -171,17 +235,17 @@ class SerialChain(nn.Module):
         """Number of joints (= links) n."""
         return self._n
 
-    _CONSTRAINTS = {"mass": Positive, "damping": NonNegative}
+    _CONSTRAINTS = {"mass": Positive, "damping": NonNegative, "friction": NonNegative, "armature": NonNegative}
 
     def make_learnable(self, *names: str) -> SerialChain:
         """Turn physical parameters into ``nn.Parameter`` objects, constrained by a parametrization (not clamping).
 
         ``mass`` stays positive (exp), ``inertia`` positive definite (Cholesky factor; planar: exp),
-        ``damping`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The current values are kept.
+        ``damping``, ``friction`` and ``armature`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The current values are kept.
         The unconstrained tensors are at ``chain.parametrizations.<name>.original``; ``chain.parameters()``
         yields them, so ``torch.optim.Adam(chain.parameters())`` trains the physical model. Returns ``self``.
         """
-        allowed = {"mass", "inertia", "damping", "a", "b", "base"}
+        allowed = {"mass", "inertia", "damping", "friction", "armature", "a", "b", "base"}
         for name in names:
             if name not in allowed:
                 raise ValueError(f"names must be among {sorted(allowed)}, got {name!r}")
@@ -316,6 +380,35 @@ class SerialChain(nn.Module):
             K = self.kinematics(q).K
             return K.reshape(*K.shape[:-3], self._n * self.width, self._n)
 
+    def frame_jacobian(self, q: torch.Tensor, link: int, point=None) -> torch.Tensor:
+        """The Jacobian of one point on one link, ``[ẋ; ω] = J q̇`` in world axes: ``(..., d + r, n)`` — planar
+        ``(3, n)`` rows ``[ẋ, ẏ, θ̇]``, spatial ``(6, n)`` rows ``[ẋ (world); ω (world)]`` (Pinocchio's
+        ``getFrameJacobian`` in ``LOCAL_WORLD_ALIGNED``, pytorch-kinematics' ``jacobian(q, locations=...)``
+        stacked the other way round).
+
+        Args: q ``(..., n)`` rad; link: ``0 <= link < n``; point: ``(..., d)`` offset from the link's COM in
+        the link frame (m, like :class:`~torchdyn_arm.Wrench`'s), None for the COM. The end effector of the
+        last link is ``point=chain.b[-1]``. From the link's rows of ``K(q)``: ``J_x = K_r + ω × (R p)``.
+        """
+        q = self._check_state(q, "q")
+        n, d = self._n, self.dim
+        if isinstance(link, bool) or not isinstance(link, int) or not 0 <= link < n:
+            raise ValueError(f"link must be an int in [0, {n - 1}], got {link!r}")
+        kin = self.kinematics(q)
+        K = kin.K[..., link, :, :]  # (..., w, n)
+        Kr, Kw = K[..., :d, :], K[..., d:, :]
+        p = torch.zeros(d, dtype=q.dtype, device=q.device) if point is None else as_tensor(point, like=q)
+        check_last_dim(p, d, "point")
+        arm = (kin.rot[..., link, :, :] @ p.unsqueeze(-1)).squeeze(-1)  # world offset R p, (..., d)
+        if d == 2:  # θ̇ e_z × (R p) = θ̇ (-y, x)
+            perp = torch.stack([-arm[..., 1], arm[..., 0]], -1).unsqueeze(-1)
+            Jr = Kr + perp * Kw
+            return torch.cat([Jr, Kw.expand(*Jr.shape[:-2], 1, n)], dim=-2)
+        Ww = kin.rot[..., link, :, :] @ Kw  # ω in world axes, (..., 3, n)
+        Kr, Ww = torch.broadcast_tensors(Kr, Ww)
+        cross = torch.linalg.cross(Ww, arm.unsqueeze(-1).expand_as(Ww), dim=-2)
+        return torch.cat([Kr + cross, Ww], dim=-2)
+
     # -- energies ---------------------------------------------------------------------------------------------
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
@@ -327,7 +420,7 @@ class SerialChain(nn.Module):
             return self._mass_from_jacobian(self.kinematics(q).K)
 
     def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
-        return mass_from_blocks(K, self.apply_mbar(K))
+        return mass_from_blocks(K, self.apply_mbar(K)) + torch.diag(self._like(K, self.armature))
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """Gravitational potential ``U(q) = -Σ m_i gᵀ r_i``: ``(...)``, J."""
@@ -336,10 +429,11 @@ class SerialChain(nn.Module):
         return -(self._like(q, self.mass) * (com @ self._like(q, self.gravity))).sum(-1)
 
     def kinetic_energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
+        """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i + ½ Σ a_j q̇_j²`` (links and rotors): ``(...)``, J."""
         (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
         V = self.kinematics(q, qd).V
-        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
+        rotors = joints.rotor_energy(self._like(qd, self.armature), qd).sum(-1)
+        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
 
     def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``L = T - U``: ``(...)``, J."""
@@ -419,10 +513,11 @@ class SerialChain(nn.Module):
         mv = self.apply_mbar(kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
         dT = self._project(kin.Kdot, mv) - self._project(kin.K, self._gyro(kin, q))
         dL_dq = dT + self._project(kin.K, self._gravity_wrench(q))
-        return dL_dq, self._project(kin.K, mv)
+        return dL_dq, self._project(kin.K, mv) + joints.rotor_momentum(self._like(qd, self.armature), qd)
 
     def forward_dynamics(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
-        """Joint accelerations ``q̈ = M⁻¹ (τ + Σ Yᵀ F - C - G - D q̇)``: ``(..., n)``, rad/s².
+        """Joint accelerations ``q̈ = M⁻¹ (τ + Σ Yᵀ F - C - G + F_joint)``: ``(..., n)``, rad/s² (``M`` with the
+        rotor inertia, ``F_joint`` :meth:`joint_force`).
 
         Args: q, qd ``(..., n)``; tau ``(..., n)`` joint torques (N·m) or None; wrenches: a sequence of
         :class:`Wrench`. Batch dims of all arguments broadcast.
@@ -434,14 +529,14 @@ class SerialChain(nn.Module):
                 return fast.out
             tau = torch.zeros_like(q) if tau is None else tau
             kin = self.kinematics(q, qd)
-            rhs = tau - self._bias(kin, qd, q) - self._like(q, self.damping) * qd
+            rhs = tau - self._bias(kin, qd, q) + self.joint_force(qd)
             ext = self._external(kin, wrenches, q)
             if ext is not None:
                 rhs = rhs + ext
             return spd_solve(self._mass_from_jacobian(kin.K), rhs)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
-        """Joint torques ``τ = M q̈ + C + G + D q̇ - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
+        """Joint torques ``τ = M q̈ + C + G - F_joint - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
         (q, qd, qdd), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")],
                                                 wrenches)
         with self._fast(fused_core.inverse_dynamics_kernel, (q, qd, qdd), wrenches, static=(True,)) as fast:
@@ -449,7 +544,7 @@ class SerialChain(nn.Module):
                 return fast.out
             kin = self.kinematics(q, qd)
             M = self._mass_from_jacobian(kin.K)
-            tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) + self._like(q, self.damping) * qd
+            tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) - self.joint_force(qd)
             ext = self._external(kin, wrenches, q)
             return tau if ext is None else tau - ext
 
@@ -482,6 +577,11 @@ class PlanarChain(SerialChain):
         inertia: ``(n,)`` link inertias about their COM (kg·m²), positive.
         gravity: ``(2,)`` world gravity (m/s²). base: ``(2,)`` world position of joint 1 (m).
         damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
+        friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
+            (``(n,)`` rad/s, positive; default :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
+            ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
+        armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
+        limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
 
     ``θ_i = Σ_{j≤i} q_j`` and ``R(θ)`` is counter-clockwise. Tensors keep their autograd graph.
     """
@@ -490,8 +590,9 @@ class PlanarChain(SerialChain):
     dim = 2
     width = 3
 
-    def __init__(self, a, b, mass, inertia, gravity=(0.0, -9.81), base=(0.0, 0.0), damping=None):
-        super().__init__(a, b, mass, gravity, base, damping)
+    def __init__(self, a, b, mass, inertia, gravity=(0.0, -9.81), base=(0.0, 0.0), damping=None, friction=None,
+                 armature=None, friction_velocity=None, limits=None):
+        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits)
         self._store("inertia", _param(inertia, "inertia", (self._n,)))
         _check_positive(self.inertia, "inertia")
 
@@ -537,6 +638,11 @@ class SpatialChain(SerialChain):
         rotations: optional ``(n, 4)`` fixed joint-frame rotations F_i (wxyz, link i-1 → joint i), default identity:
             ``R_i = R_{i-1} F_i S_i(q_i)``.
         damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
+        friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
+            (``(n,)`` rad/s, positive; default :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
+            ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
+        armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
+        limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
     """
 
     kind = "spatial"
@@ -544,8 +650,8 @@ class SpatialChain(SerialChain):
     width = 6
 
     def __init__(self, axes, a, b, mass, inertia, gravity=(0.0, 0.0, -9.81), base=(0.0, 0.0, 0.0),
-                 rotations=None, damping=None):
-        super().__init__(a, b, mass, gravity, base, damping)
+                 rotations=None, damping=None, friction=None, armature=None, friction_velocity=None, limits=None):
+        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits)
         n = self._n
         axes_t = _param(axes, "axes", (n, 3))
         norms = torch.linalg.vector_norm(axes_t.detach(), dim=-1)
@@ -597,16 +703,16 @@ class SpatialChain(SerialChain):
         Revolute and continuous joints become joints; fixed joints are merged into their parent link
         (mass, COM and inertia combined); other joint types raise ``ValueError``. The chain runs from
         ``root_link`` (default: the URDF root) to ``end_link`` (default: the only leaf; required if several).
-        Extra keyword arguments (gravity, damping) go to the constructor; URDF ``<dynamics damping>`` is used
-        when ``damping`` is not given.
+        Extra keyword arguments (gravity, damping, friction, armature, limits, …) go to the constructor; URDF
+        ``<dynamics damping friction>`` and ``<limit lower upper velocity effort>`` are used where they are not
+        given (a continuous joint has no position limits; an effort or velocity of 0 means none).
         """
         from .urdf import chain_arguments_from_urdf, urdf_source
 
         args = chain_arguments_from_urdf(urdf, end_link=end_link, root_link=root_link)
-        if "damping" not in kwargs:
-            kwargs["damping"] = args.pop("damping")
-        else:
-            args.pop("damping")
+        for name in ("damping", "friction", "limits"):
+            kwargs.setdefault(name, args[name])
+            args.pop(name)
         try:
             return cls(**args, **kwargs)
         except ValueError as exc:  # an inertial the chain refuses: say which file it came from

@@ -8,13 +8,13 @@ For a time step h, controls held constant over the step, and ``q̄ = (q_k + q_{k
 - ``L_d(q_k, q_{k+1}) = h L(q̄, v)``;
 - ``D₁L_d = (h/2) ∂L/∂q - ∂L/∂q̇``,  ``D₂L_d = (h/2) ∂L/∂q + ∂L/∂q̇``  (both at ``(q̄, v)``);
 - forcing by the discrete Lagrange–d'Alembert principle with the midpoint rule: ``F_d⁻ = F_d⁺ = (h/2) F(q̄, v)``,
-  ``F = τ + Σ Yᵀ F_ext - D v``;
+  ``F = τ + Σ Yᵀ F_ext + F_joint(v)`` (the joints' damping and friction, :mod:`torchdyn_arm.joints`);
 - discrete Legendre transforms ``p_k = -D₁L_d - F_d⁻`` and ``p_{k+1} = D₂L_d + F_d⁺``;
 - the step solves ``r(q_{k+1}) = p_k + D₁L_d(q_k, q_{k+1}) + F_d⁻ = 0`` (plus ``h Dc(q_k)ᵀ λ`` and
   ``c(q_{k+1}) = 0`` with holonomic constraints).
 
 The functions take any system with ``midpoint(q0, q1, h)``, ``lagrangian_gradient(q, v)``,
-``generalized_force(q, wrenches)`` and ``damping``; every integrator, constraint and test uses them.
+``generalized_force(q, wrenches)`` and ``joint_force(v)``; every integrator, constraint and test uses them.
 
 On a Lie group (the floating base's attitude, DESIGN.md §2) the same formulas hold in the tangent space:
 ``system.midpoint`` returns ``q̄``, the discrete velocity ``v`` (for a quaternion ``ω = (2/h) Hᵀ L(Q_k)ᵀ Q_{k+1}``)
@@ -44,8 +44,9 @@ def discrete_lagrangian(system, q0: torch.Tensor, q1: torch.Tensor, h: float) ->
 
 
 def forcing(system, q: torch.Tensor, v: torch.Tensor, tau, wrenches: Sequence[Wrench]) -> torch.Tensor:
-    """Generalized non-conservative force ``F = τ + Σ Yᵀ F_ext - D v`` at ``(q, v)``: ``(..., n)``, N·m."""
-    F = -system.damping.to(v) * v
+    """Generalized non-conservative force ``F = τ + Σ Yᵀ F_ext + F_joint(v)`` at ``(q, v)`` (``F_joint`` the
+    joints' damping and friction, ``system.joint_force``): ``(..., n)``, N·m."""
+    F = system.joint_force(v)
     if tau is not None:
         F = F + tau
     if wrenches:

@@ -18,17 +18,17 @@ def spatial_arrays(chain: SerialChain) -> dict:
     """The chain's parameters as float64 numpy arrays in spatial form (planar chains embedded in 3D)."""
     g = lambda t: t.detach().cpu().to(torch.float64).numpy()
     n = chain.num_dof
+    joint = dict(damping=g(chain.damping), friction=g(chain.friction), friction_velocity=g(chain.friction_velocity),
+                 armature=g(chain.armature), **{f"{k}_limit": g(t) for k, t in chain.limits._asdict().items()})
     if isinstance(chain, PlanarChain):
         pad = lambda x: np.concatenate([x, np.zeros((*x.shape[:-1], 1))], axis=-1)
         J = g(chain.inertia)
         # only Izz matters for motion in the plane; Ixx = Iyy = Izz keeps MuJoCo's triangle inequality
         return dict(axes=np.tile([0.0, 0.0, 1.0], (n, 1)), a=pad(g(chain.a)), b=pad(g(chain.b)),
                     mass=g(chain.mass), inertia=J[:, None, None] * np.eye(3), gravity=pad(g(chain.gravity)),
-                    base=pad(g(chain.base)), rotations=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
-                    damping=g(chain.damping))
+                    base=pad(g(chain.base)), rotations=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), **joint)
     return dict(axes=g(chain.axes), a=g(chain.a), b=g(chain.b), mass=g(chain.mass), inertia=g(chain.inertia),
-                gravity=g(chain.gravity), base=g(chain.base), rotations=g(chain.rotations),
-                damping=g(chain.damping))
+                gravity=g(chain.gravity), base=g(chain.base), rotations=g(chain.rotations), **joint)
 
 
 def _full_inertia(J) -> list:
@@ -41,6 +41,11 @@ _MJ_INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
 def to_mjcf(chain, timestep: float = 0.01, integrator: str = "RK4") -> str:
     """An MJCF model of the chain: nested bodies ``link1``…, hinge joints ``joint1``…, a unit-gear motor per
     joint (``ctrl`` = joint torque, N·m), no geoms or contacts.
+
+    The joint models become the joints' ``damping``, ``armature`` (the same model as this library's) and
+    ``frictionloss`` (MuJoCo's dry friction is a constraint force that can hold a joint at rest; this library's
+    Coulomb friction is the smooth ``f tanh(q̇ / v_s)``: the two agree for ``|q̇| ≫ v_s``); finite position limits
+    become ``range`` (MuJoCo then enforces them), finite effort limits ``actuatorfrcrange``.
 
     Body ``link{i}`` has its frame at joint i with the chain's link-i orientation and its inertial at the COM.
     A :class:`~torchdyn_arm.RigidBody` or :class:`~torchdyn_arm.FloatingBaseChain` becomes a body ``base``
@@ -92,17 +97,32 @@ def _mjcf_bodies(chain: SerialChain, fmt, depth: int) -> str:
         body.append(
             f'{ind}<body name="link{i + 1}" pos="{fmt(pos)}" quat="{fmt(p["rotations"][i])}">\n'
             f'{ind}  <joint name="joint{i + 1}" type="hinge" axis="{fmt(p["axes"][i])}" '
-            f'damping="{p["damping"][i]:.17g}"/>\n'
+            f'damping="{p["damping"][i]:.17g}" armature="{p["armature"][i]:.17g}" '
+            f'frictionloss="{p["friction"][i]:.17g}"{_mjcf_limits(p, i)}/>\n'
             f'{ind}  <inertial pos="{fmt(p["a"][i])}" mass="{p["mass"][i]:.17g}" fullinertia="{fmt(full)}"/>'
         )
         close.append(f"{ind}</body>")
     return "\n".join(body) + "\n" + "\n".join(reversed(close)) + "\n"
 
 
+def _mjcf_limits(p: dict, i: int) -> str:
+    """The MJCF attributes of joint i's finite limits (position range, actuator force range)."""
+    out = ""
+    lo, hi = p["lower_limit"][i], p["upper_limit"][i]
+    if np.isfinite(lo) or np.isfinite(hi):
+        out += f' limited="true" range="{max(lo, -1e10):.17g} {min(hi, 1e10):.17g}"'
+    effort = p["effort_limit"][i]
+    if np.isfinite(effort):
+        out += f' actuatorfrclimited="true" actuatorfrcrange="{-effort:.17g} {effort:.17g}"'
+    return out
+
+
 def to_pinocchio(chain: SerialChain):
     """A ``pinocchio.Model`` of the chain (joint i's frame = link i's frame; revolute about the chain's axes).
 
-    Pinocchio's ABA/RNEA ignore joint damping: compare with ``damping`` zero.
+    The rotor inertia is ``model.armature``, the Coulomb friction and damping ``model.friction`` and
+    ``model.damping``, the limits ``model.lowerPositionLimit`` … ``model.effortLimit``. Pinocchio's ABA/RNEA
+    use the armature but ignore joint damping and friction: compare with those zero.
     """
     import pinocchio as pin
 
@@ -120,4 +140,8 @@ def to_pinocchio(chain: SerialChain):
         model.appendBodyToJoint(jid, pin.Inertia(float(p["mass"][i]), p["a"][i], p["inertia"][i]),
                                 pin.SE3.Identity())
         parent = jid
+    model.armature = p["armature"]
+    model.friction, model.damping = p["friction"], p["damping"]
+    model.lowerPositionLimit, model.upperPositionLimit = p["lower_limit"], p["upper_limit"]
+    model.velocityLimit, model.effortLimit = p["velocity_limit"], p["effort_limit"]
     return model

@@ -135,7 +135,7 @@ WINDOW_SECONDS = {"lm": (0.1, 0.25, 0.5, 1.0), "lbfgs": (0.1, 0.25, 0.5)}
 
 def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None = None,
               holdout: float = 1.0, substeps: int | str = "auto", method: str | None = None, compile: bool = True,
-              offsets: bool = False, log=print) -> FitResult:
+              offsets: bool = False, friction: bool = False, armature: bool = False, log=print) -> FitResult:
     """Fit a chain's inertial parameters (masses, COMs, inertias) and joint damping to recorded motion.
 
     Args:
@@ -166,6 +166,9 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
             code (no compiler needed). ``TORCHDYN_ARM_COMPILE=0`` turns compiling off as everywhere;
         offsets: also fit a constant torque offset per joint (N·m, added to the recorded torques: a torque
             sensor's bias, or a motor's current offset), reported in ``FitResult.torque_offset``;
+        friction, armature: also fit each joint's Coulomb friction (N·m, smoothed over the template's
+            ``friction_velocity``) and rotor inertia (kg·m²), non-negative, from the template's values
+            (:mod:`torchdyn_arm.joints`); otherwise the template's are kept as they are;
         log: progress printer (``None`` for quiet).
     Returns: :class:`FitResult`. Every iterate is physically consistent (masses > 0, inertias with the
     triangle inequalities, damping ≥ 0). The excitation warning
@@ -241,9 +244,11 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
     rollout = functools.partial(S.held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
     kernels = S.KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
-    if offsets not in (True, False):
-        raise ValueError(f"offsets must be True or False, got {offsets!r}")
-    physics = S.Physics(template, model, offsets)
+    for name, flag in (("offsets", offsets), ("friction", friction), ("armature", armature)):
+        if flag not in (True, False):
+            raise ValueError(f"{name} must be True or False, got {flag!r}")
+    physics = S.Physics(template, model, offsets, joints=[k for k, on in (("friction", friction),
+                                                                            ("armature", armature)) if on])
     theta_m = physics.vector()
     # window continuation: each stage starts from the previous one's parameters and fitted start states, so
     # the longer (better informed, less convex) windows start close to their optimum
@@ -328,7 +333,9 @@ def save_chain(chain: SerialChain, path, **extra) -> None:
     """Write a chain (and any JSON-serialisable ``extra`` entries) to a JSON file :func:`load_chain` reads."""
     d = {"type": type(chain).__name__, "a": _tolist(chain.a), "b": _tolist(chain.b), "mass": _tolist(chain.mass),
          "inertia": _tolist(chain.inertia), "gravity": _tolist(chain.gravity), "base": _tolist(chain.base),
-         "damping": _tolist(chain.damping)}
+         "damping": _tolist(chain.damping), "friction": _tolist(chain.friction),
+         "friction_velocity": _tolist(chain.friction_velocity), "armature": _tolist(chain.armature),
+         "limits": {k: _tolist(t) for k, t in chain.limits._asdict().items()}}
     if isinstance(chain, SpatialChain):
         d.update(axes=_tolist(chain.axes), rotations=_tolist(chain.rotations))
     d.update(extra)
@@ -363,6 +370,12 @@ def load_chain(path) -> SerialChain:
 
     try:
         common = {k: f(k) for k in keys[:7]}
+        common.update({k: f(k) for k in ("friction", "friction_velocity", "armature") if k in d})  # optional
+        if "limits" in d:
+            limits = d["limits"]
+            if not isinstance(limits, dict):
+                raise ValueError(f"'limits' must be an object of arrays, got {limits!r}")
+            common["limits"] = {k: torch.tensor(v, dtype=torch.float64) for k, v in limits.items()}
         if kind == "PlanarChain":
             return PlanarChain(**common)
         return SpatialChain(axes=f("axes"), rotations=f("rotations"), **common)

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from . import attitude
+from . import attitude, joints
 from . import quaternion as quat
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
 from .algebra import Dual
@@ -184,6 +184,11 @@ class FloatingSystem(nn.Module):
     def damping(self) -> torch.Tensor:
         """Viscous damping per velocity coordinate ``(6 + n,)``: zero on the base."""
         return self._damping
+
+    def joint_force(self, qd: torch.Tensor) -> torch.Tensor:
+        """The joints' dissipative force (the arm's :meth:`~torchdyn_arm.chain.SerialChain.joint_force`), zero on the
+        base: ``(..., 6 + n)``, N and N·m."""
+        return torch.zeros_like(qd)
 
     # -- momenta ----------------------------------------------------------------------------------------------
 
@@ -364,6 +369,10 @@ class FloatingBaseChain(FloatingSystem):
         self.base, self.arm = base, arm
         self.num_joints = arm.num_dof
 
+    def joint_force(self, qd):
+        base = torch.zeros_like(qd[..., :6])
+        return torch.cat([base, self.arm.joint_force(qd[..., 6:])], dim=-1)
+
     @property
     def _damping(self):
         return torch.cat([torch.zeros(6, dtype=self.arm.damping.dtype, device=self.arm.damping.device),
@@ -443,7 +452,7 @@ class FloatingBaseChain(FloatingSystem):
         # momenta: P (world) and the angular momentum about the base COM in the base frame, joint momenta
         P_world = m_b * v + (R @ Pj[..., 0, :].unsqueeze(-1)).squeeze(-1)
         L_base = (J_b @ w.unsqueeze(-1)).squeeze(-1) + Lo[..., 0, :]
-        p_th = (z * Lam).sum(-1)
+        p_th = (z * Lam).sum(-1) + joints.rotor_momentum(self.arm.armature.to(q), thd)
         h = mc.sum(-2)
         d_r = ((m_b + m.sum()) * g).expand(*batch, 3)
         d_phi = (Rt @ _cross(P_world, v).unsqueeze(-1)).squeeze(-1) + _cross(h, gb.squeeze(-2))
@@ -478,15 +487,17 @@ class FloatingBaseChain(FloatingSystem):
         return torch.cat([m[:, None, None] * X[..., :3, :], J @ X[..., 3:, :]], dim=-2)
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
-        """``M(q) = Kᵀ M̄ K``: ``(..., 6 + n, 6 + n)``."""
+        """``M(q) = Kᵀ M̄ K`` plus the arm's rotor inertia on its joints' diagonal: ``(..., 6 + n, 6 + n)``."""
         q = self._check_config(q, "q")
         K = self.kinematics(q).K
-        return mass_from_blocks(K, self.apply_mbar(K))
+        rotors = torch.cat([torch.zeros(6, dtype=q.dtype, device=q.device), self.arm.armature.to(q)])
+        return mass_from_blocks(K, self.apply_mbar(K)) + torch.diag(rotors)
 
     def kinetic_energy(self, q, qd):
-        """``½ Σ V_iᵀ M̄_i V_i``: ``(...)``, J."""
+        """``½ Σ V_iᵀ M̄_i V_i + ½ Σ a_j θ̇_j²`` (links and the arm's rotors): ``(...)``, J."""
         V = self.kinematics(q, qd).V
-        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
+        rotors = joints.rotor_energy(self.arm.armature.to(qd), qd[..., 6:]).sum(-1)
+        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
 
     def potential_energy(self, q):
         """``-Σ m_i gᵀ r_i`` over the base and the links: ``(...)``, J."""

@@ -53,6 +53,7 @@ from .algebra import (
     tmatvec,
     tree,
 )
+from .joints import friction_force, rotor_momentum
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
@@ -68,14 +69,15 @@ __all__ = ["chain_params", "dynamics_terms", "mass_matrix", "inverse_dynamics", 
 def chain_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
     """The chain's parameters as tensors in ``like``'s dtype/device, in the layout the kernels index.
 
-    Planar: ``(a, b, mass, inertia, gravity, base, damping)``. Spatial: the joint factor
+    Planar: ``(a, b, mass, inertia, gravity, base, *joint)``. Spatial: the joint factor
     ``F_i S_i(q) = E0_i + sin q E1_i + cos q E2_i`` (``E0 = F (I + S²)``, ``E1 = F S``, ``E2 = -F S²`` with
-    ``S = [s_i]×``), then ``(axes, a, b, mass, inertia, gravity, base, damping)``.
+    ``S = [s_i]×``), then ``(axes, a, b, mass, inertia, gravity, base, *joint)``. ``joint``: the joint models
+    ``(damping, friction, friction_velocity, armature)`` (:mod:`torchdyn_arm.joints`).
     """
     c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
+    joint = (chain.damping, chain.friction, chain.friction_velocity, chain.armature)
     if chain.dim == 2:
-        return tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base,
-                                    chain.damping))
+        return tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, *joint))
     s = c(chain.axes)
     S = torch.zeros(*s.shape[:-1], 3, 3, dtype=s.dtype, device=s.device)
     S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -s[..., 2], s[..., 1], -s[..., 0]
@@ -84,7 +86,7 @@ def chain_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
     S2 = S @ S
     E0 = F @ (torch.eye(3, dtype=s.dtype, device=s.device) + S2)
     return (E0, F @ S, -(F @ S2), s) + tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia,
-                                                            chain.gravity, chain.base, chain.damping))
+                                                            chain.gravity, chain.base, *joint))
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -99,6 +101,9 @@ class _Params(NamedTuple):
     gravity: tuple  # (d,)
     base: tuple  # (d,)
     damping: tuple  # (n,)
+    friction: tuple  # (n,)
+    friction_velocity: tuple  # (n,)
+    armature: tuple  # (n,)
     E: tuple  # spatial joint factors (E0, E1, E2), each (n, 3, 3); planar ()
     axes: tuple  # spatial (n, 3); planar ()
 
@@ -111,13 +116,13 @@ def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
         return P
     T = lambda t, d: tree(t, d, slots)
     if st.kind == "planar":
-        a, b, m, J, g, base, dmp = P
-        return _Params(T(a, 2), T(b, 2), T(m, 1), T(J, 1), T(g, 1), T(base, 1), T(dmp, 1), (), ())
-    E0, E1, E2, axes, a, b, m, J, g, base, dmp = P
+        a, b, m, J, g, base, *joint = P
+        return _Params(T(a, 2), T(b, 2), T(m, 1), T(J, 1), T(g, 1), T(base, 1), *(T(x, 1) for x in joint), (), ())
+    E0, E1, E2, axes, a, b, m, J, g, base, *joint = P
     E = (T(E0, 3), T(E1, 3), T(E2, 3))
     axes = T(axes, 2)
-    a, b, m, J, g, base, dmp = T(a, 2), T(b, 2), T(m, 1), T(J, 3), T(g, 1), T(base, 1), T(dmp, 1)
-    return _Params(a, b, m, J, g, base, dmp, E, axes)
+    a, b, m, J, g, base = T(a, 2), T(b, 2), T(m, 1), T(J, 3), T(g, 1), T(base, 1)
+    return _Params(a, b, m, J, g, base, *(T(x, 1) for x in joint), E, axes)
 
 
 class _Kin(NamedTuple):
@@ -202,13 +207,19 @@ def _loads(st: Structure, K: _Params, kin: _Kin, wv, gravity: bool = True) -> li
     return loads
 
 
+def _joint_force(K: _Params, j: int, v):
+    """Joint j's damping and friction force at velocity ``v`` (:func:`torchdyn_arm.joints.friction_force`)."""
+    return friction_force(K.damping[j], K.friction[j], K.friction_velocity[j], v)
+
+
 def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool = False, gravity: bool = True,
                    damping: bool = True, kin=None, totals: bool = False):
-    """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext - D q̇``) and ``B = ∂L/∂q̇ = M q̇``, lists of n
+    """``(A, B)`` with ``A = ∂L/∂q + F`` (``F = τ + Σ Yᵀ F_ext + F_joint(q̇)``, the joints' damping and friction)
+    and ``B = ∂L/∂q̇ = M q̇`` (rotor inertia included), lists of n
     :class:`~torchdyn_arm.algebra.Dual`. ``P``: :func:`torchdyn_arm.kernels.kernel_params`; ``q``, ``v``:
     sequences of n Duals; ``tau``: ``(..., n)`` tensor or None; ``wv``:
     :func:`torchdyn_arm.structure.wrench_values`. ``momentum_only`` computes B alone (A is None);
-    ``gravity=False`` / ``damping=False`` leave those terms out of A; ``v`` None: a body at rest, A is the
+    ``gravity=False`` / ``damping=False`` leave those terms (damping: the joints' forces) out of A; ``v`` None: a body at rest, A is the
     generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to use instead of
     ``_kinematics`` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
     chain's whole linear momentum and its angular momentum about the first joint, ``(A, B, P, Λ)``."""
@@ -242,7 +253,7 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
         if not still:
             Lam = add_any(Lam, add_any(cross(sub(kin.r[j], pj), mom[j]), ang[j]))
             Psum = mom[j] if Psum is None else add(Psum, mom[j])
-            B[j] = Lam if planar else dot(kin.z[j], Lam)
+            B[j] = add_any(Lam if planar else dot(kin.z[j], Lam), rotor_momentum(K.armature[j], v[j]))
         if momentum_only:
             continue
         for x, f, t in loads[j]:
@@ -259,7 +270,7 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
             if kin.zd[j] is not None:
                 a = add_any(a, dot(kin.zd[j], Lam))
         if damping and not still:
-            a = add_any(a, -(K.damping[j] * v[j]))
+            a = add_any(a, _joint_force(K, j, v[j]))
         if tau is not None:
             a = add_any(a, Dual(tau[j]))
         A[j] = Dual(torch.zeros_like(kin.r[j][0].v)) if a is None else a
@@ -275,7 +286,8 @@ def mass_matrix(st: Structure, P, q):
     rotational inertia ``I = Σ R_k J_k R_kᵀ + m_k [r_k - o]×ᵀ[r_k - o]×`` about ``o``), the momentum it gets
     from joint i's unit twist (angular ``z_i``, velocity of the point ``o`` ``u_i = (p_i - o) × z_i``) is
     ``P = m u_i + z_i × h`` and ``L = I z_i + h × u_i``; ``M_ij = z_j · L + u_j · P`` for ``j ≤ i``.
-    O(n²) dot products, with a smaller trace than n forward-mode tangents of ``B = M q̇``."""
+    Plus the rotor inertia on the diagonal. O(n²) dot products, with a smaller trace than n forward-mode
+    tangents of ``B = M q̇``."""
     n, planar = st.n, st.kind == "planar"
     K = _unpack(st, P)
     kin = _kinematics(st, K, q)
@@ -315,13 +327,16 @@ def mass_matrix(st: Structure, P, q):
             L = add(tuple(dot(inertia[a], z[i]) for a in range(3)), cross(h, u[i]))
         for j in range(i + 1):
             Mij = (L if planar else dot(z[j], L)) + dot(u[j], Pm)
+            if i == j:  # the rotor's inertia
+                Mij = Mij + K.armature[i]
             M[i][j] = M[j][i] = Mij.v
     return M
 
 
 def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True):
-    """``τ = M q̈ + C q̇ + G + D q̇ - Σ Yᵀ F`` (n tensors) by the recursive Newton–Euler algorithm in the world
-    frame: ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors; ``damping=False`` leaves ``D q̇`` out.
+    """``τ = M q̈ + C q̇ + G - F_joint(q̇) - Σ Yᵀ F`` (n tensors) by the recursive Newton–Euler algorithm in the
+    world frame (``M`` with the rotor inertia): ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors;
+    ``damping=False`` leaves the joints' forces out.
 
     Forward: angular velocities ``ω_i`` (from ``_kinematics``), accelerations ``α_i = α_{i-1} + z_i q̈_i +
     ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)`` from the base's
@@ -389,7 +404,9 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
             F = sub(F, fe)
         t = N if planar else dot(kin.z[j], N)
         if damping:
-            t = t + K.damping[j] * v[j]
+            t = t - _joint_force(K, j, v[j])
+        if a is not None:  # the rotor's inertia
+            t = t + K.armature[j] * a[j]
         tau[j] = t.v
     return tau
 

@@ -26,6 +26,7 @@ from ._batch import differentiated, fwAD, module_requires_grad
 from .algebra import Dual, cos, cross, entries, qmul, sin, solve, sub, tmatvec, tree
 from .aot import call, compile_enabled, is_built
 from .fused import _kinematics, _unpack, dynamics_terms
+from .joints import friction_force
 
 __all__ = ["use_fused", "needs_grad", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel",
            "fk_kernel", "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
@@ -124,12 +125,14 @@ def mass_kernel(st, P, X, wv):
 
 
 def solve_kernel(st, P, X, wv):
-    """``q̈ = M⁻¹ (τ - D q̇ - b)`` ``(B, n)`` by the unrolled elimination; ``X = (M (B, n, n), b, q̇, τ or None)``
-    with ``b`` the bias forces (and wrenches) from :func:`inverse_dynamics_kernel`."""
+    """``q̈ = M⁻¹ (τ + F_joint(q̇) - b)`` ``(B, n)`` by the unrolled elimination; ``X = (M (B, n, n), b, q̇, τ or
+    None)`` with ``b`` the bias forces (and wrenches) from :func:`inverse_dynamics_kernel` and ``F_joint`` the
+    joints' damping and friction (:func:`torchdyn_arm.joints.friction_force`)."""
     M, b, v, tau = X
     K = _unpack(st, P)
     n = st.n
-    rhs = [-b[i] - K.damping[i].v * v[i] + (0.0 if tau is None else tau[i]) for i in range(n)]
+    F = [friction_force(K.damping[i].v, K.friction[i].v, K.friction_velocity[i].v, v[i]) for i in range(n)]
+    rhs = [F[i] - b[i] + (0.0 if tau is None else tau[i]) for i in range(n)]
     return _stack(solve([[M[:, i, j] for j in range(n)] for i in range(n)], rhs))
 
 

@@ -6,7 +6,9 @@ Inverse dynamics is linear in each link's *inertial parameters* about its joint 
 - spatial link, ``p = 10``: ``[m, h_x, h_y, h_z, I_xx, I_xy, I_xz, I_yy, I_yz, I_zz]`` with
   ``I = J + m (|a|² 1 - a aᵀ)`` (the inertia about the joint, link frame);
 
-followed by the ``n`` joint dampings: ``π`` has ``n p + n`` entries and ``τ = Y(q, q̇, q̈) π``. The regressor
+followed by the ``n`` joint dampings: ``π`` has ``n p + n`` entries and ``τ = Y(q, q̇, q̈) π``. Coulomb
+friction and rotor inertia (:mod:`torchdyn_arm.joints`) are not in ``π``: ``Y π`` is the torque of a chain
+without them, and a chain built from ``π`` keeps its template's. The regressor
 ``Y`` is built here from the kinematics of the chain with its COMs moved onto the joints (Newton–Euler
 about each joint, projected by Kᵀ): an independent derivation of the dynamics that the tests hold against
 ``SerialChain.inverse_dynamics`` and Pinocchio's joint-torque regressor.
@@ -82,10 +84,12 @@ def _split(chain: SerialChain, pi: torch.Tensor):
     return pi[..., : n * p].reshape(*pi.shape[:-1], n, p), pi[..., n * p :]
 
 
-def chain_from_parameters(template: SerialChain, pi: torch.Tensor) -> SerialChain:
+def chain_from_parameters(template: SerialChain, pi: torch.Tensor, **joints) -> SerialChain:
     """A chain with ``template``'s kinematics (joint offsets ``a + b``, axes, frames, base, gravity) and the
-    inertial parameters ``π`` (``(n p + n,)``; the graph is kept). Raises ``ValueError`` where ``π`` is not a
-    physical body (mass ≤ 0, COM inertia not positive definite, triangle inequality, negative damping)."""
+    inertial parameters ``π`` (``(n p + n,)``; the graph is kept). ``joints``: ``friction`` and ``armature``
+    ``(n,)`` to use instead of the template's (its limits and friction velocity are kept). Raises ``ValueError``
+    where ``π`` is not a physical body (mass ≤ 0, COM inertia not positive definite, triangle inequality, negative
+    damping)."""
     per, d = _split(template, pi)
     m, h = per[:, 0], per[:, 1 : template.dim + 1]
     if bool((m.detach() <= 0).any()):
@@ -97,9 +101,21 @@ def chain_from_parameters(template: SerialChain, pi: torch.Tensor) -> SerialChai
         Io = per[:, [4, 5, 6, 5, 7, 8, 6, 8, 9]].reshape(-1, 3, 3)
         J = Io - _parallel_axis(m, a)
         return SpatialChain(template.axes, a, offset - a, m, J, gravity=template.gravity, base=template.base,
-                            rotations=template.rotations, damping=d)
+                            rotations=template.rotations, damping=d, **_kept(template, joints))
     J = per[:, 3] - m * (a * a).sum(-1)
-    return PlanarChain(a, offset - a, m, J, gravity=template.gravity, base=template.base, damping=d)
+    return PlanarChain(a, offset - a, m, J, gravity=template.gravity, base=template.base, damping=d,
+                       **_kept(template, joints))
+
+
+def _kept(template: SerialChain, joints: dict) -> dict:
+    """What a chain built from ``π`` takes from its template unless ``joints`` replaces it: the joint models
+    that ``π`` does not hold (Coulomb friction, its regularization velocity, rotor inertia) and the limits."""
+    unknown = sorted(set(joints) - {"friction", "armature"})
+    if unknown:
+        raise ValueError(f"joints must be among ['armature', 'friction'], got {unknown}")
+    kept = {"friction": template.friction, "armature": template.armature,
+            "friction_velocity": template.friction_velocity, "limits": template.limits}
+    return {**kept, **joints}
 
 
 def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:

@@ -19,18 +19,21 @@ from .aot import call
 from .solver import CHORD_FACTOR
 from .structure import Structure, split, system_kind
 
-__all__ = ["SYSTEMS", "kernel_params", "parameter_batch", "batched_entries", "physics", "step_kernel",
+__all__ = ["SYSTEMS", "JOINT_MODELS", "kernel_params", "parameter_batch", "batched_entries", "physics", "step_kernel",
            "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "del_step_call", "split_step",
            "shared_split_step", "del_jacobian_call"]
 
+
+#: a chain's joint-model tensors, the last entries of its kernel parameters (:func:`torchdyn_arm.fused.chain_params`)
+JOINT_MODELS = ("damping", "friction", "friction_velocity", "armature")
 
 #: per system kind (the model class's ``kind``): the module of its DEL kernels, the builder of its kernel
 #: parameters in that module, and the names of the tensors they derive from (a floating base: its base's, then
 #: its arm's; a parametrized tensor is read through its property)
 SYSTEMS = {
-    "planar": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", "damping")),
-    "spatial": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", "damping", "axes",
-                                            "rotations")),
+    "planar": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS)),
+    "spatial": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS,
+                                            "axes", "rotations")),
     "rigid": (fused_rigid, fused_rigid.rigid_params, ("mass", "inertia", "gravity")),
     "floating": (fused_floating, fused_floating.floating_params, None),
 }
@@ -64,9 +67,9 @@ def _source_tensors(chain) -> list:
 
 
 #: the entries of a chain's kernel parameters that :func:`parameter_batch` gives one value per model: the
-#: inertial ones and the damping (the last seven entries of every chain's layout are ``a, b, mass, inertia,
-#: gravity, base, damping``: :func:`torchdyn_arm.fused.chain_params`)
-_PER_MODEL = tuple(k in ("a", "b", "mass", "inertia", "damping") for k in SYSTEMS["planar"][2])
+#: inertial ones and the joint models (the last entries of every chain's layout are ``a, b, mass, inertia,
+#: gravity, base`` and the joint models: :func:`torchdyn_arm.fused.chain_params`)
+_PER_MODEL = tuple(k in ("a", "b", "mass", "inertia", *JOINT_MODELS) for k in SYSTEMS["planar"][2])
 
 
 def batched_entries(P) -> tuple:

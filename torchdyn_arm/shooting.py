@@ -24,7 +24,7 @@ from torch.func import functional_call
 from . import aot, fused_core, kernels, structure
 from . import identification as ident
 from ._batch import spd_solve
-from .chain import SerialChain
+from .chain import NonNegative, SerialChain
 from .integrators import VariationalIntegrator
 from .solver import DEFAULT_ITERS, default_tolerance
 
@@ -101,33 +101,49 @@ def held_rollout(chain: SerialChain, q0, qd0, tau, *, dt: float, substeps: int =
 
 class Physics:
     """The model of a flat vector ``θ_m``: the chain of :class:`~torchdyn_arm.identification.PhysicalParameters`'
-    unconstrained values (every ``θ_m`` is a physical chain), followed, with ``offsets``, by a constant torque
-    offset per joint (N·m: the torque the joint receives is the recorded one plus it, a torque sensor's bias)."""
+    unconstrained values (every ``θ_m`` is a physical chain), followed by the unconstrained values (softplus) of
+    the joint models named in ``joints`` (``"friction"``, ``"armature"``: ``n`` each, from the template's
+    values), and with ``offsets`` by a constant torque offset per joint (N·m: the torque the joint receives is
+    the recorded one plus it, a torque sensor's bias)."""
 
-    def __init__(self, template, model, offsets: bool = False):
+    JOINTS = ("friction", "armature")
+
+    def __init__(self, template, model, offsets: bool = False, joints=()):
+        bad = sorted(set(joints) - set(self.JOINTS))
+        if bad:
+            raise ValueError(f"joints must be among {list(self.JOINTS)}, got {bad}")
         self.template, self.model = template, model
         self.names, self.shapes = zip(*[(k, p.shape) for k, p in model.named_parameters()], strict=True)
         self.sizes = [math.prod(s) for s in self.shapes]
+        self.joints = tuple(k for k in self.JOINTS if k in joints)
         self.n_offsets = template.num_dof if offsets else 0
 
     @property
     def size(self) -> int:
         """Length of ``θ_m``."""
-        return sum(self.sizes) + self.n_offsets
+        return self._offset_start + self.n_offsets
+
+    @property
+    def _offset_start(self) -> int:
+        return sum(self.sizes) + self.template.num_dof * len(self.joints)
 
     def vector(self) -> torch.Tensor:
         """The current parameters as the flat vector ``θ_m`` (detached; offsets start at zero)."""
         params = [p.detach().reshape(-1) for p in self.model.parameters()]
-        return torch.cat(params + [params[0].new_zeros(self.n_offsets)])
+        joints = [NonNegative().right_inverse(getattr(self.template, k).detach().double().clamp_min(1e-4))
+                  for k in self.joints]
+        return torch.cat(params + joints + [params[0].new_zeros(self.n_offsets)])
 
     def __call__(self, theta_m) -> SerialChain:
-        theta_m = theta_m[: sum(self.sizes)]
-        parts = {k: t.view(s) for k, t, s in zip(self.names, theta_m.split(self.sizes), self.shapes, strict=True)}
-        return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()))
+        k, n = sum(self.sizes), self.template.num_dof
+        parts = {name: t.view(s) for name, t, s in zip(self.names, theta_m[:k].split(self.sizes), self.shapes,
+                                                        strict=True)}
+        joints = {name: NonNegative()(theta_m[k + n * i : k + n * (i + 1)]) for i, name in enumerate(self.joints)}
+        return ident.chain_from_parameters(self.template, functional_call(self.model, parts, ()), **joints)
 
     def offsets(self, theta_m) -> torch.Tensor | None:
         """The torque offsets ``(n,)`` N·m of ``θ_m``, or None (no offsets fitted)."""
-        return theta_m[sum(self.sizes) :] if self.n_offsets else None
+        return theta_m[self._offset_start :] if self.n_offsets else None
 
 
 class KernelRollout:

@@ -146,7 +146,8 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
     path.reverse()
 
     on_path = {j.name for j in path}
-    axes, rots, a, b, mass, inertia, damping = [], [], [], [], [], [], []
+    axes, rots, a, b, mass, inertia, damping, friction = [], [], [], [], [], [], [], []
+    limits = {"lower": [], "upper": [], "velocity": [], "effort": []}
     base = np.zeros(3)
     T_off = np.eye(4)  # current URDF link frame expressed in the current movable link's frame
     current = None  # index of the current movable link (None: still on the fixed base)
@@ -194,6 +195,9 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
         axis = np.array(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
         axes.append(axis)
         damping.append(float(j.dynamics.damping) if j.dynamics is not None and j.dynamics.damping else 0.0)
+        friction.append(float(j.dynamics.friction) if j.dynamics is not None and j.dynamics.friction else 0.0)
+        for k, v in _limits(j).items():
+            limits[k].append(v)
         current = len(axes) - 1
         bodies = []
         T_off = np.eye(4)
@@ -205,7 +209,25 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
 
     f = lambda x: torch.as_tensor(np.array(x), dtype=torch.float64)
     return dict(axes=f(axes), a=f(a), b=f(b), mass=f(mass), inertia=f(inertia), base=f(base),
-                rotations=f(rots), damping=f(damping))
+                rotations=f(rots), damping=f(damping), friction=f(friction),
+                limits={k: f(v) for k, v in limits.items()})
+
+
+def _limits(joint) -> dict:
+    """A URDF joint's ``<limit>`` as :class:`~torchdyn_arm.JointLimits` fields: position limits of a revolute
+    joint (a continuous joint has none), effort and velocity where positive (URDF writes 0 for "none" too)."""
+    inf = float("inf")
+    lim = joint.limit
+    out = {"lower": -inf, "upper": inf, "velocity": inf, "effort": inf}
+    if lim is None:
+        return out
+    if joint.type == "revolute" and lim.lower is not None and lim.upper is not None:
+        out["lower"], out["upper"] = float(lim.lower), float(lim.upper)
+    for k in ("velocity", "effort"):
+        v = getattr(lim, k)
+        if v is not None and float(v) > 0:
+            out[k] = float(v)
+    return out
 
 
 def to_urdf(chain, name: str = "torchdyn_arm_chain") -> str:
@@ -226,7 +248,8 @@ def to_urdf(chain, name: str = "torchdyn_arm_chain") -> str:
                          f"{type(chain).__name__}")
     n = chain.num_dof
     arr = spatial_arrays(chain)
-    axes, a, b, m, J, base, damping = (arr[k] for k in ("axes", "a", "b", "mass", "inertia", "base", "damping"))
+    axes, a, b, m, J, base, damping, friction = (arr[k] for k in ("axes", "a", "b", "mass", "inertia", "base",
+                                                                   "damping", "friction"))
     F = to_matrix(torch.as_tensor(arr["rotations"])).numpy()
 
     def rpy(R):
@@ -253,13 +276,21 @@ def to_urdf(chain, name: str = "torchdyn_arm_chain") -> str:
             "  </link>",
         ]
         xyz = base if i == 0 else a[i - 1] + b[i - 1]
+        lo, hi, vel, eff = (arr[f"{k}_limit"][i] for k in ("lower", "upper", "velocity", "effort"))
+        bounded = bool(np.isfinite(lo) and np.isfinite(hi))
+        limit = {k: f"{v:.17g}" for k, v in (("lower", lo), ("upper", hi)) if bounded}
+        limit.update({k: f"{v:.17g}" for k, v in (("effort", eff), ("velocity", vel)) if np.isfinite(v)})
+        if limit:  # URDF requires both effort and velocity in a <limit>; 0 reads back as none
+            limit.setdefault("effort", "0")
+            limit.setdefault("velocity", "0")
         lines += [
-            f'  <joint name="joint{i + 1}" type="continuous">',
+            f'  <joint name="joint{i + 1}" type="{"revolute" if bounded else "continuous"}">',
             f'    <parent link="link{i}"/>',
             f'    <child link="link{i + 1}"/>',
             f'    <origin xyz="{fmt(xyz)}" rpy="{fmt(rpy(F[i]))}"/>',
             f'    <axis xyz="{fmt(axes[i])}"/>',
-            f'    <dynamics damping="{damping[i]:.17g}"/>',
+            f'    <dynamics damping="{damping[i]:.17g}" friction="{friction[i]:.17g}"/>',
+            *([f'    <limit {" ".join(f"{k}={chr(34)}{v}{chr(34)}" for k, v in limit.items())}/>'] if limit else []),
             "  </joint>",
         ]
     lines += ['  <link name="tip"/>',

@@ -84,6 +84,9 @@ def main(argv=None) -> dict:
                     "fewest of 2, 4, 8, 16 whose integration error stays below the angle noise)")
     ap.add_argument("--torque-offset", action="store_true",
                     help="also fit a constant torque offset per joint (a torque sensor's bias), N·m")
+    ap.add_argument("--friction", action="store_true",
+                    help="also fit each joint's Coulomb friction, N·m (smoothed: f tanh(qd / v_s))")
+    ap.add_argument("--armature", action="store_true", help="also fit each joint's rotor inertia, kg·m²")
     ap.add_argument("--holdout", type=float, default=1.0, help="seconds kept out of the fit for prediction")
     ap.add_argument("--out-urdf", default=None, help="also write the fitted chain as a URDF (spatial chains)")
     args = ap.parse_args(argv)
@@ -118,7 +121,8 @@ def main(argv=None) -> dict:
         try:
             res = fitting.fit_chain(motions, template, windows=args.windows and tuple(args.windows),
                                     iters=args.iters, holdout=args.holdout, substeps=args.substeps,
-                                    method=args.method, compile=not args.no_compile, offsets=args.torque_offset)
+                                    method=args.method, compile=not args.no_compile, offsets=args.torque_offset,
+                                    friction=args.friction, armature=args.armature)
         except ValueError as e:
             sys.exit(f"error: {e}")
     for w in caught:

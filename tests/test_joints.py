@@ -1,0 +1,286 @@
+"""Joint models (damping, smoothed Coulomb friction, rotor inertia, limits) against independent references:
+MuJoCo and Pinocchio (armature and damping), the closed form of a rotor sliding to rest under Coulomb friction,
+the energy balance of a damped pendulum with friction, finite differences; URDF and MJCF round trips; errors."""
+
+import math
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+
+import torchdyn_arm as tda
+from torchdyn_arm import algebra, fused, kernels, structure
+from torchdyn_arm.export import to_mjcf, to_pinocchio
+from torchdyn_arm.joints import friction_force
+
+
+def with_joints(chain, seed=0, friction=True):
+    """``chain`` with random damping, rotor inertia and (``friction``) Coulomb friction."""
+    g = torch.Generator().manual_seed(seed)
+    n = chain.num_dof
+    chain.damping.copy_(0.1 * torch.rand(n, generator=g))
+    chain.armature.copy_(0.01 + 0.05 * torch.rand(n, generator=g))
+    if friction:
+        chain.friction.copy_(0.05 + 0.2 * torch.rand(n, generator=g))
+    return chain
+
+
+def states(n, seed, batch=()):
+    g = torch.Generator().manual_seed(seed)
+    return tuple(torch.randn(*batch, n, generator=g) for _ in range(3))
+
+
+def mujoco_forward(chain, q, qd, tau):
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = q.numpy(), qd.numpy(), tau.numpy()
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return M, d.qacc.copy()
+
+
+CHAINS = [("planar", 2), ("spatial", 1), ("spatial", 3), ("spatial", 7)]
+
+
+def make_chain(kind, n, seed):
+    if kind == "planar":
+        return tda.testing.random_planar_chain(n, seed=seed)
+    return tda.testing.random_spatial_chain(n, seed=seed)
+
+
+@pytest.mark.parametrize("kind,n", CHAINS)
+def test_armature_and_damping_match_mujoco(kind, n):
+    """M + diag(armature) and the accelerations with damping, for the general code and the kernels' code."""
+    chain = with_joints(make_chain(kind, n, seed=n), seed=n, friction=False)
+    q, qd, tau = states(n, seed=10 + n)
+    M, qacc = mujoco_forward(chain, q, qd, tau)
+    np.testing.assert_allclose(chain.mass_matrix(q).numpy(), M, atol=1e-10)
+    np.testing.assert_allclose(chain.forward_dynamics(q, qd, tau).numpy(), qacc, atol=1e-10)
+    np.testing.assert_allclose(chain.inverse_dynamics(q, qd, torch.as_tensor(qacc)).numpy(), tau.numpy(), atol=1e-10)
+    # the kernels' code (what the compiled packages run), on tensors
+    st = structure.structure_of(chain, (), tau)
+    P = kernels.kernel_params(chain, q)
+    col = lambda x: list(x.reshape(n, 1).unbind(0))
+    Q = [algebra.Dual(x) for x in col(q)]
+    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
+    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
+    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
+    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+
+
+def test_armature_matches_pinocchio_crba_aba_rnea():
+    chain = with_joints(tda.testing.random_spatial_chain(5, seed=4), seed=4, friction=False)
+    chain.damping.zero_()  # Pinocchio's algorithms leave damping out
+    model = to_pinocchio(chain)
+    data = model.createData()
+    q, qd, tau = states(5, seed=3)
+    M = pin.crba(model, data, q.numpy())
+    np.testing.assert_allclose(chain.mass_matrix(q).numpy(), np.triu(M) + np.triu(M, 1).T, atol=1e-10)
+    np.testing.assert_allclose(chain.forward_dynamics(q, qd, tau).numpy(),
+                               pin.aba(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
+    np.testing.assert_allclose(chain.inverse_dynamics(q, qd, tau).numpy(),
+                               pin.rnea(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
+
+
+def test_floating_arm_rotor_inertia_and_damping_match_mujoco():
+    g = torch.Generator().manual_seed(7)
+    arm = with_joints(tda.testing.random_spatial_chain(3, seed=7), seed=7, friction=False)
+    fb = tda.FloatingBaseChain(tda.RigidBody(2.0, [0.1, 0.2, 0.15]), arm)
+    Q = torch.nn.functional.normalize(torch.randn(4, generator=g), dim=0)
+    q = torch.cat([torch.randn(3, generator=g), Q, torch.randn(3, generator=g)])
+    v, tau = torch.randn(9, generator=g), torch.randn(3, generator=g)
+    M, qacc = mujoco_forward(fb, q, v, tau)
+    np.testing.assert_allclose(fb.mass_matrix(q).numpy(), M, atol=1e-10)
+    np.testing.assert_allclose(fb.forward_dynamics(q, v, tau).numpy(), qacc, atol=1e-9)
+
+
+def test_rk4_rollout_with_armature_and_damping_matches_mujoco():
+    """The same integrator (RK4 at 1 ms) on both sides: the trajectories agree to rounding."""
+    chain = with_joints(tda.testing.random_spatial_chain(3, seed=2), seed=2, friction=False)
+    q0, qd0, tau = states(3, seed=5)
+    dt, steps = 1e-3, 300
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=dt, integrator="RK4"))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = q0.numpy(), qd0.numpy(), tau.numpy()
+    ref = []
+    for _ in range(steps):
+        mujoco.mj_step(m, d)
+        ref.append(d.qpos.copy())
+    traj = tda.RK4(chain, dt).rollout(q0, qd0, tau, steps=steps)
+    np.testing.assert_allclose(traj.q[1:].numpy(), np.array(ref), atol=1e-9)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Coulomb friction against closed forms
+
+
+def rotor(friction, velocity, armature=0.02):
+    """One link turning about its COM in the plane without gravity: ``I q̈ = -f tanh(q̇ / v_s)``."""
+    return tda.PlanarChain([[0.0, 0.0]], [[0.3, 0.0]], [1.0], [0.05], gravity=(0.0, 0.0), friction=[friction],
+                           friction_velocity=[velocity], armature=[armature])
+
+
+def sliding_velocity(t, v0, f, vs, inertia):
+    """The closed form of ``I v̇ = -f tanh(v / v_s)``: ``sinh(v / v_s) = sinh(v0 / v_s) exp(-f t / (I v_s))``."""
+    return vs * np.arcsinh(np.sinh(v0 / vs) * np.exp(-f * t / (inertia * vs)))
+
+
+def test_coulomb_friction_slides_a_rotor_to_rest_as_the_closed_form():
+    f, vs, v0, T = 0.5, 0.05, 3.0, 0.6  # stops after I v0 / f = 0.42 s, then creeps on the tanh's scale
+    chain = rotor(f, vs)
+    inertia = 0.05 + 0.02
+    q0, qd0 = torch.zeros(1), torch.full((1,), v0)
+    t = lambda steps, h: np.arange(steps + 1) * h
+    # RK4 (fourth order): close to the closed form at 1 ms
+    rk = tda.RK4(chain, 1e-3).rollout(q0, qd0, steps=600)
+    np.testing.assert_allclose(rk.qd[:, 0].numpy(), sliding_velocity(t(600, 1e-3), v0, f, vs, inertia), atol=1e-7)
+    # the DEL step (second order): the error falls 4× per halving of h
+    errors = []
+    for h in (4e-3, 2e-3, 1e-3):
+        steps = round(T / h)
+        traj = tda.VariationalIntegrator(chain, h, compile=False).rollout(q0, qd0, steps=steps)
+        errors.append(np.abs(traj.qd[:, 0].numpy() - sliding_velocity(t(steps, h), v0, f, vs, inertia)).max())
+    assert errors[-1] < 2e-3, errors
+    for coarse, fine in zip(errors, errors[1:]):
+        assert 3.0 < coarse / fine < 5.0, errors
+    # all the kinetic energy is dissipated
+    assert rk.qd[-1, 0].abs() < 1e-3 and traj.qd[-1, 0].abs() < 1e-3
+
+
+def test_energy_lost_equals_the_work_of_damping_and_friction():
+    """A pendulum under gravity with damping, friction and rotor inertia: ``E(0) - E(T) = ∫ (b q̇² + f q̇ tanh(q̇ /
+    v_s)) dt`` (RK4 at 0.5 ms, Simpson's rule on its samples)."""
+    chain = tda.PlanarChain([[0.2, 0.0]], [[0.2, 0.0]], [1.0], [0.01], damping=[0.02], friction=[0.05],
+                            friction_velocity=[0.1], armature=[0.005])
+    h, steps = 5e-4, 4000
+    traj = tda.RK4(chain, h).rollout(torch.tensor([1.0]), torch.tensor([2.0]), steps=steps)
+    E = chain.energy(traj.q, traj.qd).numpy()
+    v = traj.qd[:, 0].numpy()
+    power = 0.02 * v * v + 0.05 * v * np.tanh(v / 0.1)
+    work = h / 3 * (power[0] + power[-1] + 4 * power[1:-1:2].sum() + 2 * power[2:-1:2].sum())
+    assert E[0] - E[-1] > 0.5 * E[0] - E.min()  # most of the energy is gone
+    np.testing.assert_allclose(E[0] - E[-1], work, rtol=1e-9)
+    assert (np.diff(E) <= 1e-12).all()  # dissipative at every step
+
+
+def test_friction_force_is_dissipative_smooth_and_tends_to_dry_friction():
+    v = torch.linspace(-5, 5, 1001)
+    F = friction_force(torch.tensor(0.1), torch.tensor(0.3), torch.tensor(0.01), v)
+    assert (F * v <= 0).all()
+    fast = v.abs() > 0.2
+    torch.testing.assert_close(F[fast], -0.1 * v[fast] - 0.3 * torch.sign(v[fast]))
+    # the Dual version (the kernels) has the exact derivative
+    x = algebra.Dual(v, (torch.ones_like(v),))
+    Fd = friction_force(algebra.Dual(torch.tensor(0.1)), algebra.Dual(torch.tensor(0.3)),
+                        algebra.Dual(torch.tensor(0.01)), x)
+    torch.testing.assert_close(Fd.v, F)
+    vv = v.clone().requires_grad_()
+    dF, = torch.autograd.grad(friction_force(0.1, 0.3, 0.01, vv).sum(), vv)
+    torch.testing.assert_close(Fd.tangent(0), dF)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# gradients through the DEL step with joint models
+
+
+def test_del_rollout_gradients_wrt_friction_and_armature_match_finite_differences():
+    def loss(friction, armature):
+        chain = tda.testing.random_planar_chain(2, seed=3)
+        chain = tda.PlanarChain(chain.a, chain.b, chain.mass, chain.inertia, damping=[0.05, 0.02],
+                                friction=friction, friction_velocity=[0.2, 0.2], armature=armature)
+        traj = tda.VariationalIntegrator(chain, 0.01).rollout(torch.tensor([0.5, -0.3]), torch.tensor([1.0, 2.0]),
+                                                              torch.tensor([0.2, -0.1]), steps=40)
+        return (traj.q[-1] ** 2).sum() + (traj.qd[-1] ** 2).sum()
+
+    f = torch.tensor([0.1, 0.15], requires_grad=True)
+    a = torch.tensor([0.02, 0.01], requires_grad=True)
+    gf, ga = torch.autograd.grad(loss(f, a), (f, a))
+    eps = 1e-6
+    for x, g in ((f, gf), (a, ga)):
+        for i in range(2):
+            d = torch.zeros(2)
+            d[i] = eps
+            with torch.no_grad():
+                up = loss(f + d, a) if x is f else loss(f, a + d)
+                down = loss(f - d, a) if x is f else loss(f, a - d)
+            np.testing.assert_allclose(g[i].item(), ((up - down) / (2 * eps)).item(), rtol=1e-5, atol=1e-8)
+
+
+def test_make_learnable_keeps_joint_models_non_negative():
+    chain = with_joints(tda.testing.random_planar_chain(2, seed=1), seed=1)
+    before = chain.friction.clone(), chain.armature.clone()
+    chain.make_learnable("friction", "armature")
+    torch.testing.assert_close(chain.friction, before[0])
+    torch.testing.assert_close(chain.armature, before[1])
+    opt = torch.optim.SGD(chain.parameters(), lr=100.0)
+    (chain.friction.sum() + chain.armature.sum()).backward()  # pushes both down hard
+    opt.step()
+    assert (chain.friction >= 0).all() and (chain.armature >= 0).all()
+    assert (chain.friction < before[0]).all()
+
+
+# --------------------------------------------------------------------------------------------------------------
+# model data: limits, URDF and MJCF
+
+
+def limited_chain():
+    chain = tda.testing.random_spatial_chain(3, seed=6, damping=True)
+    inf = math.inf
+    return tda.SpatialChain(chain.axes, chain.a, chain.b, chain.mass, chain.inertia, base=chain.base,
+                            rotations=chain.rotations, damping=chain.damping, friction=[0.1, 0.0, 0.3],
+                            armature=[0.01, 0.02, 0.0],
+                            limits={"lower": [-1.0, -inf, -2.0], "upper": [1.5, inf, 0.5],
+                                    "velocity": [3.0, 4.0, inf], "effort": [10.0, inf, 5.0]})
+
+
+def test_urdf_round_trip_keeps_damping_friction_and_limits():
+    chain = limited_chain()
+    back = tda.SpatialChain.from_urdf(tda.to_urdf(chain), end_link="tip")
+    for name in ("damping", "friction"):
+        torch.testing.assert_close(getattr(back, name), getattr(chain, name))
+    for a, b in zip(back.limits, chain.limits, strict=True):
+        torch.testing.assert_close(a, b)
+    assert (back.armature == 0).all()  # URDF has no rotor inertia: pass it to from_urdf
+    again = tda.SpatialChain.from_urdf(tda.to_urdf(chain), end_link="tip", armature=chain.armature)
+    torch.testing.assert_close(again.mass_matrix(torch.ones(3)), chain.mass_matrix(torch.ones(3)))
+
+
+def test_mjcf_carries_armature_frictionloss_and_limits():
+    chain = limited_chain()
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain))
+    np.testing.assert_allclose(m.dof_armature, chain.armature.numpy())
+    np.testing.assert_allclose(m.dof_frictionloss, chain.friction.numpy())
+    np.testing.assert_allclose(m.dof_damping, chain.damping.numpy())
+    np.testing.assert_array_equal(m.jnt_limited, [1, 0, 1])
+    np.testing.assert_allclose(m.jnt_range[[0, 2]], [[-1.0, 1.5], [-2.0, 0.5]])
+    np.testing.assert_array_equal(m.jnt_actfrclimited, [1, 0, 1])
+    np.testing.assert_allclose(m.jnt_actfrcrange[[0, 2]], [[-10.0, 10.0], [-5.0, 5.0]])
+
+
+def test_chain_from_inertial_parameters_keeps_the_templates_joint_models():
+    from torchdyn_arm.identification import chain_from_parameters, inertial_parameters
+
+    chain = limited_chain()
+    back = chain_from_parameters(chain, inertial_parameters(chain))
+    q, qd, _ = states(3, seed=1)
+    torch.testing.assert_close(back.forward_dynamics(q, qd), chain.forward_dynamics(q, qd))
+    torch.testing.assert_close(back.limits.effort, chain.limits.effort)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"friction": [-0.1, 0.0]}, "friction must be non-negative"),
+    ({"armature": [0.0, -1.0]}, "armature must be non-negative"),
+    ({"friction_velocity": [0.0, 0.1]}, "friction_velocity must be positive"),
+    ({"friction": [0.1]}, r"friction must have shape \(2,\)"),
+    ({"limits": {"lower": [0.0, 1.0], "upper": [0.5, 0.5]}}, "limits.lower must not exceed limits.upper"),
+    ({"limits": {"effort": [0.0, 1.0]}}, "limits.effort must be positive"),
+    ({"limits": {"speed": [1.0, 1.0]}}, "limits must have fields among"),
+    ({"limits": {"velocity": [1.0, 1.0, 1.0]}}, r"limits.velocity must have shape \(2,\)"),
+])
+def test_bad_joint_models_are_refused(kw, match):
+    c = tda.testing.random_planar_chain(2, seed=0)
+    with pytest.raises(ValueError, match=match):
+        tda.PlanarChain(c.a, c.b, c.mass, c.inertia, **kw)
