@@ -259,10 +259,11 @@ def test_fits_coulomb_friction_and_rotor_inertia(monkeypatch):
     with pytest.warns(F.ModelMismatchWarning):
         plain = F.fit_planar_chain(m, [1.0, 0.8], log=None)
     err = dynamics_errors(truth, plain.chain, truth, *space)
-    assert err["gravity"] > 0.05, err  # measured: M 4 %, G 20 %, loss 100 × the noise
+    assert err["gravity"] > 0.05, err  # measured: M 2.8 %, G 20 %, loss 100 × the noise
     res = F.fit_planar_chain(m, [1.0, 0.8], friction=True, armature=True, log=None)
     err = dynamics_errors(truth, res.chain, truth, *space)
-    # measured: M 0.5 %, G 0.6 %, friction 0.118 / 0.0797, dampings 0.062 / 0.020, a2 0.0108
+    # measured: M 0.55 %, G 0.6 %, friction 0.118 / 0.0797, dampings 0.062 / 0.020, a2 0.0108
+    assert any(name.startswith("f1") for name in res.base.names) and "a2" in res.base.names
     assert err["mass_matrix"] < 0.01 and err["gravity"] < 0.01, err
     assert res.loss < 2e-6 and res.holdout_rms < 0.003
     torch.testing.assert_close(res.chain.friction, truth.friction, rtol=0.05, atol=0)

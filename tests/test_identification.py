@@ -34,6 +34,50 @@ def test_regressor_times_parameters_is_inverse_dynamics(kind):
                                atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", CHAINS)
+def test_regressor_with_joint_models_is_inverse_dynamics(kind):
+    """With rotor-inertia and friction columns, ``Y π`` is the inverse dynamics of a chain with those joint
+    models; without them, of the same chain with them removed; ``π`` round-trips through a chain."""
+    chain = CHAINS[kind]().double()
+    n = chain.num_dof
+    chain.friction.copy_(torch.linspace(0.1, 0.3, n))
+    chain.friction_velocity.fill_(0.2)
+    chain.armature.copy_(torch.linspace(0.01, 0.05, n))
+    q, qd, qdd = states(n, seed=3)
+    joints = ("armature", "friction")
+    Y = I.regressor(chain, q, qd, qdd, joints)
+    pi = I.inertial_parameters(chain, joints)
+    assert Y.shape[-1] == pi.shape[-1] == len(I.parameter_names(chain, joints)) == n * (4 if kind == "planar"
+                                                                                         else 10) + 3 * n
+    torch.testing.assert_close(Y @ pi, chain.inverse_dynamics(q, qd, qdd), rtol=0, atol=1e-12)
+    back = I.chain_from_parameters(chain, pi, joints)
+    torch.testing.assert_close(back.armature, chain.armature)
+    torch.testing.assert_close(back.inverse_dynamics(q, qd, qdd), chain.inverse_dynamics(q, qd, qdd), rtol=0,
+                               atol=1e-12)
+    bare = I.chain_from_parameters(chain, I.inertial_parameters(chain), friction=torch.zeros(n),
+                                   armature=torch.zeros(n))
+    torch.testing.assert_close(I.regressor(chain, q, qd, qdd) @ I.inertial_parameters(chain),
+                               bare.inverse_dynamics(q, qd, qdd), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="joints must be among"):
+        I.regressor(chain, q, qd, qdd, ("backlash",))
+
+
+def test_least_squares_identifies_friction_and_the_rotor_inertias_that_show():
+    """Noise-free data of a double pendulum with friction and rotors: the base parameters are exact; the
+    shoulder's rotor regroups with link 1's inertia about its joint, the elbow's stands alone."""
+    truth = tda.PlanarChain([[0.0, -0.5], [0.0, -0.4]], [[0.0, -0.5], [0.0, -0.4]], [1.0, 0.8], [0.08, 0.04],
+                            damping=[0.05, 0.02], friction=[0.12, 0.08], friction_velocity=[0.05, 0.05],
+                            armature=[0.02, 0.01])
+    joints = ("armature", "friction")
+    base = I.base_parameters(truth, joints=joints)
+    assert "a2" in base.names and "f1" in base.names and "f2" in base.names
+    assert any(name.startswith("Izz1") and "a1" in name for name in base.names), base.names
+    q, qd, qdd = states(2, batch=400, seed=5)
+    tau = truth.inverse_dynamics(q, qd, qdd)
+    ls = I.least_squares(truth, q, qd, qdd, tau, base=base, warn=False)
+    torch.testing.assert_close(ls.beta, base.of(I.inertial_parameters(truth, joints)), rtol=1e-9, atol=1e-12)
+
+
 def test_regressor_matches_pinocchio():
     pin = pytest.importorskip("pinocchio")
     from torchdyn_arm.export import to_pinocchio

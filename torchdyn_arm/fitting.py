@@ -222,7 +222,11 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
     tau_s = torch.as_tensor(np.concatenate([_derivatives(m.tau, dt, half=8)[0] for m in motions]))[train_rows]
     # the classical estimate on the same data: its covariance is the uncertainty reported, and it warns about
     # the base parameters the data do not excite
-    ls = ident.least_squares(template, q[train_rows], qd_s, qdd_s, tau_s)
+    for name, flag in (("offsets", offsets), ("friction", friction), ("armature", armature)):
+        if flag not in (True, False):
+            raise ValueError(f"{name} must be True or False, got {flag!r}")
+    joints = [k for k, on in (("armature", armature), ("friction", friction)) if on]
+    ls = ident.least_squares(template, q[train_rows], qd_s, qdd_s, tau_s, joints=joints)
     qd_known = torch.as_tensor(np.concatenate([m.qd if m.qd is not None else _derivatives(m.q, dt, half=3)[1]
                                                for m in motions]))
     noise = [m.noise for m in motions if m.noise is not None]
@@ -244,11 +248,7 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
     rollout = functools.partial(S.held_rollout, dt=dt, substeps=substeps, compile=None if compile else False)
     kernels = S.KernelRollout(template, dt, substeps, compiled) if method == "lm" else None
 
-    for name, flag in (("offsets", offsets), ("friction", friction), ("armature", armature)):
-        if flag not in (True, False):
-            raise ValueError(f"{name} must be True or False, got {flag!r}")
-    physics = S.Physics(template, model, offsets, joints=[k for k, on in (("friction", friction),
-                                                                            ("armature", armature)) if on])
+    physics = S.Physics(template, model, offsets, joints=joints)
     theta_m = physics.vector()
     # window continuation: each stage starts from the previous one's parameters and fitted start states, so
     # the longer (better informed, less convex) windows start close to their optimum
@@ -286,7 +286,7 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
             pred = S.held_rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], dt=dt, substeps=substeps, compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")
-        beta = ls.base.of(ident.inertial_parameters(chain))
+        beta = ls.base.of(ident.inertial_parameters(chain, ls.base.joints))
         cov = S.model_covariance(shoot, theta) if method == "lm" else None
     beta_std = S.base_std(shoot, theta, ls.base, cov) if method == "lm" else ls.std
     offset_std = None

@@ -6,9 +6,12 @@ Inverse dynamics is linear in each link's *inertial parameters* about its joint 
 - spatial link, ``p = 10``: ``[m, h_x, h_y, h_z, I_xx, I_xy, I_xz, I_yy, I_yz, I_zz]`` with
   ``I = J + m (|a|² 1 - a aᵀ)`` (the inertia about the joint, link frame);
 
-followed by the ``n`` joint dampings: ``π`` has ``n p + n`` entries and ``τ = Y(q, q̇, q̈) π``. Coulomb
-friction and rotor inertia (:mod:`torchdyn_arm.joints`) are not in ``π``: ``Y π`` is the torque of a chain
-without them, and a chain built from ``π`` keeps its template's. The regressor
+followed by the ``n`` joint dampings: ``π`` has ``n p + n`` entries and ``τ = Y(q, q̇, q̈) π``. With
+``joints`` (a subset of :data:`JOINT_COLUMNS`, in that order) ``π`` also holds the ``n`` rotor inertias
+(``armature``, columns ``q̈_j``) and the ``n`` Coulomb frictions (``friction``, columns ``tanh(q̇_j / v_j)``
+with the chain's regularization velocity: the model's smoothed sign) of :mod:`torchdyn_arm.joints`; those it
+does not hold are left out of ``Y π`` (the torque of a chain without them), and a chain built from ``π`` keeps
+its template's. The regressor
 ``Y`` is built here from the kinematics of the chain with its COMs moved onto the joints (Newton–Euler
 about each joint, projected by Kᵀ): an independent derivation of the dynamics that the tests hold against
 ``SerialChain.inverse_dynamics`` and Pinocchio's joint-torque regressor.
@@ -35,9 +38,13 @@ from torch import nn
 from .chain import NonNegative, PlanarChain, SerialChain, SpatialChain
 from .kinematics import planar_kinematics, spatial_kinematics
 
-__all__ = ["parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "BaseParameters",
+__all__ = ["JOINT_COLUMNS", "parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "BaseParameters",
            "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters", "dynamics_errors",
            "ExcitationWarning"]
+
+#: the joint models ``π`` may hold after the dampings, in this order (``joints=`` of the functions here)
+JOINT_COLUMNS = ("armature", "friction")
+_JOINT_NAME = {"armature": "a", "friction": "f"}
 
 _SPATIAL = ("m", "hx", "hy", "hz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 _PLANAR = ("m", "hx", "hy", "Izz")
@@ -52,11 +59,22 @@ def _per_link(chain: SerialChain) -> int:
     return 10 if isinstance(chain, SpatialChain) else 4
 
 
-def parameter_names(chain: SerialChain) -> list[str]:
-    """Names of ``π``'s entries: ``m1, hx1, …, Izz1, m2, …, d1, …, dn`` (links and joints counted from 1)."""
+def _joints(joints) -> tuple:
+    """``joints`` as the ordered tuple of :data:`JOINT_COLUMNS` it names; ``ValueError`` otherwise."""
+    joints = tuple(joints)
+    bad = [k for k in joints if k not in JOINT_COLUMNS]
+    if bad:
+        raise ValueError(f"joints must be among {list(JOINT_COLUMNS)}, got {bad}")
+    return tuple(k for k in JOINT_COLUMNS if k in joints)
+
+
+def parameter_names(chain: SerialChain, joints=()) -> list[str]:
+    """Names of ``π``'s entries: ``m1, hx1, …, Izz1, m2, …, d1, …, dn`` (links and joints counted from 1), then
+    ``a1 … an`` (rotor inertia) and ``f1 … fn`` (Coulomb friction) where ``joints`` names them."""
     names = _SPATIAL if isinstance(chain, SpatialChain) else _PLANAR
     n = chain.num_dof
-    return [f"{k}{i + 1}" for i in range(n) for k in names] + [f"d{i + 1}" for i in range(n)]
+    extra = [f"{_JOINT_NAME[k]}{i + 1}" for k in _joints(joints) for i in range(n)]
+    return [f"{k}{i + 1}" for i in range(n) for k in names] + [f"d{i + 1}" for i in range(n)] + extra
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -65,8 +83,9 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     return torch.stack([z, -w, y, w, z, -x, -y, x, z], -1).reshape(*v.shape, 3)
 
 
-def inertial_parameters(chain: SerialChain) -> torch.Tensor:
-    """``π`` of a chain (module docstring): ``(n p + n,)``, keeping the chain's autograd graph."""
+def inertial_parameters(chain: SerialChain, joints=()) -> torch.Tensor:
+    """``π`` of a chain (module docstring): ``(n p + n,)`` plus ``n`` per joint model ``joints`` names, keeping
+    the chain's autograd graph."""
     m, a, J = chain.mass, chain.a, chain.inertia
     h = m[:, None] * a
     if isinstance(chain, SpatialChain):
@@ -74,23 +93,34 @@ def inertial_parameters(chain: SerialChain) -> torch.Tensor:
         per = torch.cat([m[:, None], h, Io[:, _UPPER[0], _UPPER[1]]], -1)
     else:
         per = torch.cat([m[:, None], h, (J + m * (a * a).sum(-1))[:, None]], -1)
-    return torch.cat([per.reshape(-1), chain.damping])
+    return torch.cat([per.reshape(-1), chain.damping, *(getattr(chain, k) for k in _joints(joints))])
 
 
-def _split(chain: SerialChain, pi: torch.Tensor):
+def _split(chain: SerialChain, pi: torch.Tensor, joints=()):
     n, p = chain.num_dof, _per_link(chain)
-    if pi.shape[-1] != n * p + n:
-        raise ValueError(f"pi must have {n * p + n} entries ({n} links × {p} + {n} dampings), got {pi.shape[-1]}")
-    return pi[..., : n * p].reshape(*pi.shape[:-1], n, p), pi[..., n * p :]
+    joints = _joints(joints)
+    size = n * p + n * (1 + len(joints))
+    if pi.shape[-1] != size:
+        raise ValueError(f"pi must have {size} entries ({n} links × {p} + {n} dampings"
+                         + "".join(f" + {n} {k}" for k in joints) + f"), got {pi.shape[-1]}")
+    return pi[..., : n * p].reshape(*pi.shape[:-1], n, p), pi[..., n * p : n * p + n]
 
 
-def chain_from_parameters(template: SerialChain, pi: torch.Tensor, **joints) -> SerialChain:
+def chain_from_parameters(template: SerialChain, pi: torch.Tensor, joints=(), friction=None,
+                          armature=None) -> SerialChain:
     """A chain with ``template``'s kinematics (joint offsets ``a + b``, axes, frames, base, gravity) and the
-    inertial parameters ``π`` (``(n p + n,)``; the graph is kept). ``joints``: ``friction`` and ``armature``
-    ``(n,)`` to use instead of the template's (its limits and friction velocity are kept). Raises ``ValueError``
-    where ``π`` is not a physical body (mass ≤ 0, COM inertia not positive definite, triangle inequality, negative
-    damping)."""
-    per, d = _split(template, pi)
+    inertial parameters ``π`` (``(n p + n,)`` plus the joint models ``joints`` names; the graph is kept).
+    ``friction``, ``armature``: ``(n,)`` to use instead of the template's (or ``π``'s); the template's limits and
+    friction velocity are kept. Raises ``ValueError`` where ``π`` is not a physical body (mass ≤ 0, COM inertia
+    not positive definite, triangle inequality, negative damping, friction or rotor inertia)."""
+    per, d = _split(template, pi, joints)
+    n, held = template.num_dof, _joints(joints)
+    given = {"friction": friction, "armature": armature}
+    for k, name in enumerate(held):
+        if given[name] is None:
+            start = pi.shape[-1] - n * (len(held) - k)
+            given[name] = pi[..., start : start + n]
+    joints = {k: v for k, v in given.items() if v is not None}
     m, h = per[:, 0], per[:, 1 : template.dim + 1]
     if bool((m.detach() <= 0).any()):
         raise ValueError(f"pi: link masses must be positive, got {m.detach().tolist()}")
@@ -110,19 +140,17 @@ def chain_from_parameters(template: SerialChain, pi: torch.Tensor, **joints) -> 
 def _kept(template: SerialChain, joints: dict) -> dict:
     """What a chain built from ``π`` takes from its template unless ``joints`` replaces it: the joint models
     that ``π`` does not hold (Coulomb friction, its regularization velocity, rotor inertia) and the limits."""
-    unknown = sorted(set(joints) - {"friction", "armature"})
-    if unknown:
-        raise ValueError(f"joints must be among ['armature', 'friction'], got {unknown}")
     kept = {"friction": template.friction, "armature": template.armature,
             "friction_velocity": template.friction_velocity, "limits": template.limits}
     return {**kept, **joints}
 
 
-def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
-    """The joint-torque regressor ``Y (..., n, n p + n)`` with ``τ = Y π`` (module docstring).
+def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, joints=()) -> torch.Tensor:
+    """The joint-torque regressor ``Y (..., n, n p + n)`` with ``τ = Y π`` (module docstring), plus ``n`` columns
+    per joint model ``joints`` names (``armature``: ``q̈_j``; ``friction``: ``tanh(q̇_j / v_j)``).
 
     Args: q, qd, qdd ``(..., n)`` rad, rad/s, rad/s² (batch dims broadcast). Only the chain's kinematics
-    (joint offsets, axes, frames, base, gravity) enter; its inertial parameters do not.
+    (joint offsets, axes, frames, base, gravity) and friction velocities enter; its inertial parameters do not.
     """
     (q, qd, qdd), _ = chain._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")])
     q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
@@ -165,7 +193,8 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
     A = torch.cat([force, torque], -2)  # (..., n, w, p): per-link wrench rows of K's layout
     Y = torch.einsum("...iwj,...iwk->...jik", kin.K, A)  # (..., n joints, n links, p)
     Y = Y.reshape(*Y.shape[:-2], -1)
-    return torch.cat([Y, torch.diag_embed(qd)], -1)
+    columns = {"armature": qdd, "friction": torch.tanh(qd / like(chain.friction_velocity))}
+    return torch.cat([Y, torch.diag_embed(qd), *(torch.diag_embed(columns[k]) for k in _joints(joints))], -1)
 
 
 @dataclass
@@ -173,14 +202,16 @@ class BaseParameters:
     """The identifiable combinations ``β = π[independent] + C π[dependent]`` of a chain's parameters.
 
     independent, dependent: index lists into ``π``; combination: ``(r, P - r)`` matrix ``C``; names: readable
-    expressions of each ``β_k``; :meth:`BaseParameters.of` maps ``π (..., P)`` to ``β (..., r)``;
-    :meth:`BaseParameters.columns` selects ``Y``'s base columns, so that ``τ = Y[..., independent] β``.
+    expressions of each ``β_k``; joints: the joint models ``π`` holds (:data:`JOINT_COLUMNS`);
+    :meth:`BaseParameters.of` maps ``π (..., P)`` to ``β (..., r)``; :meth:`BaseParameters.columns` selects
+    ``Y``'s base columns, so that ``τ = Y[..., independent] β``.
     """
 
     independent: list
     dependent: list
     combination: torch.Tensor
     names: list
+    joints: tuple = ()
 
     @property
     def rank(self) -> int:
@@ -197,20 +228,24 @@ class BaseParameters:
         return Y[..., self.independent]
 
 
-def base_parameters(chain: SerialChain, samples: int = 500, seed: int = 0, tol: float = 1e-9) -> BaseParameters:
+def base_parameters(chain: SerialChain, samples: int = 500, seed: int = 0, tol: float = 1e-9,
+                    joints=()) -> BaseParameters:
     """The chain's base parameters (:class:`BaseParameters`), found numerically from the regressor at
     ``samples`` random states (q uniform in [-π, π], q̇ and q̈ standard normal): a QR of the stacked, column-scaled
-    regressor in a fixed column order picks the independent columns, and ``C`` solves ``Y_dep = Y_ind C``."""
+    regressor in a fixed column order picks the independent columns, and ``C`` solves ``Y_dep = Y_ind C``.
+    ``joints``: the joint models ``π`` holds besides the dampings (:data:`JOINT_COLUMNS`). A rotor on the first
+    joint of a planar chain (or on a joint whose axis stays fixed) regroups with the inertia about that joint."""
+    joints = _joints(joints)
     gen = torch.Generator().manual_seed(seed)
     n = chain.num_dof
     r = lambda: torch.randn(samples, n, generator=gen, dtype=torch.float64)
     q = math.pi * (2 * torch.rand(samples, n, generator=gen, dtype=torch.float64) - 1)
-    Y = regressor(chain.double(), q, r(), r()).reshape(samples * n, -1).numpy()
+    Y = regressor(chain.double(), q, r(), r(), joints).reshape(samples * n, -1).numpy()
     # a greedy choice of independent columns in a fixed order (per link: inertia, first moment, mass; links
-    # from the base out; dampings last) keeps the names readable: a child's mass then regroups into its
-    # parent's parameters (β = I_zz1 + l1² m2, …), as in the classic symbolic regrouping
+    # from the base out; dampings and joint models last) keeps the names readable: a child's mass then regroups
+    # into its parent's parameters (β = I_zz1 + l1² m2, …), as in the classic symbolic regrouping
     p = _per_link(chain)
-    order = [i * p + k for i in range(n) for k in reversed(range(p))] + list(range(n * p, n * p + n))
+    order = [i * p + k for i in range(n) for k in reversed(range(p))] + list(range(n * p, Y.shape[1]))
     scale = np.linalg.norm(Y, axis=0)
     Ys = Y[:, order] / np.where(scale[order] > 0, scale[order], 1.0)
     R = np.linalg.qr(Ys, mode="r")
@@ -221,12 +256,12 @@ def base_parameters(chain: SerialChain, samples: int = 500, seed: int = 0, tol: 
     # β = π_ind + C π_dep with Y_dep = Y_ind C (least squares; exact up to round-off)
     C = np.linalg.lstsq(Y[:, ind], Y[:, dep], rcond=None)[0] if dep else np.zeros((rank, 0))
     C[np.abs(C) < 1e-10] = 0.0
-    names_pi = parameter_names(chain)
+    names_pi = parameter_names(chain, joints)
     names = []
     for k, i in enumerate(ind):
         terms = [names_pi[i]] + [f"{c:+.4g} {names_pi[j]}" for c, j in zip(C[k], dep, strict=True) if c != 0]
         names.append(" ".join(terms))
-    return BaseParameters(ind, dep, torch.as_tensor(C), names)
+    return BaseParameters(ind, dep, torch.as_tensor(C), names, joints)
 
 
 @dataclass
@@ -242,16 +277,17 @@ class LeastSquares:
 
 
 def least_squares(chain: SerialChain, q, qd, qdd, tau, base: BaseParameters | None = None, warn: bool = True,
-                  rel_std_warn: float = 0.2) -> LeastSquares:
+                  rel_std_warn: float = 0.2, joints=()) -> LeastSquares:
     """Classical linear least-squares identification: ``β̂ = argmin Σ |Y_b(q, q̇, q̈) β - τ|²``.
 
     Args: q, qd, qdd, tau ``(T, n)`` (estimated velocities and accelerations, measured torques);
     base: from :func:`base_parameters` (computed if None); warn: emit an :class:`ExcitationWarning` naming
     each base parameter in ``LeastSquares.unexcited``; rel_std_warn: the relative standard deviation
-    above which a base parameter counts as poorly excited.
+    above which a base parameter counts as poorly excited; joints: the joint models to identify besides the
+    dampings (:data:`JOINT_COLUMNS`; with ``base`` given, its own are used).
     """
-    base = base_parameters(chain) if base is None else base
-    Y = base.columns(regressor(chain, q, qd, qdd)).reshape(-1, base.rank).double()
+    base = base_parameters(chain, joints=joints) if base is None else base
+    Y = base.columns(regressor(chain, q, qd, qdd, base.joints)).reshape(-1, base.rank).double()
     y = torch.as_tensor(tau, dtype=torch.float64).reshape(-1)
     if Y.shape[0] < base.rank:
         raise ValueError(f"too few samples: {Y.shape[0]} torque values for {base.rank} base parameters")
@@ -341,26 +377,36 @@ def chain_inertia_about_joint(chain: SpatialChain) -> torch.Tensor:
     return chain.inertia + _parallel_axis(chain.mass, chain.a)
 
 
-def dynamics_errors(template: SerialChain, pi_fit, pi_true, q: torch.Tensor, qd: torch.Tensor | None = None) -> dict:
+def dynamics_errors(template: SerialChain, pi_fit, pi_true, q: torch.Tensor, qd: torch.Tensor | None = None,
+                    joints=None) -> dict:
     """Worst-case relative errors of a fitted model over the states ``q (N, n)`` (and ``qd (N, n)``).
 
     Each error is ``max_q |X_fit(q) - X_true(q)| / max(|X_true(q)|, 1)`` — Frobenius norm for ``M``, Euclidean
     for ``G = ∂U/∂q`` and the bias forces ``C(q, q̇) + G(q)`` — in the units of ``X`` (kg·m², N·m): the floor
     of 1 keeps a vanishing reference (G near the upright or hanging poses) from dividing by ~0. ``pi_fit``,
-    ``pi_true``: parameter vectors or chains (least-squares estimates need not be physical).
+    ``pi_true``: parameter vectors or chains (least-squares estimates need not be physical). ``joints``: the
+    joint models the vectors hold (:data:`JOINT_COLUMNS`); None: the rotor inertia where both are chains (``M``
+    is the links' and the rotors'), none otherwise.
     """
-    as_pi = lambda p: inertial_parameters(p).detach() if isinstance(p, SerialChain) else torch.as_tensor(p)
+    both = isinstance(pi_fit, SerialChain) and isinstance(pi_true, SerialChain)
+    joints = _joints(("armature",) if both else ()) if joints is None else _joints(joints)
+    as_pi = lambda p: inertial_parameters(p, joints).detach() if isinstance(p, SerialChain) else torch.as_tensor(p)
     pf, pt = as_pi(pi_fit).double(), as_pi(pi_true).double()
     n = template.num_dof
     z = torch.zeros_like(q)
     eye = torch.eye(n, dtype=q.dtype, device=q.device).expand(q.shape[0], n, n)
-    Yg = regressor(template, q, z, z)
-    Ym = regressor(template, q.unsqueeze(-2), torch.zeros_like(eye), eye) - Yg.unsqueeze(-3)  # row j: M e_j
-    nodamp = lambda p: torch.cat([p[: -n], torch.zeros_like(p[-n:])])
+    Yg = regressor(template, q, z, z, joints)
+    Ym = regressor(template, q.unsqueeze(-2), torch.zeros_like(eye), eye, joints) - Yg.unsqueeze(-3)  # row j: M e_j
+    forces = n * _per_link(template)  # the joints' dissipative forces (dampings, friction) are not C + G
+    keep = torch.ones(pf.shape[-1], dtype=pf.dtype)
+    keep[forces : forces + n] = 0
+    if "friction" in joints:
+        keep[-n:] = 0
+    nodamp = lambda p: p * keep
     rel = lambda a, b, dims: (torch.linalg.vector_norm(a - b, dim=dims)
                               / torch.linalg.vector_norm(b, dim=dims).clamp_min(1.0)).max().item()
     out = {"mass_matrix": rel(Ym @ pf, Ym @ pt, (-2, -1)), "gravity": rel(Yg @ pf, Yg @ pt, -1)}
     if qd is not None:
-        Yb = regressor(template, q, qd, z)
+        Yb = regressor(template, q, qd, z, joints)
         out["bias"] = rel(Yb @ nodamp(pf), Yb @ nodamp(pt), -1)
     return out

@@ -355,7 +355,8 @@ def base_std(shoot: Shooting, theta, base: ident.BaseParameters, cov=None) -> to
     """Standard deviations of the base parameters at the fit ``θ`` from the Gauss–Newton covariance ``cov``
     (default :func:`model_covariance`), mapped through ``β(θ_m)`` to first order."""
     cov = model_covariance(shoot, theta) if cov is None else cov
-    G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm))),
+    G = torch.autograd.functional.jacobian(lambda tm: base.of(ident.inertial_parameters(shoot.physics(tm),
+                                                                                        base.joints)),
                                            theta[: shoot.pm].clone())
     return torch.sqrt(torch.diagonal(G @ cov @ G.t()).clamp_min(0))
 
