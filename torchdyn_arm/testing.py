@@ -56,12 +56,19 @@ def held_torques(steps: int, n: int, hold: int = 10, amplitude: float = 2.0, see
 
 def _mujoco_run(chain, tau, steps, timestep: float, substeps, q0=None, qd0=None):
     """MuJoCo (RK4 at ``timestep``) running ``chain`` under ``tau(k, q, qd)`` held over sample interval k of
-    ``substeps[k]`` steps: the true angles ``(steps + 1, n)`` at the samples and the torques ``(steps, n)``."""
+    ``substeps[k]`` steps: the true angles ``(steps + 1, n)`` at the samples and the torques ``(steps, n)``.
+    The chain's armature and damping are MuJoCo's; its smoothed Coulomb friction ``-f tanh(q̇ / v_s)`` is applied
+    through ``qfrc_applied`` at the start of each step (MuJoCo's own ``frictionloss`` is turned off)."""
     import mujoco
 
     from .export import to_mjcf
 
     model = mujoco.MjModel.from_xml_string(to_mjcf(chain, timestep=timestep, integrator="RK4"))
+    # the chain's smoothed Coulomb friction, applied as a force (held over each MuJoCo step) instead of
+    # MuJoCo's constraint-based frictionloss, so that both engines simulate the same model
+    model.dof_frictionloss[:] = 0.0
+    friction = chain.friction.detach().double().numpy()
+    speed = chain.friction_velocity.detach().double().numpy()
     data = mujoco.MjData(model)
     if q0 is not None:
         data.qpos[:] = q0
@@ -73,6 +80,7 @@ def _mujoco_run(chain, tau, steps, timestep: float, substeps, q0=None, qd0=None)
         data.ctrl[:] = u
         taus.append(u)
         for _ in range(int(substeps[k])):
+            data.qfrc_applied[:] = -friction * np.tanh(data.qvel / speed)
             mujoco.mj_step(model, data)
         qs.append(data.qpos.copy())
     if not np.isfinite(np.array(qs)).all():
