@@ -59,3 +59,29 @@ def test_impossible_limits_are_a_clear_error():
         E.design_excitation(planar_guess([1.0, 0.8]), seconds=2.0, tau_max=0.01, iters=5)
     with pytest.raises(ValueError, match="harmonics"):
         E.design_excitation(planar_guess([1.0, 0.8]), harmonics=0)
+
+
+def test_excitation_for_friction_and_rotor_inertia_conditions_their_columns():
+    """With ``joints``, the friction (sign of velocity) and rotor columns join the design: the result is better
+    conditioned for them than the design that ignores them, and reverses every joint's velocity often."""
+    nominal = planar_guess([1.0, 0.8])
+    nominal = tda.PlanarChain(nominal.a, nominal.b, nominal.mass, nominal.inertia, gravity=nominal.gravity,
+                              friction_velocity=[0.05, 0.05])  # no damping, friction or rotors known yet
+    joints = ("armature", "friction")
+    kw = dict(seconds=6.0, harmonics=5, qd_max=4.0, tau_max=15.0, iters=150)
+    ex = E.design_excitation(nominal, joints=joints, **kw)
+    plain = E.design_excitation(nominal, **kw)
+    base = I.base_parameters(nominal, joints=joints)
+    assert ex.condition < 0.8 * plain_condition(nominal, base, plain), (ex.condition, plain.condition)
+    reversals = (np.diff(np.sign(ex.qd), axis=0) != 0).sum(0)
+    assert (reversals >= 4).all(), reversals
+
+
+def plain_condition(chain, base, ex):
+    """The scaled condition number (as the design computes it) of ``base``'s regressor along ``ex``."""
+    size = base.of(I.inertial_parameters(chain, base.joints)).abs()
+    middle = size.median() if size.median() > 0 else size[size > 0].median()
+    scale = size.clamp_min(0.1 * middle)
+    x = [torch.as_tensor(v) for v in (ex.q, ex.qd, ex.qdd)]
+    s = torch.linalg.svdvals(base.columns(I.regressor(chain, *x, base.joints)).reshape(-1, base.rank) * scale)
+    return float(s[0] / s[-1])

@@ -60,13 +60,17 @@ def fourier_trajectory(t: torch.Tensor, a: torch.Tensor, b: torch.Tensor, q0: to
 
 def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int = 5, rate: float = 100.0,
                       q_range=math.pi, qd_max=4.0, tau_max=None, iters: int = 300, seed: int = 0,
-                      log=None) -> Excitation:
+                      joints=(), log=None) -> Excitation:
     """Design a well-conditioned excitation trajectory for ``chain`` (its inertials are the nominal guess).
 
     Args:
         seconds: one period, s (base frequency ``1 / seconds``); harmonics: L; rate: sample rate of the result.
         q_range: ``|q_j - q0_j|`` limit, rad (number or ``(n,)``); qd_max: ``|q̇_j|`` limit, rad/s;
-        tau_max: optional ``|τ_j|`` limit, N·m (nominal model); iters: Adam iterations; seed: initial guess.
+        tau_max: optional ``|τ_j|`` limit, N·m (nominal model); iters: Adam iterations; seed: initial guess;
+        joints: the joint models to identify as well (``identification.JOINT_COLUMNS``: ``"armature"``,
+            ``"friction"``): their regressor columns join the conditioning, so that the design separates Coulomb
+            friction (a column ``tanh(q̇ / v_s)``: the sign of the velocity) from damping (``q̇``) and inertia,
+            which takes velocity reversals at several speeds.
     Returns: :class:`Excitation`. Raises ``ValueError`` if the optimized trajectory still violates a limit by
     more than 1 % (loosen the limits or give more harmonics).
     """
@@ -82,14 +86,21 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
     b = (0.3 * qd_max[:, None] / harmonics * torch.randn(n, harmonics, generator=g, dtype=torch.float64))
     q0 = torch.zeros(n, dtype=torch.float64)
     a, b, q0 = (x.requires_grad_() for x in (a, b, q0))
-    base = ident.base_parameters(chain)
-    beta = base.of(ident.inertial_parameters(chain).detach())
-    scale = beta.abs().clamp_min(0.1 * beta.abs().median())  # each column: its parameter's torque contribution
+    base = ident.base_parameters(chain, joints=joints)
+    beta = base.of(ident.inertial_parameters(chain, base.joints).detach())
+    # each column scaled by its parameter's nominal size (its torque contribution), at least a tenth of the median
+    # (of the nonzero ones where the median is 0: nominal guesses of 0, a friction not yet known, must not drop
+    # their columns)
+    size = beta.abs()
+    middle = size.median()
+    if not bool(middle > 0):
+        middle = size[size > 0].median() if bool((size > 0).any()) else torch.ones((), dtype=size.dtype)
+    scale = size.clamp_min(0.1 * middle)
     t_opt = torch.linspace(0, seconds, 400, dtype=torch.float64)[:-1]
 
     def objective():
         q, qd, qdd = fourier_trajectory(t_opt, a, b, q0, f)
-        Y = base.columns(ident.regressor(chain, q, qd, qdd)).reshape(-1, base.rank) * scale
+        Y = base.columns(ident.regressor(chain, q, qd, qdd, base.joints)).reshape(-1, base.rank) * scale
         s = torch.linalg.svdvals(Y)
         pen = (torch.relu((q - q0).abs() - q_range) ** 2).sum() + (torch.relu(qd.abs() - qd_max) ** 2).sum()
         if tau_max is not None:
