@@ -56,6 +56,16 @@ def test_save_and_load_chain_roundtrip(tmp_path):
         torch.testing.assert_close(back.forward_dynamics(q, qd), chain.forward_dynamics(q, qd))
         for a, b in zip(back.limits, chain.limits, strict=True):
             torch.testing.assert_close(a, b)
+    # a chain file with a negative friction names the file and the joint model
+    d = json.loads((tmp_path / "c.json").read_text())
+    d["friction"] = [0.1, -0.2, 0.0]
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"bad.json: friction must be non-negative"):
+        F.load_chain(tmp_path / "bad.json")
+    d["friction"], d["limits"] = [0.1, 0.2, 0.0], [1.0]
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"bad.json: 'limits' must be an object"):
+        F.load_chain(tmp_path / "bad.json")
 
 
 def test_fit_cli_end_to_end_on_small_data(tmp_path, capsys):
