@@ -49,20 +49,24 @@ def test_save_and_load_chain_roundtrip(tmp_path):
     arm.friction.copy_(torch.tensor([0.1, 0.0, 0.2]))
     arm.armature.copy_(torch.tensor([0.01, 0.02, 0.0]))
     arm.effort_limit.copy_(torch.tensor([5.0, float("inf"), 2.0]))
-    for chain in (truth_chain(), arm):
+    c = tda.testing.random_planar_chain(2, seed=3)
+    slider = tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=["prismatic", "revolute"],
+                             axes=[[0.6, 0.8], [1.0, 0.0]])
+    for chain in (truth_chain(), arm, slider):
         F.save_chain(chain, tmp_path / "c.json", note="x")
         back = F.load_chain(tmp_path / "c.json")
         q, qd = torch.randn(4, chain.num_dof), torch.randn(4, chain.num_dof)
         torch.testing.assert_close(back.forward_dynamics(q, qd), chain.forward_dynamics(q, qd))
         for a, b in zip(back.limits, chain.limits, strict=True):
             torch.testing.assert_close(a, b)
+        assert back.joint_types == chain.joint_types
     # a chain file with a negative friction names the file and the joint model
     d = json.loads((tmp_path / "c.json").read_text())
-    d["friction"] = [0.1, -0.2, 0.0]
+    d["friction"] = [0.1, -0.2]
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match=r"bad.json: friction must be non-negative"):
         F.load_chain(tmp_path / "bad.json")
-    d["friction"], d["limits"] = [0.1, 0.2, 0.0], [1.0]
+    d["friction"], d["limits"] = [0.1, 0.2], [1.0]
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match=r"bad.json: 'limits' must be an object"):
         F.load_chain(tmp_path / "bad.json")

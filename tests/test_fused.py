@@ -15,18 +15,27 @@ from torchdyn_arm import algebra, aot, fused, kernels, structure
 from torchdyn_arm.discrete import del_residual, forcing
 from torchdyn_arm.solver import CHORD_FACTOR
 
-CASES = [("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 3, 7)]
+CASES = ([("planar", n) for n in (1, 2, 3, 7)] + [("spatial", n) for n in (1, 2, 3, 7)]
+         + [("planar-sliding", 3), ("spatial-sliding", 3)])
 
 
 def make_case(kind, n, B=5, seed=0):
     """A random chain with joint models (damping, Coulomb friction, rotor inertia), joint torques and two wrenches
-    (batched force at a point on the last link; unbatched force plus pure torque on the first)."""
+    (batched force at a point on the last link; unbatched force plus pure torque on the first). ``kind``
+    ``"planar"`` or ``"spatial"``, with ``-sliding`` every other joint from the first prismatic."""
     g = torch.Generator().manual_seed(100 * n + seed)
+    kind, _, sliding = kind.partition("-")
     if kind == "planar":
         chain = tda.testing.random_planar_chain(n, seed=n)
         chain.damping.copy_(0.1 * torch.rand(n, generator=g))
     else:
         chain = tda.testing.random_spatial_chain(n, seed=n, damping=True)
+    if sliding:
+        types = ["prismatic" if i % 2 == 0 else "revolute" for i in range(n)]
+        extra = {"axes": torch.randn(n, 2, generator=g)} if kind == "planar" else {"rotations": chain.rotations}
+        keep = {k: getattr(chain, k) for k in ("a", "b", "mass", "inertia", "base", "damping")}
+        chain = (tda.PlanarChain(**keep, joint_types=types, **extra) if kind == "planar" else
+                 tda.SpatialChain(chain.axes, **keep, joint_types=types, **extra))
     chain.friction.copy_(0.2 * torch.rand(n, generator=g))
     chain.friction_velocity.copy_(0.2 + torch.rand(n, generator=g))
     chain.armature.copy_(0.05 * torch.rand(n, generator=g))
@@ -90,7 +99,7 @@ def test_del_step_and_exact_jacobian(kind, n):
     torch.testing.assert_close(ps, pz, atol=1e-12, rtol=1e-12)
     Js = fused.dense_jacobian_kernel(st, h, P, cols(q), cols(p), cols(q1), cols(tau), wv)
     torch.testing.assert_close(Js, J, atol=1e-12, rtol=1e-12)
-    assert structure.split(st) == (kind == "spatial" and n > 1 or n > 3)
+    assert structure.split(st) == (kind.startswith("spatial") and n > 1 or n > 3)
 
 
 def test_quadratic_convergence_of_the_fused_newton():
@@ -102,7 +111,7 @@ def test_quadratic_convergence_of_the_fused_newton():
     assert errs[1] < 1e-3 * errs[0] and errs[2] < max(100 * errs[1] ** 2, 1e-14) and errs[3] < 1e-13, errs
 
 
-@pytest.mark.parametrize("kind,n", [("planar", 2), ("spatial", 3)])
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("spatial", 3), ("spatial-sliding", 3)])
 def test_integrator_fused_path_equals_general_code(kind, n):
     """VariationalIntegrator's fused path (run eagerly here) = its general adaptive solver: steps with batch
     dims, rollouts, implicit gradients with the fused exact Jacobian, and the per-sample fallback."""
@@ -147,7 +156,8 @@ def adjoint_case(integ, q, p, tau, wrenches, steps=3):
     return torch.autograd.grad(loss, (q, p, tau))
 
 
-@pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 1), ("spatial", 3)])
+@pytest.mark.parametrize("kind,n", [("planar", 2), ("planar", 3), ("spatial", 1), ("spatial", 3),
+                                    ("planar-sliding", 2), ("spatial-sliding", 3)])
 def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
     """The fused reverse mode (adjoint kernel, run eagerly here) = the general path's implicit gradients for the
     start state and the torques (batch dims, torques broadcast over them) and for every parameter of the chain;
@@ -165,7 +175,7 @@ def test_fused_adjoint_gradients_equal_the_general_code(kind, n):
         for a, b in zip(adjoint_case(ref, qb, pb, taux, wb), adjoint_case(fast, qb, pb, taux, wb), strict=True):
             assert b.shape == a.shape
             torch.testing.assert_close(b, a, atol=1e-10, rtol=1e-9)
-    names = ["a", "b", "mass", "inertia", "gravity", "base", "damping"] + (["axes", "rotations"] if kind == "spatial"
+    names = ["a", "b", "mass", "inertia", "gravity", "base", "damping"] + (["axes", "rotations"] if chain.dim == 3
                                                                           else [])
     params = [getattr(chain, k) for k in names]
     for t in params:

@@ -284,3 +284,121 @@ def test_bad_joint_models_are_refused(kw, match):
     c = tda.testing.random_planar_chain(2, seed=0)
     with pytest.raises(ValueError, match=match):
         tda.PlanarChain(c.a, c.b, c.mass, c.inertia, **kw)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# prismatic joints
+
+
+def sliding_chain(kind, types, seed):
+    """A random chain with the given joint types (and joint models), planar or spatial."""
+    n = len(types)
+    g = torch.Generator().manual_seed(seed)
+    base = make_chain(kind, n, seed)
+    keep = {k: getattr(base, k) for k in ("a", "b", "mass", "inertia", "base")}
+    joints = dict(damping=0.1 * torch.rand(n, generator=g), armature=0.02 * torch.rand(n, generator=g),
+                  joint_types=types)
+    if kind == "planar":
+        return tda.PlanarChain(**keep, axes=torch.randn(n, 2, generator=g), **joints)
+    return tda.SpatialChain(base.axes, **keep, rotations=base.rotations, **joints)
+
+
+MIXED = [("planar", ["revolute", "prismatic", "revolute"]), ("planar", ["prismatic", "prismatic"]),
+         ("spatial", ["prismatic", "revolute", "revolute"]),
+         ("spatial", ["revolute", "prismatic", "revolute", "prismatic", "revolute"])]
+
+
+@pytest.mark.parametrize("kind,types", MIXED)
+def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
+    """Chains mixing revolute and prismatic joints: poses, M, bias and accelerations against MuJoCo (slide
+    joints) and Pinocchio (JointModelPrismaticUnaligned), for the general code and the kernels' code."""
+    chain = sliding_chain(kind, types, seed=len(types))
+    n = chain.num_dof
+    q, qd, tau = states(n, seed=20 + n)
+    M, qacc = mujoco_forward(chain, q, qd, tau)
+    np.testing.assert_allclose(chain.mass_matrix(q).numpy(), M, atol=1e-10)
+    np.testing.assert_allclose(chain.forward_dynamics(q, qd, tau).numpy(), qacc, atol=1e-10)
+    m = mujoco.MjModel.from_xml_string(to_mjcf(chain))
+    d = mujoco.MjData(m)
+    d.qpos[:] = q.numpy()
+    mujoco.mj_kinematics(m, d)
+    np.testing.assert_allclose(chain.joint_positions(q)[:-1].numpy()[:, : chain.dim], d.xpos[1:, : chain.dim],
+                               atol=1e-12)
+    np.testing.assert_allclose(chain.forward_kinematics(q)[0].numpy()[:, : chain.dim], d.xipos[1:, : chain.dim],
+                               atol=1e-12)
+    bare = sliding_chain(kind, types, seed=len(types))
+    bare.damping.zero_()
+    model = to_pinocchio(bare)
+    data = model.createData()
+    np.testing.assert_allclose(bare.bias_forces(q, qd).numpy(), pin.nonLinearEffects(model, data, q.numpy(),
+                                                                                     qd.numpy()), atol=1e-10)
+    np.testing.assert_allclose(bare.forward_dynamics(q, qd, tau).numpy(),
+                               pin.aba(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
+    # the kernels' code on tensors (what the compiled packages run)
+    st = structure.structure_of(chain, (), tau)
+    assert st.prismatic == chain.prismatic
+    P = kernels.kernel_params(chain, q)
+    col = lambda x: list(x.reshape(n, 1).unbind(0))
+    Q = [algebra.Dual(x) for x in col(q)]
+    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
+    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
+    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
+    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+
+
+def test_prismatic_frame_jacobian_matches_pinocchio():
+    chain = sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=9)
+    q, _, _ = states(3, seed=2)
+    point = torch.tensor([0.05, 0.1, -0.2])
+    model = to_pinocchio(chain)
+    frame = model.addFrame(pin.Frame("point", 3, 0, pin.SE3(np.eye(3), (chain.a[2] + point).numpy()),
+                                     pin.FrameType.OP_FRAME))
+    data = model.createData()
+    ref = pin.computeFrameJacobian(model, data, q.numpy(), frame, pin.LOCAL_WORLD_ALIGNED)
+    np.testing.assert_allclose(chain.frame_jacobian(q, 2, point).numpy(), ref, atol=1e-12)
+
+
+def test_del_step_of_a_sliding_chain_is_second_order_and_conserves_energy():
+    """A planar crane-like chain (a slider carrying a pendulum) without damping: the DEL rollout's error against
+    a fine RK4 falls 4× per halving of h, and its energy stays bounded."""
+    chain = tda.PlanarChain([[0.0, 0.0], [0.0, -0.4]], [[0.0, 0.0], [0.0, -0.4]], [2.0, 0.5], [0.01, 0.02],
+                            joint_types=["prismatic", "revolute"], axes=[[1.0, 0.0], [1.0, 0.0]])
+    q0, qd0, T = torch.tensor([0.0, 1.0]), torch.tensor([0.5, 0.0]), 1.0
+    fine = tda.RK4(chain, 5e-4).rollout(q0, qd0, steps=round(T / 5e-4)).q[-1]
+    errors = []
+    for h in (0.02, 0.01, 0.005):
+        traj = tda.VariationalIntegrator(chain, h, compile=False).rollout(q0, qd0, steps=round(T / h))
+        errors.append(float((traj.q[-1] - fine).abs().max()))
+        E = chain.energy(traj.q, traj.qd)
+        assert float((E - E[0]).abs().max()) < 2e-3 * float(E[0].abs() + 1)
+    for coarse, small in zip(errors, errors[1:]):
+        assert 3.0 < coarse / small < 5.0, errors
+
+
+def test_urdf_round_trip_of_prismatic_joints():
+    chain = sliding_chain("spatial", ["prismatic", "revolute", "prismatic"], seed=4)
+    limited = tda.SpatialChain(chain.axes, chain.a, chain.b, chain.mass, chain.inertia, base=chain.base,
+                               rotations=chain.rotations, joint_types=chain.joint_types,
+                               limits={"lower": [-0.5, -math.inf, -0.2], "upper": [0.5, math.inf, 0.3],
+                                       "effort": [50.0, 5.0, math.inf]})
+    for src in (chain, limited):
+        back = tda.SpatialChain.from_urdf(tda.to_urdf(src), end_link="tip")
+        assert back.joint_types == src.joint_types
+        for a, b in zip(back.limits, src.limits, strict=True):
+            torch.testing.assert_close(a, b)
+        q, qd, _ = states(3, seed=5)  # URDF has no rotor inertia: the same M without it
+        torch.testing.assert_close(back.mass_matrix(q), src.mass_matrix(q) - torch.diag(src.armature))
+        torch.testing.assert_close(back.gravity_forces(q), src.gravity_forces(q))
+
+
+def test_bad_joint_types_are_refused():
+    c = tda.testing.random_planar_chain(2, seed=0)
+    with pytest.raises(ValueError, match=r"joint_types\[1\] must be one of \['revolute', 'prismatic'\]"):
+        tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=["revolute", "slider"])
+    with pytest.raises(ValueError, match="joint_types must be a sequence of 2"):
+        tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types="prismatic")
+    with pytest.raises(ValueError, match=r"axes\[1\] must be non-zero"):
+        tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=["revolute", "prismatic"], axes=[[0, 0], [0, 0]])
+    arm = sliding_chain("spatial", ["revolute", "prismatic"], seed=1)
+    with pytest.raises(ValueError, match="arm must have revolute joints only"):
+        tda.FloatingBaseChain(tda.RigidBody(1.0, [0.1, 0.1, 0.1]), arm)

@@ -72,8 +72,8 @@ def test_fixed_joints_merge_into_parent_and_match_pytorch_kinematics():
 
 
 def test_unsupported_joint_type_is_a_clear_error():
-    bad = ARM.replace('name="elbow" type="continuous"', 'name="elbow" type="prismatic"')
-    with pytest.raises(ValueError, match="elbow.*prismatic"):
+    bad = ARM.replace('name="elbow" type="continuous"', 'name="elbow" type="floating"')
+    with pytest.raises(ValueError, match="elbow.*floating"):
         tda.SpatialChain.from_urdf(bad)
 
 

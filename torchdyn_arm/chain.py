@@ -114,6 +114,15 @@ def _check_positive(t: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name} must be positive, got {t.detach().tolist()} (entries {bad})")
 
 
+def _unit_axes(axes: torch.Tensor, needed) -> torch.Tensor:
+    """``axes (n, d)`` normalized; a zero axis is an error where ``needed[i]`` (else it is left as it is)."""
+    norms = torch.linalg.vector_norm(axes.detach(), dim=-1)
+    for i in (norms < 1e-12).nonzero().flatten().tolist():
+        if needed[i]:
+            raise ValueError(f"axes[{i}] must be non-zero, got {axes[i].detach().tolist()}")
+    return axes / torch.where(norms < 1e-12, torch.ones_like(norms), norms)[:, None]
+
+
 def _check_inertia(J: torch.Tensor, name: str = "inertia") -> None:
     Jd = J.detach()
     asym = (Jd - Jd.transpose(-1, -2)).abs().amax(dim=(-1, -2))
@@ -170,6 +179,22 @@ class JointLimits(NamedTuple):
         return cls(**out)
 
 
+#: the joint types of a serial chain (URDF's names): turning about the joint's axis, or sliding along it
+JOINT_TYPES = ("revolute", "prismatic")
+
+
+def _joint_types(types, n: int) -> tuple:
+    """``types`` (None: all revolute) checked as ``n`` of :data:`JOINT_TYPES`; ``ValueError`` naming it."""
+    if types is None:
+        return ("revolute",) * n
+    if isinstance(types, str) or len(types) != n:
+        raise ValueError(f"joint_types must be a sequence of {n} of {list(JOINT_TYPES)}, got {types!r}")
+    for i, t in enumerate(types):
+        if t not in JOINT_TYPES:
+            raise ValueError(f"joint_types[{i}] must be one of {list(JOINT_TYPES)}, got {t!r}")
+    return tuple(types)
+
+
 class SerialChain(nn.Module):
     """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly).
 
@@ -181,7 +206,7 @@ class SerialChain(nn.Module):
     width: int
 
     def __init__(self, a, b, mass, gravity, base, damping, friction=None, armature=None, friction_velocity=None,
-                 limits=None):
+                 limits=None, joint_types=None):
         super().__init__()
         mass_t = as_tensor(mass, dtype=mass.dtype if isinstance(mass, torch.Tensor) else torch.float64)
         if mass_t.dim() != 1 or mass_t.numel() == 0:
@@ -204,6 +229,13 @@ class SerialChain(nn.Module):
         self._store("friction_velocity", _param(friction_velocity, "friction_velocity", (n,)))
         _check_positive(self.friction_velocity, "friction_velocity")
         self._store_limits(JointLimits.of(limits, n))
+        self.joint_types = _joint_types(joint_types, n)
+        # per joint, whether it slides: a structural constant, the kernels are specialized on it
+        self.prismatic = tuple(t == "prismatic" for t in self.joint_types)
+
+    def _slides(self, like: torch.Tensor):
+        """The prismatic joints as a ``(n,)`` bool tensor on ``like``'s device, or None where every joint turns."""
+        return torch.tensor(self.prismatic, device=like.device) if any(self.prismatic) else None
 
     def _store_limits(self, limits: JointLimits) -> None:
         for name, t in zip(JointLimits._fields, limits, strict=True):
@@ -564,11 +596,12 @@ class SerialChain(nn.Module):
         return fused_core.run(self, kernel, states, wrenches, extra, tau, static)
 
     def extra_repr(self) -> str:
-        return f"num_dof={self._n}"
+        slides = [i for i, p in enumerate(self.prismatic) if p]
+        return f"num_dof={self._n}" + (f", prismatic={slides}" if slides else "")
 
 
 class PlanarChain(SerialChain):
-    """A planar serial chain of revolute joints about +z (DESIGN.md §2).
+    """A planar serial chain of revolute joints about +z and prismatic joints in the plane (DESIGN.md §2).
 
     Args:
         a: ``(n, 2)`` joint i → COM of link i, in link i's frame (m).
@@ -582,8 +615,12 @@ class PlanarChain(SerialChain):
             ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
         armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
         limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
+        joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``.
+        axes: optional ``(n, 2)`` directions a prismatic joint slides along, in link i's frame (normalized;
+            default +x; unused by revolute joints).
 
-    ``θ_i = Σ_{j≤i} q_j`` and ``R(θ)`` is counter-clockwise. Tensors keep their autograd graph.
+    ``θ_i = Σ_{j≤i, revolute} q_j`` and ``R(θ)`` is counter-clockwise; a prismatic joint i moves link i's frame
+    by ``q_i R_i s_i`` (m) from where link i−1 holds it. Tensors keep their autograd graph.
     """
 
     kind = "planar"
@@ -591,10 +628,15 @@ class PlanarChain(SerialChain):
     width = 3
 
     def __init__(self, a, b, mass, inertia, gravity=(0.0, -9.81), base=(0.0, 0.0), damping=None, friction=None,
-                 armature=None, friction_velocity=None, limits=None):
-        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits)
+                 armature=None, friction_velocity=None, limits=None, joint_types=None, axes=None):
+        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits,
+                         joint_types)
         self._store("inertia", _param(inertia, "inertia", (self._n,)))
         _check_positive(self.inertia, "inertia")
+        n = self._n
+        if axes is None:
+            axes = torch.tensor([[1.0, 0.0]] * n, dtype=torch.float64)
+        self._store("axes", _unit_axes(_param(axes, "axes", (n, 2)), self.prismatic))
 
     def _constraint(self, name):
         return Positive if name == "inertia" else super()._constraint(name)
@@ -605,14 +647,16 @@ class PlanarChain(SerialChain):
     def kinematics(self, q, qd=None, jacobian: bool = True) -> Kinematics:
         """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
         return planar_kinematics(q, qd, self._like(q, self.a), self._like(q, self.b), self._like(q, self.base),
-                                 jacobian)
+                                 jacobian, self._slides(q), self._like(q, self.axes))
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
         with self._fast(fused_core.fk_kernel, (q,)) as fast:
             if fast.out is not None:
                 return fast.out
-            return self.kinematics(q, jacobian=False).com, torch.cumsum(q, dim=-1)
+            slides = self._slides(q)
+            turns = q if slides is None else q * (~slides).to(q.dtype)
+            return self.kinematics(q, jacobian=False).com, torch.cumsum(turns, dim=-1)
 
     def _wrench_rows(self, kin, w, like):
         f = as_tensor(w.force, like=like)
@@ -626,7 +670,7 @@ class PlanarChain(SerialChain):
 
 
 class SpatialChain(SerialChain):
-    """A spatial serial chain of revolute joints about arbitrary axes (DESIGN.md §2).
+    """A spatial serial chain of revolute and prismatic joints about / along arbitrary axes (DESIGN.md §2).
 
     Args:
         axes: ``(n, 3)`` joint axes s_i in link i's frame (normalized here; zero length is an error).
@@ -643,6 +687,8 @@ class SpatialChain(SerialChain):
             ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
         armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
         limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
+        joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``: a prismatic joint i keeps
+            ``R_i = R_{i-1} F_i`` and moves link i's frame by ``q_i R_i s_i`` (m) along its axis.
     """
 
     kind = "spatial"
@@ -650,14 +696,12 @@ class SpatialChain(SerialChain):
     width = 6
 
     def __init__(self, axes, a, b, mass, inertia, gravity=(0.0, 0.0, -9.81), base=(0.0, 0.0, 0.0),
-                 rotations=None, damping=None, friction=None, armature=None, friction_velocity=None, limits=None):
-        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits)
+                 rotations=None, damping=None, friction=None, armature=None, friction_velocity=None, limits=None,
+                 joint_types=None):
+        super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits,
+                         joint_types)
         n = self._n
-        axes_t = _param(axes, "axes", (n, 3))
-        norms = torch.linalg.vector_norm(axes_t.detach(), dim=-1)
-        for i in (norms < 1e-12).nonzero().flatten().tolist():
-            raise ValueError(f"axes[{i}] must be non-zero, got {axes_t[i].detach().tolist()}")
-        self._store("axes", axes_t / norms[:, None])
+        self._store("axes", _unit_axes(_param(axes, "axes", (n, 3)), (True,) * n))
         self._store("inertia", _param(inertia, "inertia", (n, 3, 3)))
         _check_inertia(self.inertia)
         if rotations is None:
@@ -678,7 +722,7 @@ class SpatialChain(SerialChain):
         """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
         c = lambda t: self._like(q, t)
         return spatial_kinematics(q, qd, c(self.axes), c(self.rotations), c(self.a), c(self.b), c(self.base),
-                                  jacobian, quats)
+                                  jacobian, quats, self._slides(q))
 
     def forward_kinematics(self, q):
         q = self._check_state(q, "q")
@@ -691,7 +735,9 @@ class SpatialChain(SerialChain):
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
         q = self._check_state(q, "q")
-        return joint_quaternions(q, self._like(q, self.axes), self._like(q, self.rotations))
+        slides = self._slides(q)
+        turns = q if slides is None else q * (~slides).to(q.dtype)
+        return joint_quaternions(turns, self._like(q, self.axes), self._like(q, self.rotations))
 
     def _wrench_rows(self, kin, w, like):
         return spatial_wrench_row(kin.rot[..., w.link, :, :], w, like)
@@ -700,7 +746,7 @@ class SpatialChain(SerialChain):
     def from_urdf(cls, urdf, end_link: str | None = None, root_link: str | None = None, **kwargs) -> SpatialChain:
         """Build a chain from a URDF (path or XML string) through pytorch-kinematics' parser.
 
-        Revolute and continuous joints become joints; fixed joints are merged into their parent link
+        Revolute, continuous and prismatic joints become joints; fixed joints are merged into their parent link
         (mass, COM and inertia combined); other joint types raise ``ValueError``. The chain runs from
         ``root_link`` (default: the URDF root) to ``end_link`` (default: the only leaf; required if several).
         Extra keyword arguments (gravity, damping, friction, armature, limits, …) go to the constructor; URDF
@@ -710,7 +756,7 @@ class SpatialChain(SerialChain):
         from .urdf import chain_arguments_from_urdf, urdf_source
 
         args = chain_arguments_from_urdf(urdf, end_link=end_link, root_link=root_link)
-        for name in ("damping", "friction", "limits"):
+        for name in ("damping", "friction", "limits", "joint_types"):
             kwargs.setdefault(name, args[name])
             args.pop(name)
         try:

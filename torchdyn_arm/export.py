@@ -19,12 +19,14 @@ def spatial_arrays(chain: SerialChain) -> dict:
     g = lambda t: t.detach().cpu().to(torch.float64).numpy()
     n = chain.num_dof
     joint = dict(damping=g(chain.damping), friction=g(chain.friction), friction_velocity=g(chain.friction_velocity),
-                 armature=g(chain.armature), **{f"{k}_limit": g(t) for k, t in chain.limits._asdict().items()})
+                 armature=g(chain.armature), **{f"{k}_limit": g(t) for k, t in chain.limits._asdict().items()},
+                 prismatic=np.array(chain.prismatic, dtype=bool))
     if isinstance(chain, PlanarChain):
         pad = lambda x: np.concatenate([x, np.zeros((*x.shape[:-1], 1))], axis=-1)
         J = g(chain.inertia)
         # only Izz matters for motion in the plane; Ixx = Iyy = Izz keeps MuJoCo's triangle inequality
-        return dict(axes=np.tile([0.0, 0.0, 1.0], (n, 1)), a=pad(g(chain.a)), b=pad(g(chain.b)),
+        axes = np.where(joint["prismatic"][:, None], pad(g(chain.axes)), np.array([0.0, 0.0, 1.0]))
+        return dict(axes=axes, a=pad(g(chain.a)), b=pad(g(chain.b)),
                     mass=g(chain.mass), inertia=J[:, None, None] * np.eye(3), gravity=pad(g(chain.gravity)),
                     base=pad(g(chain.base)), rotations=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), **joint)
     return dict(axes=g(chain.axes), a=g(chain.a), b=g(chain.b), mass=g(chain.mass), inertia=g(chain.inertia),
@@ -39,8 +41,8 @@ _MJ_INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
 
 
 def to_mjcf(chain, timestep: float = 0.01, integrator: str = "RK4") -> str:
-    """An MJCF model of the chain: nested bodies ``link1``…, hinge joints ``joint1``…, a unit-gear motor per
-    joint (``ctrl`` = joint torque, N·m), no geoms or contacts.
+    """An MJCF model of the chain: nested bodies ``link1``…, hinge (or, for a prismatic joint, slide) joints
+    ``joint1``…, a unit-gear motor per joint (``ctrl`` = joint torque, N·m, or force, N), no geoms or contacts.
 
     The joint models become the joints' ``damping``, ``armature`` (the same model as this library's) and
     ``frictionloss`` (MuJoCo's dry friction is a constraint force that can hold a joint at rest; this library's
@@ -96,7 +98,8 @@ def _mjcf_bodies(chain: SerialChain, fmt, depth: int) -> str:
         ind = "  " * (i + 2 + depth)
         body.append(
             f'{ind}<body name="link{i + 1}" pos="{fmt(pos)}" quat="{fmt(p["rotations"][i])}">\n'
-            f'{ind}  <joint name="joint{i + 1}" type="hinge" axis="{fmt(p["axes"][i])}" '
+            f'{ind}  <joint name="joint{i + 1}" type="{"slide" if p["prismatic"][i] else "hinge"}" '
+            f'axis="{fmt(p["axes"][i])}" '
             f'damping="{p["damping"][i]:.17g}" armature="{p["armature"][i]:.17g}" '
             f'frictionloss="{p["friction"][i]:.17g}"{_mjcf_limits(p, i)}/>\n'
             f'{ind}  <inertial pos="{fmt(p["a"][i])}" mass="{p["mass"][i]:.17g}" fullinertia="{fmt(full)}"/>'
@@ -118,7 +121,8 @@ def _mjcf_limits(p: dict, i: int) -> str:
 
 
 def to_pinocchio(chain: SerialChain):
-    """A ``pinocchio.Model`` of the chain (joint i's frame = link i's frame; revolute about the chain's axes).
+    """A ``pinocchio.Model`` of the chain (joint i's frame = link i's frame; revolute about, or prismatic along,
+    the chain's axes).
 
     The rotor inertia is ``model.armature``, the Coulomb friction and damping ``model.friction`` and
     ``model.damping``, the limits ``model.lowerPositionLimit`` … ``model.effortLimit``. Pinocchio's ABA/RNEA
@@ -135,8 +139,8 @@ def to_pinocchio(chain: SerialChain):
     parent = 0
     for i in range(chain.num_dof):
         pos = p["base"] if i == 0 else p["a"][i - 1] + p["b"][i - 1]
-        jid = model.addJoint(parent, pin.JointModelRevoluteUnaligned(p["axes"][i]), pin.SE3(F[i], pos),
-                             f"joint{i + 1}")
+        kind = pin.JointModelPrismaticUnaligned if p["prismatic"][i] else pin.JointModelRevoluteUnaligned
+        jid = model.addJoint(parent, kind(p["axes"][i]), pin.SE3(F[i], pos), f"joint{i + 1}")
         model.appendBodyToJoint(jid, pin.Inertia(float(p["mass"][i]), p["a"][i], p["inertia"][i]),
                                 pin.SE3.Identity())
         parent = jid

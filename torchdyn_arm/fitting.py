@@ -335,9 +335,10 @@ def save_chain(chain: SerialChain, path, **extra) -> None:
          "inertia": _tolist(chain.inertia), "gravity": _tolist(chain.gravity), "base": _tolist(chain.base),
          "damping": _tolist(chain.damping), "friction": _tolist(chain.friction),
          "friction_velocity": _tolist(chain.friction_velocity), "armature": _tolist(chain.armature),
-         "limits": {k: _tolist(t) for k, t in chain.limits._asdict().items()}}
+         "limits": {k: _tolist(t) for k, t in chain.limits._asdict().items()},
+         "joint_types": list(chain.joint_types), "axes": _tolist(chain.axes)}
     if isinstance(chain, SpatialChain):
-        d.update(axes=_tolist(chain.axes), rotations=_tolist(chain.rotations))
+        d.update(rotations=_tolist(chain.rotations))
     d.update(extra)
     Path(path).write_text(json.dumps(d, indent=2))
 
@@ -371,13 +372,15 @@ def load_chain(path) -> SerialChain:
     try:
         common = {k: f(k) for k in keys[:7]}
         common.update({k: f(k) for k in ("friction", "friction_velocity", "armature") if k in d})  # optional
+        if "joint_types" in d:
+            common["joint_types"] = d["joint_types"]
         if "limits" in d:
             limits = d["limits"]
             if not isinstance(limits, dict):
                 raise ValueError(f"'limits' must be an object of arrays, got {limits!r}")
             common["limits"] = {k: torch.tensor(v, dtype=torch.float64) for k, v in limits.items()}
         if kind == "PlanarChain":
-            return PlanarChain(**common)
+            return PlanarChain(**common, **({"axes": f("axes")} if "axes" in d else {}))
         return SpatialChain(axes=f("axes"), rotations=f("rotations"), **common)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None

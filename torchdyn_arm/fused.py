@@ -69,7 +69,8 @@ __all__ = ["chain_params", "dynamics_terms", "mass_matrix", "inverse_dynamics", 
 def chain_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
     """The chain's parameters as tensors in ``like``'s dtype/device, in the layout the kernels index.
 
-    Planar: ``(a, b, mass, inertia, gravity, base, *joint)``. Spatial: the joint factor
+    Planar: ``(axes, a, b, mass, inertia, gravity, base, *joint)`` (``axes``: prismatic joints' directions).
+    Spatial: the joint factor
     ``F_i S_i(q) = E0_i + sin q E1_i + cos q E2_i`` (``E0 = F (I + S²)``, ``E1 = F S``, ``E2 = -F S²`` with
     ``S = [s_i]×``), then ``(axes, a, b, mass, inertia, gravity, base, *joint)``. ``joint``: the joint models
     ``(damping, friction, friction_velocity, armature)`` (:mod:`torchdyn_arm.joints`).
@@ -77,7 +78,8 @@ def chain_params(chain, like: torch.Tensor, detach: bool = True) -> tuple:
     c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
     joint = (chain.damping, chain.friction, chain.friction_velocity, chain.armature)
     if chain.dim == 2:
-        return tuple(c(t) for t in (chain.a, chain.b, chain.mass, chain.inertia, chain.gravity, chain.base, *joint))
+        return tuple(c(t) for t in (chain.axes, chain.a, chain.b, chain.mass, chain.inertia, chain.gravity,
+                                    chain.base, *joint))
     s = c(chain.axes)
     S = torch.zeros(*s.shape[:-1], 3, 3, dtype=s.dtype, device=s.device)
     S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -s[..., 2], s[..., 1], -s[..., 0]
@@ -105,7 +107,7 @@ class _Params(NamedTuple):
     friction_velocity: tuple  # (n,)
     armature: tuple  # (n,)
     E: tuple  # spatial joint factors (E0, E1, E2), each (n, 3, 3); planar ()
-    axes: tuple  # spatial (n, 3); planar ()
+    axes: tuple  # (n, d): the joint axes (spatial), the prismatic joints' directions (both)
 
 
 def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
@@ -116,8 +118,10 @@ def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
         return P
     T = lambda t, d: tree(t, d, slots)
     if st.kind == "planar":
-        a, b, m, J, g, base, *joint = P
-        return _Params(T(a, 2), T(b, 2), T(m, 1), T(J, 1), T(g, 1), T(base, 1), *(T(x, 1) for x in joint), (), ())
+        axes, a, b, m, J, g, base, *joint = P
+        axes = T(axes, 2)  # seeded first: the slots follow P's order
+        return _Params(T(a, 2), T(b, 2), T(m, 1), T(J, 1), T(g, 1), T(base, 1), *(T(x, 1) for x in joint), (),
+                       axes)
     E0, E1, E2, axes, a, b, m, J, g, base, *joint = P
     E = (T(E0, 3), T(E1, 3), T(E2, 3))
     axes = T(axes, 2)
@@ -126,10 +130,11 @@ def _unpack(st: Structure, P: tuple, slots=None) -> _Params:
 
 
 class _Kin(NamedTuple):
-    """Per-link results of the forward recursion (world frame): joint points p_i and their velocities ṗ_i
-    (None for the fixed base joint), COMs r_i and ṙ_i, angular velocities (planar θ̇_i, spatial Ω_i),
-    rotations (planar (cos θ, sin θ), spatial 3×3 rows), world joint axes z_i and ż_i (spatial; ż_1 None),
-    and the tip point. Without velocities, pd, rd, w (spatial), zd are None entries."""
+    """Per-link results of the forward recursion (world frame): joint points p_i (link i's frame origin) and
+    their velocities ṗ_i (None for a fixed base joint), COMs r_i and ṙ_i, angular velocities (planar θ̇_i,
+    spatial Ω_i; None before the first revolute joint), rotations (planar (cos θ, sin θ), spatial 3×3 rows),
+    world joint axes z_i and ż_i (spatial, and planar prismatic joints' directions; None where zero or
+    unused), and the tip point. Without velocities, pd, rd, w, zd are None entries."""
 
     p: list
     pd: list
@@ -147,43 +152,66 @@ def _kinematics(st: Structure, K: _Params, q, v=None) -> _Kin:
     n = st.n
     out = _Kin([], [], [], [], [], [], [], [], None)
     p, pd = K.base, None
+    moving = lambda w, x: None if w is None else (scale(w, perp(x)) if st.kind == "planar" else cross(w, x))
+
+    def slide(i, z, zd):  # a prismatic joint: its link's frame moves by q_i z_i, at q̇_i z_i + q_i ż_i
+        nonlocal p, pd
+        p = add(p, scale(q[i], z))
+        if v is not None:
+            rate = scale(v[i], z) if zd is None else add(scale(v[i], z), scale(q[i], zd))
+            pd = add_any(pd, rate)
+
     if st.kind == "planar":
         th = w = None
+        c, s = 1.0, 0.0
         for i in range(n):
-            th = q[i] if th is None else th + q[i]
-            c, s = cos(th), sin(th)
+            z = zd = None
+            if st.slides(i):  # the link keeps its angle; slides along R s_i
+                z = (c * K.axes[i][0] - s * K.axes[i][1], s * K.axes[i][0] + c * K.axes[i][1])
+                zd = moving(w, z) if v is not None else None
+                slide(i, z, zd)
+            else:
+                th = q[i] if th is None else th + q[i]
+                c, s = cos(th), sin(th)
+                if v is not None:
+                    w = v[i] if w is None else w + v[i]
             ab = add(K.a[i], K.b[i])
             ra = (c * K.a[i][0] - s * K.a[i][1], s * K.a[i][0] + c * K.a[i][1])
             rab = (c * ab[0] - s * ab[1], s * ab[0] + c * ab[1])
-            rd = wrab = None
+            rd = None
             if v is not None:
-                w = v[i] if w is None else w + v[i]
-                wra, wrab = scale(w, perp(ra)), scale(w, perp(rab))
-                rd = wra if pd is None else add(pd, wra)
-            for lst, x in zip(out[:6], (p, pd, add(p, ra), rd, w, (c, s)), strict=True):
+                rd = add_any(pd, moving(w, ra))
+            for lst, x in zip(out[:8], (p, pd, add(p, ra), rd, w, (c, s), z, zd), strict=True):
                 lst.append(x)
             p = add(p, rab)
             if v is not None:
-                pd = wrab if pd is None else add(pd, wrab)
+                pd = add_any(pd, moving(w, rab))
         return out._replace(tip=p)
     E0, E1, E2 = K.E
     R = Om = None
     for i in range(n):
-        c, s = cos(q[i]), sin(q[i])
-        E = tuple(tuple(E0[i][r][k] + s * E1[i][r][k] + c * E2[i][r][k] for k in range(3)) for r in range(3))
+        if st.slides(i):  # R_i = R_{i-1} F_i (= E0 + E2 at q = 0)
+            E = tuple(tuple(E0[i][r][k] + E2[i][r][k] for k in range(3)) for r in range(3))
+        else:
+            c, s = cos(q[i]), sin(q[i])
+            E = tuple(tuple(E0[i][r][k] + s * E1[i][r][k] + c * E2[i][r][k] for k in range(3)) for r in range(3))
         R = E if R is None else matmul(R, E)  # R_i = R_{i-1} F_i S_i(q_i)
         z = matvec(R, K.axes[i])
         ra, rab = matvec(R, K.a[i]), matvec(R, add(K.a[i], K.b[i]))
         zd = rd = None
         if v is not None:
-            zd = None if Om is None else cross(Om, z)  # z_i turns with link i-1
+            zd = moving(Om, z)  # z_i turns with link i-1
+        if st.slides(i):
+            slide(i, z, zd)
+        elif v is not None:
             Om = scale(v[i], z) if Om is None else add(Om, scale(v[i], z))
-            rd = cross(Om, ra) if pd is None else add(pd, cross(Om, ra))
+        if v is not None:
+            rd = add_any(pd, moving(Om, ra))
         for lst, x in zip(out[:8], (p, pd, add(p, ra), rd, Om, R, z, zd), strict=True):
             lst.append(x)
         p = add(p, rab)
         if v is not None:
-            pd = cross(Om, rab) if pd is None else add(pd, cross(Om, rab))
+            pd = add_any(pd, moving(Om, rab))
     return out._replace(tip=p)
 
 
@@ -232,11 +260,14 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
         mom = ang = None
     else:
         mom = [scale(K.mass[i], kin.rd[i]) for i in range(n)]  # linear momenta m_i ṙ_i
-    if still or planar:
-        ang = None if still else [K.inertia[i] * kin.w[i] for i in range(n)]  # J_i θ̇_i
+    if still or planar:  # J_i θ̇_i (None: a link that does not turn)
+        ang = None if still else [None if kin.w[i] is None else K.inertia[i] * kin.w[i] for i in range(n)]
     else:  # R_i J_i R_iᵀ Ω_i
         ang = []
         for i in range(n):
+            if kin.w[i] is None:
+                ang.append(None)
+                continue
             R, wb = kin.rot[i], tmatvec(kin.rot[i], kin.w[i])
             ang.append(matvec(R, tuple(dot(K.inertia[i][r], wb) for r in range(3))))
     loads = None if momentum_only else _loads(st, K, kin, wv, gravity)
@@ -250,17 +281,23 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
                 Lam = add_any(Lam, cross(arm, Psum))
             if not momentum_only and Fsum is not None:
                 N = add_any(N, cross(arm, Fsum))
+        slides = st.slides(j)
         if not still:
             Lam = add_any(Lam, add_any(cross(sub(kin.r[j], pj), mom[j]), ang[j]))
             Psum = mom[j] if Psum is None else add(Psum, mom[j])
-            B[j] = add_any(Lam if planar else dot(kin.z[j], Lam), rotor_momentum(K.armature[j], v[j]))
+            own = dot(kin.z[j], Psum) if slides else Lam if planar else dot(kin.z[j], Lam)  # z_j · P_j, z_j · Λ_j
+            B[j] = add_any(own, rotor_momentum(K.armature[j], v[j]))
         if momentum_only:
             continue
         for x, f, t in loads[j]:
             N = add_any(N, add_any(cross(sub(x, pj), f), t))
             Fsum = f if Fsum is None else add(Fsum, f)
         pd = kin.pd[j]
-        if planar:  # ∂T/∂q_j = -ṗ_j × P_j
+        if slides:  # a prismatic joint: the subtree's force along z_j, ∂T/∂q_j = ż_j · P_j
+            a = None if Fsum is None else dot(kin.z[j], Fsum)
+            if kin.zd[j] is not None and not still:
+                a = add_any(a, dot(kin.zd[j], Psum))
+        elif planar:  # ∂T/∂q_j = -ṗ_j × P_j
             a = N if pd is None else add_any(N, -cross(pd, Psum))
         else:  # ∂T/∂q_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j
             z = kin.z[j]
@@ -292,10 +329,13 @@ def mass_matrix(st: Structure, P, q):
     K = _unpack(st, P)
     kin = _kinematics(st, K, q)
     rel = lambda x: sub(x, K.base)
-    z, u = [], []
+    z, u = [], []  # per joint its unit twist at o: angular z (None: a prismatic joint), linear u
     for j in range(n):
         pj = rel(kin.p[j])
-        if planar:  # z = e_z (scalar 1), u = e_z × (o - p) = (p_y, -p_x)
+        if st.slides(j):  # a translation along z_j
+            z.append(None)
+            u.append(kin.z[j])
+        elif planar:  # z = e_z (scalar 1), u = e_z × (o - p) = (p_y, -p_x)
             z.append(None)
             u.append((pj[1], -pj[0]))
         else:
@@ -319,18 +359,28 @@ def mass_matrix(st: Structure, P, q):
         h = hi if h is None else add(h, hi)
         if planar:
             inertia = Ii if inertia is None else inertia + Ii
+        else:
+            inertia = Ii if inertia is None else [[inertia[a][b] + Ii[a][b] for b in range(3)] for a in range(3)]
+        if st.slides(i):  # the subtree translating along z_i: P = m z_i, L = h × z_i
+            Pm, L = scale(m, u[i]), cross(h, u[i])
+        elif planar:
             Pm = add(scale(m, u[i]), perp(h))
             L = inertia + cross(h, u[i])
         else:
-            inertia = Ii if inertia is None else [[inertia[a][b] + Ii[a][b] for b in range(3)] for a in range(3)]
             Pm = add(scale(m, u[i]), cross(z[i], h))
             L = add(tuple(dot(inertia[a], z[i]) for a in range(3)), cross(h, u[i]))
-        for j in range(i + 1):
-            Mij = (L if planar else dot(z[j], L)) + dot(u[j], Pm)
+        for j in range(i + 1):  # M_ij = ω_j · L + u_j · P (a prismatic joint's twist has no ω)
+            Mij = dot(u[j], Pm) if st.slides(j) else (L if planar else dot(z[j], L)) + dot(u[j], Pm)
             if i == j:  # the rotor's inertia
                 Mij = Mij + K.armature[i]
-            M[i][j] = M[j][i] = Mij.v
+            M[i][j] = M[j][i] = _batched(Mij.v, q)
     return M
+
+
+def _batched(x: torch.Tensor, q) -> torch.Tensor:
+    """``x`` broadcast to the batch of ``q`` (n Duals): an entry that only parameters fix (two sliding joints'
+    coupling ``m z_i · z_j``) is a 0-d tensor otherwise."""
+    return x if x.dim() > 0 else x + torch.zeros_like(q[0].v)
 
 
 def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True):
@@ -354,39 +404,50 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
     f, nm = [], []
     alpha = None
     for i in range(n):
-        if planar:
-            w = kin.w[i]
+        w = kin.w[i]
+        if st.slides(i):  # the frame slides: a(p_i) gains q̈_i z_i and the Coriolis term 2 q̇_i ω × z_i (in the
+            # spatial recursion one of the two came with the velocity difference of the step to p_i)
             if a is not None:
+                acc_p = add(acc_p, scale(a[i], kin.z[i]))
+            if kin.zd[i] is not None:
+                acc_p = add(acc_p, scale((2.0 if planar else 1.0) * v[i], kin.zd[i]))
+        if planar:
+            if a is not None and not st.slides(i):
                 alpha = a[i] if alpha is None else alpha + a[i]
             arm = sub(kin.r[i], kin.p[i])
-            acc_r = add(acc_p, scale(-(w * w), arm))
+            acc_r = acc_p if w is None else add(acc_p, scale(-(w * w), arm))
             if alpha is not None:
                 acc_r = add(acc_r, scale(alpha, perp(arm)))
             nm.append(None if alpha is None else K.inertia[i] * alpha)
         else:
-            w, z, R = kin.w[i], kin.z[i], kin.rot[i]
-            da = None if a is None else scale(a[i], z)
-            if kin.zd[i] is not None:
-                da = add_any(da, scale(v[i], kin.zd[i]))
-            alpha = add_any(alpha, da)
-            rel_v = kin.rd[i] if kin.pd[i] is None else sub(kin.rd[i], kin.pd[i])
-            acc_r = add(acc_p, cross(w, rel_v))
+            z, R = kin.z[i], kin.rot[i]
+            if not st.slides(i):
+                da = None if a is None else scale(a[i], z)
+                if kin.zd[i] is not None:
+                    da = add_any(da, scale(v[i], kin.zd[i]))
+                alpha = add_any(alpha, da)
+            acc_r = acc_p
+            if w is not None:
+                rel_v = kin.rd[i] if kin.pd[i] is None else sub(kin.rd[i], kin.pd[i])
+                acc_r = add(acc_p, cross(w, rel_v))
             if alpha is not None:
                 acc_r = add(acc_r, cross(alpha, sub(kin.r[i], kin.p[i])))
             inertia = lambda x, R=R, J=K.inertia[i]: matvec(R, tuple(dot(J[r], tmatvec(R, x)) for r in range(3)))
-            mom = cross(w, inertia(w))
-            nm.append(mom if alpha is None else add(inertia(alpha), mom))
+            mom = None if w is None else cross(w, inertia(w))
+            nm.append(mom if alpha is None else add_any(inertia(alpha), mom))
         f.append(scale(K.mass[i], acc_r))
-        if i < n - 1:  # a(p_{i+1})
+        if i < n - 1:  # a(p_{i+1}) of the point of link i where p_{i+1} is
             nxt = kin.p[i + 1]
             arm = sub(nxt, kin.p[i])
             if planar:
-                acc_p = add(acc_p, scale(-(w * w), arm))
+                if w is not None:
+                    acc_p = add(acc_p, scale(-(w * w), arm))
                 if alpha is not None:
                     acc_p = add(acc_p, scale(alpha, perp(arm)))
             else:
-                rel_v = kin.pd[i + 1] if kin.pd[i] is None else sub(kin.pd[i + 1], kin.pd[i])
-                acc_p = add(acc_p, cross(w, rel_v))
+                if w is not None:
+                    rel_v = kin.pd[i + 1] if kin.pd[i] is None else sub(kin.pd[i + 1], kin.pd[i])
+                    acc_p = add(acc_p, cross(w, rel_v))
                 if alpha is not None:
                     acc_p = add(acc_p, cross(alpha, arm))
     loads = _loads(st, K, kin, wv, gravity=False)
@@ -402,12 +463,15 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
             ext = add_any(cross(sub(x, pj), fe), te)
             N = add_any(N, -ext if planar else scale(-1.0, ext))
             F = sub(F, fe)
-        t = N if planar else dot(kin.z[j], N)
+        if st.slides(j):  # the force along the sliding axis
+            t = dot(kin.z[j], F)
+        else:
+            t = N if planar else dot(kin.z[j], N)
         if damping:
             t = t - _joint_force(K, j, v[j])
         if a is not None:  # the rotor's inertia
             t = t + K.armature[j] * a[j]
-        tau[j] = t.v
+        tau[j] = _batched(t.v, q)
     return tau
 
 

@@ -54,6 +54,8 @@ def _stack(rows):
             leaves.append(x.v if isinstance(x, Dual) else x)
 
     walk(rows, 0)
+    if len({x.dim() for x in leaves}) > 1:  # entries only parameters fix (behind sliding joints) are 0-d
+        leaves = torch.broadcast_tensors(*leaves)
     out = torch.stack(leaves, -1)
     return out.reshape(*out.shape[:-1], *shape)
 
@@ -82,13 +84,18 @@ def fk_kernel(st, P, X, wv):
     Q = entries(q, n)
     kin = _kinematics(st, _unpack(st, P), Q)
     com = _stack(kin.r)
-    if st.kind == "planar":
-        return com, _stack([x.v for x in _partial_sums(Q)])
+    if st.kind == "planar":  # θ_i: the revolute joints' partial sums
+        zero = torch.zeros_like(q[0])
+        turns = [Dual(zero) if st.slides(i) else Q[i] for i in range(n)]
+        return com, _stack([zero + x.v for x in _partial_sums(turns)])
     Fq = tree(X[1], 3)
     Qi, out = None, []
     for i in range(n):
-        c, s = cos(0.5 * Q[i]), sin(0.5 * Q[i])
-        local = tuple(c * Fq[i][0][k] + s * Fq[i][1][k] for k in range(4))
+        if st.slides(i):  # no turn: the joint frame's fixed rotation F_i
+            local = tuple(Fq[i][0][k] for k in range(4))
+        else:
+            c, s = cos(0.5 * Q[i]), sin(0.5 * Q[i])
+            local = tuple(c * Fq[i][0][k] + s * Fq[i][1][k] for k in range(4))
         Qi = local if Qi is None else qmul(Qi, local)
         out.append(Qi)
     return com, _stack(out)
@@ -110,7 +117,9 @@ def jacobian_kernel(st, P, X, wv):
                 cols.append([zero] * w)
                 continue
             arm = sub(kin.r[i], kin.p[j])
-            if st.kind == "planar":  # e_z × (r_i - p_j), 1
+            if st.slides(j):  # z_j, no turn
+                cols.append([zero + x.v for x in kin.z[j]] + [zero] * (w - len(kin.z[j])))
+            elif st.kind == "planar":  # e_z × (r_i - p_j), 1
                 cols.append([(-arm[1]).v, arm[0].v, zero + 1.0])
             else:  # z_j × (r_i - p_j), R_iᵀ z_j
                 z = kin.z[j]

@@ -139,9 +139,13 @@ def chain_from_parameters(template: SerialChain, pi: torch.Tensor, joints=(), fr
 
 def _kept(template: SerialChain, joints: dict) -> dict:
     """What a chain built from ``π`` takes from its template unless ``joints`` replaces it: the joint models
-    that ``π`` does not hold (Coulomb friction, its regularization velocity, rotor inertia) and the limits."""
+    that ``π`` does not hold (Coulomb friction, its regularization velocity, rotor inertia), the limits and
+    the joint types (a planar chain's sliding directions too)."""
     kept = {"friction": template.friction, "armature": template.armature,
-            "friction_velocity": template.friction_velocity, "limits": template.limits}
+            "friction_velocity": template.friction_velocity, "limits": template.limits,
+            "joint_types": template.joint_types}
+    if isinstance(template, PlanarChain):
+        kept["axes"] = template.axes
     return {**kept, **joints}
 
 
@@ -157,10 +161,12 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
     like = lambda t: chain._like(q, t.detach())
     offset = like(chain.a + chain.b)
     zero = torch.zeros_like(offset)
+    slides = chain._slides(q)
     if isinstance(chain, SpatialChain):
-        kin = spatial_kinematics(q, qd, like(chain.axes), like(chain.rotations), zero, offset, like(chain.base))
+        kin = spatial_kinematics(q, qd, like(chain.axes), like(chain.rotations), zero, offset, like(chain.base),
+                                 slides=slides)
     else:
-        kin = planar_kinematics(q, qd, zero, offset, like(chain.base))
+        kin = planar_kinematics(q, qd, zero, offset, like(chain.base), slides=slides, axes=like(chain.axes))
     acc = (kin.K @ qdd[..., None, :, None] + kin.Kdot @ qd[..., None, :, None]).squeeze(-1)  # (..., n, w)
     g = like(chain.gravity)
     rt = kin.rot.transpose(-1, -2)
@@ -180,7 +186,7 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
         torque = torch.cat([torch.zeros_like(u).unsqueeze(-1), -_skew(u), L(al) + Sw @ L(w)], -1)
     else:
         th = acc[..., 2]  # angular acceleration
-        w = torch.cumsum(qd, -1)
+        w = kin.V[..., 2]  # angular velocity
         u = acc[..., :2] - g
         R = kin.rot  # world first moment R h: force = m u + α e_z × R h - ω² R h
         perp = torch.stack([-R[..., 1, :], R[..., 0, :]], -2)  # e_z × (R ·)

@@ -31,9 +31,9 @@ JOINT_MODELS = ("damping", "friction", "friction_velocity", "armature")
 #: parameters in that module, and the names of the tensors they derive from (a floating base: its base's, then
 #: its arm's; a parametrized tensor is read through its property)
 SYSTEMS = {
-    "planar": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS)),
-    "spatial": (fused, fused.chain_params, ("a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS,
-                                            "axes", "rotations")),
+    "planar": (fused, fused.chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS)),
+    "spatial": (fused, fused.chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS,
+                                            "rotations")),
     "rigid": (fused_rigid, fused_rigid.rigid_params, ("mass", "inertia", "gravity")),
     "floating": (fused_floating, fused_floating.floating_params, None),
 }
@@ -67,8 +67,8 @@ def _source_tensors(chain) -> list:
 
 
 #: the entries of a chain's kernel parameters that :func:`parameter_batch` gives one value per model: the
-#: inertial ones and the joint models (the last entries of every chain's layout are ``a, b, mass, inertia,
-#: gravity, base`` and the joint models: :func:`torchdyn_arm.fused.chain_params`)
+#: inertial ones and the joint models (the last entries of every chain's layout are ``axes, a, b, mass,
+#: inertia, gravity, base`` and the joint models: :func:`torchdyn_arm.fused.chain_params`)
 _PER_MODEL = tuple(k in ("a", "b", "mass", "inertia", *JOINT_MODELS) for k in SYSTEMS["planar"][2])
 
 

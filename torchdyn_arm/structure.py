@@ -26,6 +26,11 @@ class Structure(NamedTuple):
     n: int
     wrenches: tuple  # per wrench: (link, has_torque, has_point)
     has_tau: bool
+    prismatic: tuple = ()  # per joint of a chain: whether it slides (empty: every joint revolute)
+
+    def slides(self, j: int) -> bool:
+        """Whether joint ``j`` of the chain is prismatic."""
+        return bool(self.prismatic) and self.prismatic[j]
 
 
 #: the kinds of system the kernels serve (a model class declares its ``kind``)
@@ -46,8 +51,9 @@ def structure_of(chain, wrenches=(), tau=None) -> Structure:
     (kind "floating", n the chain's joints)."""
     kind = system_kind(chain)
     n = chain.num_joints if kind == "floating" else chain.num_dof
+    prismatic = chain.prismatic if kind in ("planar", "spatial") else ()
     return Structure(kind, n, tuple((w.link, w.torque is not None, w.point is not None) for w in wrenches),
-                     tau is not None)
+                     tau is not None, prismatic if any(prismatic) else ())
 
 
 def trace_size(st: Structure) -> int:

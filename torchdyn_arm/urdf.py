@@ -70,7 +70,7 @@ def chain_arguments_from_urdf(urdf: str, end_link: str | None = None, root_link:
     """Constructor arguments of :class:`SpatialChain` for the serial path ``root_link → end_link`` of a URDF.
 
     Raises ``ValueError`` for a missing link, a branching path without ``end_link``, an unsupported joint type
-    (prismatic, floating, planar) or a movable link without mass.
+    (floating, planar) or a movable link without mass.
     """
     from pytorch_kinematics.urdf_parser_py.urdf import URDF
 
@@ -146,7 +146,7 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
     path.reverse()
 
     on_path = {j.name for j in path}
-    axes, rots, a, b, mass, inertia, damping, friction = [], [], [], [], [], [], [], []
+    axes, rots, a, b, mass, inertia, damping, friction, types = [], [], [], [], [], [], [], [], []
     limits = {"lower": [], "upper": [], "velocity": [], "effort": []}
     base = np.zeros(3)
     T_off = np.eye(4)  # current URDF link frame expressed in the current movable link's frame
@@ -176,9 +176,9 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
         return c
 
     for j in path:
-        if j.type not in ("revolute", "continuous", "fixed"):
+        if j.type not in ("revolute", "continuous", "prismatic", "fixed"):
             raise ValueError(
-                f"urdf joint {j.name!r} has type {j.type!r}; supported: revolute, continuous, fixed"
+                f"urdf joint {j.name!r} has type {j.type!r}; supported: revolute, continuous, prismatic, fixed"
             )
         if current is not None:
             merge_subtree(j.parent, T_off)
@@ -194,6 +194,7 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
         rots.append(_quat_from_rot(T_joint[:3, :3]))
         axis = np.array(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
         axes.append(axis)
+        types.append("prismatic" if j.type == "prismatic" else "revolute")
         damping.append(float(j.dynamics.damping) if j.dynamics is not None and j.dynamics.damping else 0.0)
         friction.append(float(j.dynamics.friction) if j.dynamics is not None and j.dynamics.friction else 0.0)
         for k, v in _limits(j).items():
@@ -202,7 +203,7 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
         bodies = []
         T_off = np.eye(4)
     if current is None:
-        raise ValueError(f"urdf path {root!r} -> {end_link!r} has no revolute or continuous joint")
+        raise ValueError(f"urdf path {root!r} -> {end_link!r} has no revolute, continuous or prismatic joint")
     merge_subtree(path[-1].child, T_off)
     com_prev = close_link()
     b.append(T_off[:3, 3] - com_prev)  # the tip: origin of end_link
@@ -210,18 +211,20 @@ def _chain_arguments(robot, end_link, root_link) -> dict:
     f = lambda x: torch.as_tensor(np.array(x), dtype=torch.float64)
     return dict(axes=f(axes), a=f(a), b=f(b), mass=f(mass), inertia=f(inertia), base=f(base),
                 rotations=f(rots), damping=f(damping), friction=f(friction),
-                limits={k: f(v) for k, v in limits.items()})
+                limits={k: f(v) for k, v in limits.items()}, joint_types=tuple(types))
 
 
 def _limits(joint) -> dict:
-    """A URDF joint's ``<limit>`` as :class:`~torchdyn_arm.JointLimits` fields: position limits of a revolute
-    joint (a continuous joint has none), effort and velocity where positive (URDF writes 0 for "none" too)."""
+    """A URDF joint's ``<limit>`` as :class:`~torchdyn_arm.JointLimits` fields: position limits of a revolute or
+    prismatic joint (a continuous joint has none), effort and velocity where positive (URDF writes 0 for "none"
+    too)."""
     inf = float("inf")
     lim = joint.limit
     out = {"lower": -inf, "upper": inf, "velocity": inf, "effort": inf}
     if lim is None:
         return out
-    if joint.type == "revolute" and lim.lower is not None and lim.upper is not None:
+    bounded = lim.lower is not None and lim.upper is not None and float(lim.lower) != float(lim.upper)
+    if joint.type in ("revolute", "prismatic") and bounded:  # lower = upper (the parser's 0, 0): none given
         out["lower"], out["upper"] = float(lim.lower), float(lim.upper)
     for k in ("velocity", "effort"):
         v = getattr(lim, k)
@@ -280,17 +283,20 @@ def to_urdf(chain, name: str = "torchdyn_arm_chain") -> str:
         bounded = bool(np.isfinite(lo) and np.isfinite(hi))
         limit = {k: f"{v:.17g}" for k, v in (("lower", lo), ("upper", hi)) if bounded}
         limit.update({k: f"{v:.17g}" for k, v in (("effort", eff), ("velocity", vel)) if np.isfinite(v)})
-        if limit:  # URDF requires both effort and velocity in a <limit>; 0 reads back as none
+        slides = bool(arr["prismatic"][i])
+        kind = "prismatic" if slides else "revolute" if bounded else "continuous"
+        if limit or slides:  # URDF requires both effort and velocity in a <limit>; 0 reads back as none
             limit.setdefault("effort", "0")
             limit.setdefault("velocity", "0")
         lines += [
-            f'  <joint name="joint{i + 1}" type="{"revolute" if bounded else "continuous"}">',
+            f'  <joint name="joint{i + 1}" type="{kind}">',
             f'    <parent link="link{i}"/>',
             f'    <child link="link{i + 1}"/>',
             f'    <origin xyz="{fmt(xyz)}" rpy="{fmt(rpy(F[i]))}"/>',
             f'    <axis xyz="{fmt(axes[i])}"/>',
             f'    <dynamics damping="{damping[i]:.17g}" friction="{friction[i]:.17g}"/>',
-            *([f'    <limit {" ".join(f"{k}={chr(34)}{v}{chr(34)}" for k, v in limit.items())}/>'] if limit else []),
+            *([f'    <limit {" ".join(f"{k}={chr(34)}{v}{chr(34)}" for k, v in limit.items())}/>'] if limit or slides
+              else []),
             "  </joint>",
         ]
     lines += ['  <link name="tip"/>',
