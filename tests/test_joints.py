@@ -42,6 +42,20 @@ def mujoco_forward(chain, q, qd, tau):
     return M, d.qacc.copy()
 
 
+def assert_kernels_match(chain, q, qd, tau, M, qacc):
+    """The kernels' code (what the compiled packages run), on tensors at one state: its mass matrix and
+    accelerations equal the reference ``M`` and ``qacc``."""
+    n = chain.num_dof
+    st = structure.structure_of(chain, (), tau)
+    P = kernels.kernel_params(chain, q)
+    col = lambda x: list(x.reshape(n, 1).unbind(0))
+    Q = [algebra.Dual(x) for x in col(q)]
+    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
+    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
+    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
+    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+
+
 CHAINS = [("planar", 2), ("spatial", 1), ("spatial", 3), ("spatial", 7)]
 
 
@@ -60,15 +74,7 @@ def test_armature_and_damping_match_mujoco(kind, n):
     np.testing.assert_allclose(chain.mass_matrix(q).numpy(), M, atol=1e-10)
     np.testing.assert_allclose(chain.forward_dynamics(q, qd, tau).numpy(), qacc, atol=1e-10)
     np.testing.assert_allclose(chain.inverse_dynamics(q, qd, torch.as_tensor(qacc)).numpy(), tau.numpy(), atol=1e-10)
-    # the kernels' code (what the compiled packages run), on tensors
-    st = structure.structure_of(chain, (), tau)
-    P = kernels.kernel_params(chain, q)
-    col = lambda x: list(x.reshape(n, 1).unbind(0))
-    Q = [algebra.Dual(x) for x in col(q)]
-    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
-    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
-    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
-    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+    assert_kernels_match(chain, q, qd, tau, M, qacc)
 
 
 def test_armature_matches_pinocchio_crba_aba_rnea():
@@ -334,16 +340,8 @@ def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
                                                                                      qd.numpy()), atol=1e-10)
     np.testing.assert_allclose(bare.forward_dynamics(q, qd, tau).numpy(),
                                pin.aba(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
-    # the kernels' code on tensors (what the compiled packages run)
-    st = structure.structure_of(chain, (), tau)
-    assert st.prismatic == chain.prismatic
-    P = kernels.kernel_params(chain, q)
-    col = lambda x: list(x.reshape(n, 1).unbind(0))
-    Q = [algebra.Dual(x) for x in col(q)]
-    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
-    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
-    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
-    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+    assert structure.structure_of(chain, (), tau).prismatic == chain.prismatic
+    assert_kernels_match(chain, q, qd, tau, M, qacc)
 
 
 def test_prismatic_frame_jacobian_matches_pinocchio():
