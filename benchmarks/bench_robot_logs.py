@@ -37,7 +37,7 @@ from _common import setup_threads, table  # noqa: E402
 import torchdyn_arm as tda  # noqa: E402
 from torchdyn_arm import fitting as F  # noqa: E402
 from torchdyn_arm import identification as ident  # noqa: E402
-from torchdyn_arm import recordings, shooting  # noqa: E402
+from torchdyn_arm import recordings  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out"
 RATE = 250.0  # Hz: the jittered logs' median interval (4 ms) is the grid they are resampled onto

@@ -150,7 +150,7 @@ def test_coulomb_friction_slides_a_rotor_to_rest_as_the_closed_form():
         traj = tda.VariationalIntegrator(chain, h, compile=False).rollout(q0, qd0, steps=steps)
         errors.append(np.abs(traj.qd[:, 0].numpy() - sliding_velocity(t(steps, h), v0, f, vs, inertia)).max())
     assert errors[-1] < 2e-3, errors
-    for coarse, fine in zip(errors, errors[1:]):
+    for coarse, fine in zip(errors, errors[1:], strict=False):
         assert 3.0 < coarse / fine < 5.0, errors
     # all the kinetic energy is dissipated
     assert rk.qd[-1, 0].abs() < 1e-3 and traj.qd[-1, 0].abs() < 1e-3
@@ -369,7 +369,7 @@ def test_del_step_of_a_sliding_chain_is_second_order_and_conserves_energy():
         errors.append(float((traj.q[-1] - fine).abs().max()))
         E = chain.energy(traj.q, traj.qd)
         assert float((E - E[0]).abs().max()) < 2e-3 * float(E[0].abs() + 1)
-    for coarse, small in zip(errors, errors[1:]):
+    for coarse, small in zip(errors, errors[1:], strict=False):
         assert 3.0 < coarse / small < 5.0, errors
 
 

@@ -273,7 +273,8 @@ class SerialChain(nn.Module):
         """Turn physical parameters into ``nn.Parameter`` objects, constrained by a parametrization (not clamping).
 
         ``mass`` stays positive (exp), ``inertia`` positive definite (Cholesky factor; planar: exp),
-        ``damping``, ``friction`` and ``armature`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The current values are kept.
+        ``damping``, ``friction`` and ``armature`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The
+        current values are kept.
         The unconstrained tensors are at ``chain.parametrizations.<name>.original``; ``chain.parameters()``
         yields them, so ``torch.optim.Adam(chain.parameters())`` trains the physical model. Returns ``self``.
         """

@@ -247,9 +247,9 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
     :class:`~torchdyn_arm.algebra.Dual`. ``P``: :func:`torchdyn_arm.kernels.kernel_params`; ``q``, ``v``:
     sequences of n Duals; ``tau``: ``(..., n)`` tensor or None; ``wv``:
     :func:`torchdyn_arm.structure.wrench_values`. ``momentum_only`` computes B alone (A is None);
-    ``gravity=False`` / ``damping=False`` leave those terms (damping: the joints' forces) out of A; ``v`` None: a body at rest, A is the
-    generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to use instead of
-    ``_kinematics`` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
+    ``gravity=False`` / ``damping=False`` leave those terms (damping: the joints' forces) out of A; ``v`` None:
+    a body at rest, A is the generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to
+    use instead of ``_kinematics`` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
     chain's whole linear momentum and its angular momentum about the first joint, ``(A, B, P, Λ)``."""
     n, planar = st.n, st.kind == "planar"
     K = _unpack(st, P)

@@ -38,9 +38,9 @@ from torch import nn
 from .chain import NonNegative, PlanarChain, SerialChain, SpatialChain
 from .kinematics import planar_kinematics, spatial_kinematics
 
-__all__ = ["JOINT_COLUMNS", "parameter_names", "inertial_parameters", "chain_from_parameters", "regressor", "BaseParameters",
-           "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters", "dynamics_errors",
-           "ExcitationWarning"]
+__all__ = ["JOINT_COLUMNS", "parameter_names", "inertial_parameters", "chain_from_parameters", "regressor",
+           "BaseParameters", "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters",
+           "dynamics_errors", "ExcitationWarning"]
 
 #: the joint models ``π`` may hold after the dampings, in this order (``joints=`` of the functions here)
 JOINT_COLUMNS = ("armature", "friction")
