@@ -31,7 +31,7 @@ from ._batch import (
     check_number,
     spd_solve,
 )
-from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics
+from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics, turning
 from .wrench import Wrench, check_wrenches, spatial_wrench_row, wrench_fields
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "JointLimits", "double_pendulum", "mass_from_blocks",
@@ -655,9 +655,7 @@ class PlanarChain(SerialChain):
         with self._fast(fused_core.fk_kernel, (q,)) as fast:
             if fast.out is not None:
                 return fast.out
-            slides = self._slides(q)
-            turns = q if slides is None else q * (~slides).to(q.dtype)
-            return self.kinematics(q, jacobian=False).com, torch.cumsum(turns, dim=-1)
+            return self.kinematics(q, jacobian=False).com, torch.cumsum(turning(q, self._slides(q)), dim=-1)
 
     def _wrench_rows(self, kin, w, like):
         f = as_tensor(w.force, like=like)
@@ -736,9 +734,7 @@ class SpatialChain(SerialChain):
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
         q = self._check_state(q, "q")
-        slides = self._slides(q)
-        turns = q if slides is None else q * (~slides).to(q.dtype)
-        return joint_quaternions(turns, self._like(q, self.axes), self._like(q, self.rotations))
+        return joint_quaternions(turning(q, self._slides(q)), self._like(q, self.axes), self._like(q, self.rotations))
 
     def _wrench_rows(self, kin, w, like):
         return spatial_wrench_row(kin.rot[..., w.link, :, :], w, like)

@@ -16,7 +16,7 @@ import torch
 
 from . import quaternion as quat
 
-__all__ = ["Kinematics", "planar_kinematics", "spatial_kinematics"]
+__all__ = ["Kinematics", "planar_kinematics", "spatial_kinematics", "joint_quaternions", "turning"]
 
 
 class Kinematics(NamedTuple):
@@ -64,8 +64,8 @@ def _positions(base, rot, a, b, slide=None):
     return joints[..., :-1, :] + ca, joints, ca
 
 
-def _turning(x, slides):
-    """``x (..., n)`` with the prismatic joints' entries zeroed (what turns the links), or ``x``."""
+def turning(x, slides):
+    """``x (..., n)`` with the prismatic joints' entries zeroed (what turns the links); ``slides`` None: ``x``."""
     return x if slides is None else x * (~slides).to(x.dtype)
 
 
@@ -78,7 +78,7 @@ def planar_kinematics(q, qd, a, b, base, jacobian: bool = True, slides=None, axe
     in their link's frame.
     """
     n = q.shape[-1]
-    theta = torch.cumsum(_turning(q, slides), dim=-1)
+    theta = torch.cumsum(turning(q, slides), dim=-1)
     c, s = torch.cos(theta), torch.sin(theta)
     rot = torch.stack([c, -s, s, c], dim=-1).reshape(*q.shape, 2, 2)
     z = None if slides is None else (rot @ axes.unsqueeze(-1)).squeeze(-1)  # world slide directions
@@ -88,7 +88,7 @@ def planar_kinematics(q, qd, a, b, base, jacobian: bool = True, slides=None, axe
     mask = _lower_mask(n, q)
     # K_v[i, j] = e_z × (r_i - p_j),  K_θ[i, j] = 1  for j <= i (revolute j); K_v[i, j] = z_j, K_θ = 0 (prismatic)
     kv = _perp(com.unsqueeze(-2) - joints[..., :-1, :].unsqueeze(-3))
-    turns = mask if slides is None else mask * (~slides).to(q.dtype)
+    turns = turning(mask, slides)
     if slides is not None:
         kv = torch.where(slides[:, None], z.unsqueeze(-3).expand_as(kv), kv)
     kv = kv * mask.unsqueeze(-1)
@@ -97,7 +97,7 @@ def planar_kinematics(q, qd, a, b, base, jacobian: bool = True, slides=None, axe
     if qd is None:
         return Kinematics(rot, com, joints, K, None, None, None)
     V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
-    w = torch.cumsum(_turning(qd, slides), dim=-1)
+    w = torch.cumsum(turning(qd, slides), dim=-1)
     rdot = V[..., :2]
     pdot = rdot - w.unsqueeze(-1) * _perp(ca)  # ṗ_j = ṙ_j - θ̇_j e_z × (R_j a_j)
     kvd = _perp(rdot.unsqueeze(-2) - pdot.unsqueeze(-3))
@@ -135,7 +135,7 @@ def spatial_kinematics(q, qd, axes, rotations, a, b, base, jacobian: bool = True
     joint revolute).
     """
     n = q.shape[-1]
-    rot = quat.to_matrix(joint_quaternions(_turning(q, slides), axes, rotations) if quats is None else quats)
+    rot = quat.to_matrix(joint_quaternions(turning(q, slides), axes, rotations) if quats is None else quats)
     z = (rot @ axes.unsqueeze(-1)).squeeze(-1)  # world joint axes, (..., n, 3)
     com, joints, ca = _positions(base, rot, a, b, None if slides is None else (q * slides).unsqueeze(-1) * z)
     if not jacobian:
@@ -154,7 +154,7 @@ def spatial_kinematics(q, qd, axes, rotations, a, b, base, jacobian: bool = True
     if qd is None:
         return Kinematics(rot, com, joints, K, None, None, None)
     V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
-    Om = torch.cumsum(z * _turning(qd, slides).unsqueeze(-1), dim=-2)  # world angular velocities Ω_i
+    Om = torch.cumsum(z * turning(qd, slides).unsqueeze(-1), dim=-2)  # world angular velocities Ω_i
     rdot = V[..., :3]
     pdot = rdot - torch.linalg.cross(Om, ca)  # ṗ_j = ṙ_j - Ω_j × R_j a_j
     zdot = torch.linalg.cross(Om, z)  # z_j turns with link j
