@@ -26,8 +26,8 @@ CASES = {
         "vi = tda.VariationalIntegrator(b, 0.01); q = torch.zeros(64, 7, dtype=torch.float64); q[:, 3] = 1;"
         "vi.step(q, torch.ones(64, 6, dtype=torch.float64))"),
     "forward dynamics, 7-link spatial chain (3 packages)": (
-        "import torch, torchdyn_arm as tda; from torchdyn_arm import fused_core; torch.set_num_threads(2);"
-        "fused_core.COMPILE_AFTER_S = 0; c = tda.testing.random_spatial_chain(7); x = torch.rand(64, 7,"
+        "import torch, torchdyn_arm as tda; from torchdyn_arm import calls; torch.set_num_threads(2);"
+        "calls.COMPILE_AFTER_S = 0; c = tda.testing.random_spatial_chain(7); x = torch.rand(64, 7,"
         " dtype=torch.float64); c.forward_dynamics(x, x, x)"),
 }
 

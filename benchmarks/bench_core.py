@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import median_time, peak_memory, setup_threads, table  # noqa: E402
 
 import torchdyn_arm as tda  # noqa: E402
-from torchdyn_arm import aot, fused_core  # noqa: E402
+from torchdyn_arm import aot  # noqa: E402
+from torchdyn_arm import calls as dispatch  # noqa: E402
 from torchdyn_arm.export import to_pinocchio  # noqa: E402
 from torchdyn_arm.testing import random_spatial_chain  # noqa: E402
 
@@ -39,8 +40,8 @@ def calls(chain, q, qd, tau):
 
 def warm(chain, dtype=torch.float64):
     """Compile (or load) every call's packages at batch 1 and at batch > 1: the benchmark times the compiled
-    path, which a user's loop reaches after ``fused_core.COMPILE_AFTER_S`` of general-code time."""
-    fused_core.COMPILE_AFTER_S = 0.0
+    path, which a user's loop reaches after ``torchdyn_arm.calls.COMPILE_AFTER_S`` of eager time."""
+    dispatch.COMPILE_AFTER_S = 0.0
     for B in (1, 2):
         x = torch.zeros(B, N, dtype=dtype)
         for fn in calls(chain, x, x, x).values():

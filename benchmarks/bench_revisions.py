@@ -2,7 +2,10 @@
 
 Each revision is checked out (``git worktree``) into a temporary folder and measured in its own process with that
 folder first on ``PYTHONPATH``: DEL steps of the double pendulum (batch 1 and 4096), the ``gym.make`` env step,
-the vector env at 1024 envs, and (``--arm``) a 3-link spatial chain's DEL step at batch 4096. Every case is
+the vector env at 1024 envs, and (``--arm``) a 3-link spatial chain's DEL step at batch 4096; or (``--eager``)
+the chains' eager calls (compiling off) that autograd differentiates: the mass matrix, forward dynamics and the
+Lagrangian gradient with its backward, of a 2-link planar and a 7-link spatial chain at batch 1 and 1024. Every
+case is
 warmed up (its kernels compiled or loaded) before it is timed; rounds alternate the revisions so that drift of
 the machine hits both alike. Prints per case the median over rounds of each revision and the ratio ``after / before``
 (below 1: faster).
@@ -52,6 +55,22 @@ def median(fn, k, repeats=5):
     return statistics.median(out)
 
 res = {}
+if sys.argv[2] == "eager":
+    systems = (("2-link planar", tda.double_pendulum()), ("7-link spatial", tda.testing.random_spatial_chain(7)))
+    for name, chain in systems:
+        for B in (1, 1024):
+            g = torch.Generator().manual_seed(B)
+            q, v = (torch.randn(B, chain.num_dof, generator=g, dtype=torch.float64) for _ in range(2))
+            qg = q.clone().requires_grad_()
+            def backward():
+                a, b = chain.lagrangian_gradient(qg, v)
+                (a.sum() + b.sum()).backward()
+            k = 200 if B == 1 else 20
+            res[f"{name} mass_matrix, batch {B}"] = median(lambda: chain.mass_matrix(q), k)
+            res[f"{name} forward_dynamics, batch {B}"] = median(lambda: chain.forward_dynamics(q, v), k)
+            res[f"{name} lagrangian_gradient + backward, batch {B}"] = median(backward, k)
+    print("RESULT " + json.dumps(res))
+    sys.exit(0)
 chain = tda.double_pendulum()
 vi = tda.VariationalIntegrator(chain, 0.01)
 for B, k in ((1, 2000), (4096, 50)):
@@ -86,9 +105,11 @@ def checkout(rev: str, where: Path) -> Path:
     return where
 
 
-def measure(src: Path, arm: bool) -> dict:
+def measure(src: Path, mode: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(src)}
-    out = subprocess.run([sys.executable, "-c", _MEASURE, str(src), "arm" if arm else "-"], env=env, cwd=src,
+    if mode == "eager":
+        env["TORCHDYN_ARM_COMPILE"] = "0"
+    out = subprocess.run([sys.executable, "-c", _MEASURE, str(src), mode], env=env, cwd=src,
                          capture_output=True, text=True)
     line = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
     if out.returncode != 0 or not line:
@@ -102,19 +123,21 @@ def main(argv=None) -> None:
     ap.add_argument("after", nargs="?", default=None, help="git revision (default: the working tree)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
     ap.add_argument("--arm", action="store_true", help="also a 3-link spatial chain's DEL step at batch 4096")
+    ap.add_argument("--eager", action="store_true", help="the chains' eager calls instead (compiling off)")
     args = ap.parse_args(argv)
+    mode = "eager" if args.eager else "arm" if args.arm else "-"
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"before": checkout(args.before, Path(tmp) / "before"),
                  "after": ROOT if args.after is None else checkout(args.after, Path(tmp) / "after")}
         try:
             for name, src in trees.items():  # warm-up: compiles or loads each revision's kernels
                 print(f"warming up {name} ({src})", file=sys.stderr, flush=True)
-                measure(src, args.arm)
+                measure(src, mode)
             runs = {k: [] for k in trees}
             for r in range(args.rounds):
                 for name, src in trees.items():
                     print(f"round {r + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
-                    runs[name].append(measure(src, args.arm))
+                    runs[name].append(measure(src, mode))
         finally:
             for src in trees.values():
                 if src != ROOT:
@@ -122,11 +145,11 @@ def main(argv=None) -> None:
                                    capture_output=True)
     print(f"before = {args.before}, after = {args.after or 'working tree'}; median of {args.rounds} alternating "
           "rounds, 2 threads")
-    print(f"{'case':40s} {'before µs':>11s} {'after µs':>11s} {'after/before':>13s}")
+    print(f"{'case':52s} {'before µs':>11s} {'after µs':>11s} {'after/before':>13s}")
     for case in runs["before"][0]:
         b = statistics.median(x[case] for x in runs["before"])
         a = statistics.median(x[case] for x in runs["after"])
-        print(f"{case:40s} {1e6 * b:11.2f} {1e6 * a:11.2f} {a / b:13.3f}")
+        print(f"{case:52s} {1e6 * b:11.2f} {1e6 * a:11.2f} {a / b:13.3f}")
 
 
 if __name__ == "__main__":

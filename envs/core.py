@@ -15,7 +15,7 @@ import torch
 import torchdyn_arm as tda
 from torchdyn_arm import aot, fused, kernels, structure
 from torchdyn_arm._batch import check_number
-from torchdyn_arm.fused_core import general_code
+from torchdyn_arm.calls import eager_code
 from torchdyn_arm.solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["PendulumCore", "EnvConfig", "EnvNumbers", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
@@ -273,7 +273,7 @@ class PendulumCore:
         ti = torch.as_tensor(idx, device=self.device)
         tt = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
         self.q[ti] = tt(q0)
-        with general_code():  # off the hot path: a reset never waits for a compiler (fused_core.COMPILE_AFTER_S)
+        with eager_code():  # off the hot path: a reset never waits for a compiler (calls.COMPILE_AFTER_S)
             self.p[ti] = self.integ.momentum(tt(q0), tt(qd0))
         self.push_start[:, ti] = tt(starts).t()
         self.push_end[:, ti] = tt(starts + self.push_duration).t()
@@ -285,19 +285,19 @@ class PendulumCore:
 
     def velocity(self) -> torch.Tensor:
         """``(N, 2)`` joint velocities (rad/s) of the current state, from its momenta."""
-        with general_code():
+        with eager_code():
             return self.integ.velocity(self.q, self.p)
 
     def tip(self, q=None) -> torch.Tensor:
         """``(N, 2)`` world position of the tip (m) at ``q`` (default: the current state)."""
-        with general_code():
+        with eager_code():
             return self.chain.joint_positions(self.q if q is None else q)[..., -1, :]
 
     def observation(self, idx=None) -> np.ndarray:
         """Observations ``(N, 6)`` float32 (or of the envs ``idx``), from the current state."""
         q, p = (self.q, self.p) if idx is None else (self.q[torch.as_tensor(idx, device=self.device)],
                                                      self.p[torch.as_tensor(idx, device=self.device)])
-        with general_code():
+        with eager_code():
             qd = self.integ.velocity(q, p).clamp(-MAX_SPEED, MAX_SPEED)
         c, s = torch.cos(q), torch.sin(q)
         obs = torch.stack([c[:, 0], s[:, 0], c[:, 1], s[:, 1], qd[:, 0], qd[:, 1]], dim=-1)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from torchdyn_arm.fused_core import general_code
+from torchdyn_arm.calls import eager_code
 
 from .core import ACTUATION, MAX_SPEED, PendulumCore
 from .rendering import HumanViewer, draw_frame
@@ -157,7 +157,7 @@ class ForcedDoublePendulumEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
             return None
-        with general_code():  # a render frame never waits for a compiler
+        with eager_code():  # a render frame never waits for a compiler
             joints = self.core.chain.joint_positions(self.core.q[0]).cpu().numpy()
         frame = draw_frame(joints, list(self._trail), self.core.last_force[0].cpu().numpy(), self.core.length)
         if self.render_mode == "rgb_array":

@@ -11,7 +11,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from torchdyn_arm.fused_core import general_code
+from torchdyn_arm.calls import eager_code
 
 from .core import ACTUATION, MAX_SPEED, PendulumCore
 from .rendering import draw_frame
@@ -121,7 +121,7 @@ class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
             return None
         frames = []
         for i, trail in enumerate(self._trails):
-            with general_code():  # a render frame never waits for a compiler
+            with eager_code():  # a render frame never waits for a compiler
                 joints = self.core.chain.joint_positions(self.core.q[i]).cpu().numpy()
             trail.append(joints[-1])
             frames.append(draw_frame(joints, list(trail), self.core.last_force[i].cpu().numpy(), self.core.length))

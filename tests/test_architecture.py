@@ -15,7 +15,17 @@ LAYERS = [
     {"fused", "fused_rigid", "fused_floating"},
     {"kernels"},
     {"fused_core"},
+    {"calls"},
 ]
+
+
+def test_the_chains_run_their_calls_on_the_kernels_only():
+    """One formulation of a chain's dynamics in the library: the chain's module holds no second one (the
+    Jacobian form lives in tests/oracles.py), and its calls go through calls.run."""
+    src = (PACKAGE / "chain.py").read_text()
+    for name in ("Kdot", "_bias", "_gyro", "_external", "_mass_from_jacobian"):
+        assert name not in src, f"chain.py computes dynamics itself ({name})"
+    assert src.count("calls.run(") == 1
 
 
 def module_imports(path: Path) -> set[str]:

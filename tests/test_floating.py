@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from oracles import FloatingJacobianForm
 
 import torchdyn_arm as tda
 from torchdyn_arm import quaternion as quat
@@ -118,34 +119,39 @@ def assert_equal_over_broadcasts(f, ref, q, v):
             torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)
 
 
-def test_floating_base_analytic_lagrangian_gradient_equals_autograd():
-    """The analytic ∂̃L/∂q and ∂L/∂ν of FloatingBaseChain against the generic autograd version (the oracle), with
-    gravity off the axes, broadcasting batch dims, and their own derivatives (the implicit gradient needs them)."""
+def test_floating_base_lagrangian_gradient_mass_and_energy_equal_the_jacobian_form():
+    """∂̃L/∂q and ∂L/∂ν of FloatingBaseChain (its kernels' recursion) against autograd of the Jacobian-form
+    Lagrangian (the oracle, tests/oracles.py), with gravity off the axes, broadcasting batch dims, and their own
+    derivatives (the implicit gradient needs them); the mass matrix and kinetic energy likewise."""
     g = torch.Generator().manual_seed(5)
     fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
+    fb.arm.armature.copy_(0.05 * torch.rand(fb.num_joints, generator=g))
+    oracle = FloatingJacobianForm(fb)
     q, v = random_state(fb, g, (4,))
-    assert_equal_over_broadcasts(fb.lagrangian_gradient, lambda qq, vv: FloatingSystem.lagrangian_gradient(fb, qq, vv),
-                                 q, v)
+    assert_equal_over_broadcasts(fb.lagrangian_gradient, oracle.lagrangian_gradient, q, v)
+    torch.testing.assert_close(fb.mass_matrix(q), oracle.mass_matrix(q), atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(fb.kinetic_energy(q, v), oracle.kinetic_energy(q, v), atol=1e-12, rtol=1e-12)
     vg = v.clone().requires_grad_()
     w = torch.randn(4, fb.nv, generator=g)
     da = torch.autograd.grad((fb.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
-    db = torch.autograd.grad((FloatingSystem.lagrangian_gradient(fb, q, vg)[0] * w).sum(), vg)[0]
+    db = torch.autograd.grad((oracle.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
     torch.testing.assert_close(da, db, atol=1e-11, rtol=1e-11)
 
 
 def test_floating_base_bias_terms_equal_the_generic_double_vjp():
-    """FloatingBaseChain's Hamel bias terms (analytic gradient and momentum, Ṁν by a double vjp of the analytic
-    momentum) against the generic autograd version, broadcasting batch dims, and the gradient through both."""
+    """FloatingBaseChain's Hamel bias terms (the kernels' gradient and momentum, Ṁν by a double vjp of that
+    momentum) against the Jacobian-form oracle's generic autograd version, broadcasting batch dims, and the
+    gradient through both."""
     g = torch.Generator().manual_seed(6)
     fb = floating_arm(g, gravity=(0.3, -0.2, -9.81))
     q, v = random_state(fb, g, (4,))
-    assert_equal_over_broadcasts(fb._bias_terms, lambda qq, vv: FloatingSystem._bias_terms(fb, qq, vv), q, v)
+    assert_equal_over_broadcasts(fb._bias_terms, FloatingJacobianForm(fb)._bias_terms, q, v)
     # gradients w.r.t. ν of the forward dynamics and of Ṁν, both versions, against central differences
     vg = v.clone().requires_grad_()
     w = torch.randn(4, fb.nv, generator=g)
     losses = [lambda vv: (fb.forward_dynamics(q, vv) * w).sum(),
               lambda vv: (fb._bias_terms(q, vv)[2] * w).sum(),
-              lambda vv: (FloatingSystem._bias_terms(fb, q, vv)[2] * w).sum()]
+              lambda vv: (FloatingJacobianForm(fb)._bias_terms(q, vv)[2] * w).sum()]
     for loss in losses:
         (grad,) = torch.autograd.grad(loss(vg), vg)
         fd = torch.zeros_like(v)

@@ -1,6 +1,7 @@
-"""The fused kernels (torchdyn_arm.fused) against the general eager code, their oracle: dynamics terms, mass
-matrix, forward dynamics, the DEL step and its exact Jacobian, the integrators' fast paths (eager and compiled),
-the per-sample fallback, implicit gradients, and the compile-failure fallback."""
+"""The fused kernels (torchdyn_arm.fused) against the Jacobian-form oracle (tests/oracles.py) and the general
+adaptive solver: dynamics terms, mass matrix, forward dynamics, the DEL step and its exact Jacobian, the
+integrators' fast paths (eager and compiled), the per-sample fallback, implicit gradients, and the
+compile-failure fallback."""
 
 import os
 import pickle
@@ -9,6 +10,7 @@ import sys
 
 import pytest
 import torch
+from oracles import JacobianForm
 
 import torchdyn_arm as tda
 from torchdyn_arm import algebra, aot, fused, kernels, structure
@@ -60,16 +62,17 @@ def test_dynamics_terms_mass_matrix_forward_dynamics_energy(kind, n):
     Q, V = algebra.entries(cols(q), n), algebra.entries(cols(v), n)
     A, B = fused.dynamics_terms(st, P, Q, V, cols(tau), wv)
     stack = lambda xs: torch.stack([x.v if isinstance(x, algebra.Dual) else x for x in xs], -1)
-    dL_dq, dL_dv = chain.lagrangian_gradient(q, v)
+    oracle = JacobianForm(chain)
+    dL_dq, dL_dv = oracle.lagrangian_gradient(q, v)
     tol = dict(atol=1e-12, rtol=1e-12)
-    torch.testing.assert_close(stack(A), dL_dq + forcing(chain, q, v, tau, wrenches), **tol)
+    torch.testing.assert_close(stack(A), dL_dq + forcing(oracle, q, v, tau, wrenches), **tol)
     torch.testing.assert_close(stack(B), dL_dv, **tol)
     M = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)
-    torch.testing.assert_close(M, chain.mass_matrix(q), **tol)
+    torch.testing.assert_close(M, oracle.mass_matrix(q), **tol)
     acc = stack(fused.forward_dynamics(st, P, Q, list(cols(v).unbind(0)), cols(tau), wv))
-    torch.testing.assert_close(acc, chain.forward_dynamics(q, v, tau, wrenches), **tol)
+    torch.testing.assert_close(acc, oracle.forward_dynamics(q, v, tau, wrenches), **tol)
     E, tip = fused.energy_and_tip(st, P, cols(q), cols(v))
-    torch.testing.assert_close(E, chain.energy(q, v), **tol)
+    torch.testing.assert_close(E, oracle.energy(q, v), **tol)
     torch.testing.assert_close(torch.stack(tip, -1), chain.joint_positions(q)[..., -1, :], **tol)
 
 
@@ -85,9 +88,14 @@ def test_del_step_and_exact_jacobian(kind, n):
     assert float(err.max()) < 1e3 * torch.finfo(torch.float64).eps  # the integrator's default tol
     torch.testing.assert_close(z.t(), q1, atol=1e-12, rtol=0)
     torch.testing.assert_close(pz.t(), p1, atol=1e-12, rtol=1e-12)
-    # the dual-number Jacobian is the exact derivative of the one DEL residual (autograd reference)
+    # the step solves the DEL equations of the Jacobian-form oracle, and the dual-number Jacobian is their exact
+    # derivative (autograd reference)
+    oracle = JacobianForm(chain)
+    r, p_next = del_residual(oracle, q, p, q1, h, tau, wrenches)
+    assert float(r.abs().max()) < 1e-12
+    torch.testing.assert_close(p_next, p1, atol=1e-12, rtol=1e-12)
     J = fused.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
-    ref = torch.autograd.functional.jacobian(lambda x: del_residual(chain, q, p, x, h, tau, wrenches)[0].sum(0), q1)
+    ref = torch.autograd.functional.jacobian(lambda x: del_residual(oracle, q, p, x, h, tau, wrenches)[0].sum(0), q1)
     torch.testing.assert_close(J, ref.movedim(1, 0), atol=1e-10, rtol=1e-12)
     # the split step's kernels (mass matrix, warm start, Newton iterations with the one-tangent Jacobian, last
     # residual; run eagerly) give the same step and Jacobian as the one-kernel formulation

@@ -9,9 +9,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import torch
+from oracles import JacobianForm
 
 import torchdyn_arm as tda
-from torchdyn_arm import algebra, fused, kernels, structure
+from torchdyn_arm import algebra, structure
 from torchdyn_arm.export import to_mjcf, to_pinocchio
 from torchdyn_arm.joints import friction_force
 
@@ -42,18 +43,12 @@ def mujoco_forward(chain, q, qd, tau):
     return M, d.qacc.copy()
 
 
-def assert_kernels_match(chain, q, qd, tau, M, qacc):
-    """The kernels' code (what the compiled packages run), on tensors at one state: its mass matrix and
-    accelerations equal the reference ``M`` and ``qacc``."""
-    n = chain.num_dof
-    st = structure.structure_of(chain, (), tau)
-    P = kernels.kernel_params(chain, q)
-    col = lambda x: list(x.reshape(n, 1).unbind(0))
-    Q = [algebra.Dual(x) for x in col(q)]
-    Mk = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)[0]
-    np.testing.assert_allclose(Mk.numpy(), M, atol=1e-10)
-    acc = torch.cat(fused.forward_dynamics(st, P, Q, col(qd), tau.reshape(n, 1), ()))
-    np.testing.assert_allclose(acc.numpy(), qacc, atol=1e-10)
+def assert_oracle_matches(chain, q, qd, tau, M, qacc):
+    """The Jacobian-form oracle (tests/oracles.py; the chain's own calls run the recursive kernels) at one state:
+    its mass matrix and accelerations equal the reference ``M`` and ``qacc`` too."""
+    oracle = JacobianForm(chain)
+    np.testing.assert_allclose(oracle.mass_matrix(q).numpy(), M, atol=1e-10)
+    np.testing.assert_allclose(oracle.forward_dynamics(q, qd, tau).numpy(), qacc, atol=1e-10)
 
 
 CHAINS = [("planar", 2), ("spatial", 1), ("spatial", 3), ("spatial", 7)]
@@ -67,14 +62,15 @@ def make_chain(kind, n, seed):
 
 @pytest.mark.parametrize("kind,n", CHAINS)
 def test_armature_and_damping_match_mujoco(kind, n):
-    """M + diag(armature) and the accelerations with damping, for the general code and the kernels' code."""
+    """M + diag(armature) and the accelerations with damping: the chain (its kernels) and the Jacobian-form
+    oracle."""
     chain = with_joints(make_chain(kind, n, seed=n), seed=n, friction=False)
     q, qd, tau = states(n, seed=10 + n)
     M, qacc = mujoco_forward(chain, q, qd, tau)
     np.testing.assert_allclose(chain.mass_matrix(q).numpy(), M, atol=1e-10)
     np.testing.assert_allclose(chain.forward_dynamics(q, qd, tau).numpy(), qacc, atol=1e-10)
     np.testing.assert_allclose(chain.inverse_dynamics(q, qd, torch.as_tensor(qacc)).numpy(), tau.numpy(), atol=1e-10)
-    assert_kernels_match(chain, q, qd, tau, M, qacc)
+    assert_oracle_matches(chain, q, qd, tau, M, qacc)
 
 
 def test_armature_matches_pinocchio_crba_aba_rnea():
@@ -317,7 +313,7 @@ MIXED = [("planar", ["revolute", "prismatic", "revolute"]), ("planar", ["prismat
 @pytest.mark.parametrize("kind,types", MIXED)
 def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
     """Chains mixing revolute and prismatic joints: poses, M, bias and accelerations against MuJoCo (slide
-    joints) and Pinocchio (JointModelPrismaticUnaligned), for the general code and the kernels' code."""
+    joints) and Pinocchio (JointModelPrismaticUnaligned), for the chain (its kernels) and the Jacobian-form oracle."""
     chain = sliding_chain(kind, types, seed=len(types))
     n = chain.num_dof
     q, qd, tau = states(n, seed=20 + n)
@@ -341,7 +337,7 @@ def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
     np.testing.assert_allclose(bare.forward_dynamics(q, qd, tau).numpy(),
                                pin.aba(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
     assert structure.structure_of(chain, (), tau).prismatic == chain.prismatic
-    assert_kernels_match(chain, q, qd, tau, M, qacc)
+    assert_oracle_matches(chain, q, qd, tau, M, qacc)
 
 
 def test_prismatic_frame_jacobian_matches_pinocchio():

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parametrize
 
-from . import fused_core, joints, kernels
+from . import calls, fused_core, joints
 from . import quaternion as quat
 from ._batch import (
     as_tensor,
@@ -29,10 +29,9 @@ from ._batch import (
     check_float_dtype,
     check_last_dim,
     check_number,
-    spd_solve,
 )
 from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics, turning
-from .wrench import Wrench, check_wrenches, spatial_wrench_row, wrench_fields
+from .wrench import Wrench, check_wrenches, wrench_fields
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "JointLimits", "double_pendulum", "mass_from_blocks",
            "euclidean_midpoint"]
@@ -398,20 +397,11 @@ class SerialChain(nn.Module):
 
     def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
         """World positions of joints 1..n and of the tip ``r_n + R_n b_n``: ``(..., n + 1, d)``, m."""
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.joints_kernel, (q,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            return self.kinematics(q, jacobian=False).joints
+        return self._run(fused_core.joints_kernel, (self._check_state(q, "q"),))
 
     def kinematic_jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """Analytic kinematic Jacobian ``K(q)``: ``(..., w n, n)``, rows per link ``[ṙ_i (world); ω_i]``."""
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.jacobian_kernel, (q,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            K = self.kinematics(q).K
-            return K.reshape(*K.shape[:-3], self._n * self.width, self._n)
+        return self._run(fused_core.jacobian_kernel, (self._check_state(q, "q"),))
 
     def frame_jacobian(self, q: torch.Tensor, link: int, point=None) -> torch.Tensor:
         """The Jacobian of one point on one link, ``[ẋ; ω] = J q̇`` in world axes: ``(..., d + r, n)`` — planar
@@ -445,28 +435,19 @@ class SerialChain(nn.Module):
     # -- energies ---------------------------------------------------------------------------------------------
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
-        """Joint-space mass matrix ``M(q) = Kᵀ M̄ K``: ``(..., n, n)``."""
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.mass_kernel, (q,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            return self._mass_from_jacobian(self.kinematics(q).K)
-
-    def _mass_from_jacobian(self, K: torch.Tensor) -> torch.Tensor:
-        return mass_from_blocks(K, self.apply_mbar(K)) + torch.diag(self._like(K, self.armature))
+        """Joint-space mass matrix ``M(q) = Kᵀ M̄ K + diag(armature)`` (composite rigid bodies): ``(..., n, n)``."""
+        return self._run(fused_core.mass_kernel, (self._check_state(q, "q"),))
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """Gravitational potential ``U(q) = -Σ m_i gᵀ r_i``: ``(...)``, J."""
-        q = self._check_state(q, "q")
-        com = self.kinematics(q, jacobian=False).com
-        return -(self._like(q, self.mass) * (com @ self._like(q, self.gravity))).sum(-1)
+        com = self.forward_kinematics(q)[0]
+        return -(self._like(com, self.mass) * (com @ self._like(com, self.gravity))).sum(-1)
 
     def kinetic_energy(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        """``T = ½ q̇ᵀ M(q) q̇ = ½ Σ V_iᵀ M̄_i V_i + ½ Σ a_j q̇_j²`` (links and rotors): ``(...)``, J."""
+        """``T = ½ q̇ᵀ M(q) q̇ = ½ q̇ᵀ ∂L/∂q̇`` (links and rotors): ``(...)``, J."""
         (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
-        V = self.kinematics(q, qd).V
-        rotors = joints.rotor_energy(self._like(qd, self.armature), qd).sum(-1)
-        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
+        p = self._run(fused_core.lagrangian_kernel, (q, qd), static=(True,))
+        return 0.5 * (p * qd).sum(-1)
 
     def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``L = T - U``: ``(...)``, J."""
@@ -478,75 +459,30 @@ class SerialChain(nn.Module):
 
     # -- forces -----------------------------------------------------------------------------------------------
 
-    def _gyro(self, kin: Kinematics, like: torch.Tensor) -> torch.Tensor:
-        """Per-link ``[0; ω × J ω]`` in K's row layout, ``(..., n, w)`` (zero for planar chains)."""
-        if kin.omega is None:
-            return torch.zeros_like(kin.V)
-        w = kin.omega
-        Jw = (self._inertia_blocks(like) @ w.unsqueeze(-1)).squeeze(-1)
-        return torch.cat([torch.zeros_like(w), torch.linalg.cross(w, Jw)], dim=-1)
-
-    def _gravity_wrench(self, like: torch.Tensor) -> torch.Tensor:
-        """Per-link gravity ``[m_i g; 0]``, ``(n, w)``."""
-        mg = self._like(like, self.mass)[:, None] * self._like(like, self.gravity)
-        return torch.cat([mg, torch.zeros(self._n, self.width - self.dim, dtype=like.dtype, device=like.device)], -1)
-
-    @staticmethod
-    def _project(K: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
-        """Generalized force ``Kᵀ W`` of per-link row vectors ``W (..., n, w)``: ``(..., n)``."""
-        return (K * W.unsqueeze(-1)).sum((-3, -2))
-
-    def _wrench_rows(self, kin: Kinematics, wrench: Wrench, like: torch.Tensor):
-        """The row vector (force world; torque in the K row frame) of one wrench on its link."""
-        raise NotImplementedError
-
     def _check_wrenches(self, wrenches: Sequence[Wrench], like=None, finite: bool = True) -> list[Wrench]:
         return check_wrenches(wrenches, self._n, self.dim, like=like, finite=finite)
-
-    def _external(self, kin: Kinematics, wrenches: Sequence[Wrench], like: torch.Tensor):
-        out = None
-        for w in wrenches:
-            row = self._wrench_rows(kin, w, like)
-            g = (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
-            out = g if out is None else out + g
-        return out
 
     def generalized_force(self, q: torch.Tensor, wrenches: Sequence[Wrench]) -> torch.Tensor:
         """Generalized force ``Σ Yᵀ F`` of external wrenches (Lagrange–d'Alembert): ``(..., n)``, N·m."""
         (q,), wrenches = self._validate([("q", q, "state")], wrenches)
-        with self._fast(fused_core.force_kernel, (q,), wrenches, static=(False,), skip=not wrenches) as fast:
-            if fast.out is not None:
-                return fast.out
-            out = self._external(self.kinematics(q), wrenches, q)
-            return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
+        if not wrenches:
+            return torch.zeros_like(q)
+        return self._run(fused_core.force_kernel, (q,), wrenches, static=(False,))
 
     def gravity_forces(self, q: torch.Tensor) -> torch.Tensor:
         """``G(q) = ∂U/∂q``: ``(..., n)``."""
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.force_kernel, (q,), static=(True,)) as fast:
-            if fast.out is not None:
-                return -fast.out
-            return -self._project(self.kinematics(q).K, self._gravity_wrench(q))
+        return -self._run(fused_core.force_kernel, (self._check_state(q, "q"),), static=(True,))
 
     def bias_forces(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        """``C(q, q̇) + G(q)`` with ``C = Ṁ q̇ - ∂T/∂q``: ``(..., n)``, N·m."""
+        """``C(q, q̇) + G(q)`` with ``C = Ṁ q̇ - ∂T/∂q`` (recursive Newton–Euler): ``(..., n)``, N·m."""
         (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
-        with self._fast(fused_core.inverse_dynamics_kernel, (q, qd, None), static=(False,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            return self._bias(self.kinematics(q, qd), qd, q)
-
-    def _bias(self, kin: Kinematics, qd, like):
-        acc = self.apply_mbar(kin.Kdot @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
-        return self._project(kin.K, acc + self._gyro(kin, like) - self._gravity_wrench(like))
+        return self._run(fused_core.inverse_dynamics_kernel, (q, qd, None), static=(False,))
 
     def lagrangian_gradient(self, q: torch.Tensor, qd: torch.Tensor):
-        """``(∂L/∂q, ∂L/∂q̇) = (∂T/∂q - G(q), M(q) q̇)``, each ``(..., n)``; analytic, used by the DEL residual."""
-        kin = self.kinematics(q, qd)
-        mv = self.apply_mbar(kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
-        dT = self._project(kin.Kdot, mv) - self._project(kin.K, self._gyro(kin, q))
-        dL_dq = dT + self._project(kin.K, self._gravity_wrench(q))
-        return dL_dq, self._project(kin.K, mv) + joints.rotor_momentum(self._like(qd, self.armature), qd)
+        """``(∂L/∂q, ∂L/∂q̇) = (∂T/∂q - G(q), M(q) q̇)``, each ``(..., n)`` (no joint forces); by the recursion over
+        the links, used by the DEL residual (inputs are not validated: the solvers' own iterates)."""
+        out = self._run(fused_core.lagrangian_kernel, (q, qd), static=(False,))
+        return out[..., 0, :], out[..., 1, :]
 
     def forward_dynamics(self, q, qd, tau=None, wrenches: Sequence[Wrench] = ()):
         """Joint accelerations ``q̈ = M⁻¹ (τ + Σ Yᵀ F - C - G + F_joint)``: ``(..., n)``, rad/s² (``M`` with the
@@ -557,44 +493,22 @@ class SerialChain(nn.Module):
         """
         (q, qd, tau), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
                                                 wrenches)
-        with self._fast(fused_core.forward_dynamics, (q, qd, tau), wrenches, tau=tau) as fast:
-            if fast.out is not None:
-                return fast.out
-            tau = torch.zeros_like(q) if tau is None else tau
-            kin = self.kinematics(q, qd)
-            rhs = tau - self._bias(kin, qd, q) + self.joint_force(qd)
-            ext = self._external(kin, wrenches, q)
-            if ext is not None:
-                rhs = rhs + ext
-            return spd_solve(self._mass_from_jacobian(kin.K), rhs)
+        return self._run(fused_core.forward_dynamics, (q, qd, tau), wrenches, tau=tau)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
         """Joint torques ``τ = M q̈ + C + G - F_joint - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""
         (q, qd, qdd), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")],
                                                 wrenches)
-        with self._fast(fused_core.inverse_dynamics_kernel, (q, qd, qdd), wrenches, static=(True,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            kin = self.kinematics(q, qd)
-            M = self._mass_from_jacobian(kin.K)
-            tau = (M @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) - self.joint_force(qd)
-            ext = self._external(kin, wrenches, q)
-            return tau if ext is None else tau - ext
+        return self._run(fused_core.inverse_dynamics_kernel, (q, qd, qdd), wrenches, static=(True,))
 
-    #: whether the public core calls run on the compiled fused kernels when no gradient is needed (see the
-    #: Performance page); a subclass that changes the physics sets it False
+    #: whether the public core calls may run from compiled packages (:func:`torchdyn_arm.calls.may_compile`);
+    #: False: always the same kernels eagerly
     fused = True
 
-    def _fast(self, kernel, states, wrenches=(), extra=(), tau=None, static=(), skip=False):
-        """A context for one validated call: ``.out`` is the result of the compiled fused kernels
-        (:mod:`~torchdyn_arm.fused_core`) or None where the general code serves it (gradients, compiling off,
-        ``fused = False``, or not hot yet: the block's general code is timed towards
-        :data:`~torchdyn_arm.fused_core.COMPILE_AFTER_S`). ``extra``: builders of further kernel parameters
-        (cached per chain like the others); ``skip``: the general code, untimed."""
-        if skip or not (self.fused and fused_core.use_fused(self, states, wrenches)):
-            return fused_core.Dispatch(None, None)
-        extra = tuple(kernels.kernel_params(self, states[0], b) for b in extra)
-        return fused_core.run(self, kernel, states, wrenches, extra, tau, static)
+    def _run(self, kernel, states, wrenches=(), extra=(), tau=None, static=()):
+        """One validated call on the chain's kernels (:mod:`torchdyn_arm.fused_core`), compiled or eagerly: the
+        same code either way (:func:`torchdyn_arm.calls.run`)."""
+        return calls.run(self, kernel, states, wrenches, extra, tau, static)
 
     def extra_repr(self) -> str:
         slides = [i for i, p in enumerate(self.prismatic) if p]
@@ -651,21 +565,7 @@ class PlanarChain(SerialChain):
                                  jacobian, self._slides(q), self._like(q, self.axes))
 
     def forward_kinematics(self, q):
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.fk_kernel, (q,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            return self.kinematics(q, jacobian=False).com, torch.cumsum(turning(q, self._slides(q)), dim=-1)
-
-    def _wrench_rows(self, kin, w, like):
-        f = as_tensor(w.force, like=like)
-        rot = kin.rot[..., w.link, :, :]
-        tz = torch.zeros_like(f[..., 0]) if w.torque is None else as_tensor(w.torque, like=like)
-        if w.point is not None:
-            arm = (rot @ as_tensor(w.point, like=like).unsqueeze(-1)).squeeze(-1)
-            tz = tz + arm[..., 0] * f[..., 1] - arm[..., 1] * f[..., 0]
-        f, tz = torch.broadcast_tensors(f, tz.unsqueeze(-1))
-        return torch.cat([f, tz[..., :1]], dim=-1)
+        return self._run(fused_core.fk_kernel, (self._check_state(q, "q"),))
 
 
 class SpatialChain(SerialChain):
@@ -724,20 +624,12 @@ class SpatialChain(SerialChain):
                                   jacobian, quats, self._slides(q))
 
     def forward_kinematics(self, q):
-        q = self._check_state(q, "q")
-        with self._fast(fused_core.fk_kernel, (q,), extra=(fused_core.quaternion_factors,)) as fast:
-            if fast.out is not None:
-                return fast.out
-            quats = self.link_quaternions(q)
-            return self.kinematics(q, jacobian=False, quats=quats).com, quats
+        return self._run(fused_core.fk_kernel, (self._check_state(q, "q"),), extra=(fused_core.quaternion_factors,))
 
     def link_quaternions(self, q):
         """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
         q = self._check_state(q, "q")
         return joint_quaternions(turning(q, self._slides(q)), self._like(q, self.axes), self._like(q, self.rotations))
-
-    def _wrench_rows(self, kin, w, like):
-        return spatial_wrench_row(kin.rot[..., w.link, :, :], w, like)
 
     @classmethod
     def from_urdf(cls, urdf, end_link: str | None = None, root_link: str | None = None, **kwargs) -> SpatialChain:

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import fused_core, structure
+from . import calls, structure
 from . import identification as ident
 from . import shooting as S
 from ._batch import check_number
@@ -281,8 +281,8 @@ def fit_chain(motion, template: SerialChain, *, windows=None, iters: int | None 
         chain = physics(theta_m)
         tau = tau if offset is None else tau + offset
         # one sample: the general code is quicker than compiling batch-1 kernels, for the step (compile=False) and
-        # for the core calls the rollout's velocities use (general_code)
-        with fused_core.general_code():
+        # for the core calls the rollout's velocities use (eager_code)
+        with calls.eager_code():
             pred = S.held_rollout(chain, q0[-1], qd0[-1], tau[k : T - 1], dt=dt, substeps=substeps, compile=False)[0]
         err = pred[t_train - k :] - q[t_train:]
         rms = float(torch.sqrt((err**2).mean())) if err.numel() else float("nan")

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from . import attitude, joints
+from . import attitude, calls, fused_floating
 from . import quaternion as quat
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
 from .algebra import Dual
@@ -39,7 +39,6 @@ from .chain import (
     _check_positive,
     _param,
     euclidean_midpoint,
-    mass_from_blocks,
 )
 from .discrete import forcing
 from .kinematics import Kinematics
@@ -409,60 +408,21 @@ class FloatingBaseChain(FloatingSystem):
         V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
         return Kinematics(rot, com, joints, K, None, V, V[..., 3:])
 
-    def lagrangian_gradient(self, q, qd):
-        """Analytic ``(∂̃L/∂q, ∂L/∂ν)``, each ``(..., 6 + n)`` (the generic autograd version is the oracle in the
-        tests). With ``P`` the total linear momentum (world), ``R`` the base attitude, ``c_i`` and ``p_j`` the
-        arm's COMs and joints in the base frame, ``h = Σ m_i c_i`` and ``g_b = Rᵀ g``:
+    #: the core calls run their kernels eagerly (:mod:`torchdyn_arm.calls`); the DEL step has compiled ones
+    fused = False
 
-        - ``∂̃L/∂δr = Σ m_i g`` (the kinetic energy does not depend on where the system is);
-        - ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b`` (turning the base under a fixed world-frame ``v``);
-        - ``∂L/∂θ_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j + z_j · Σ_{i≥j} (c_i - p_j) × m_i g_b``: the screw identity of
-          the fused chain kernels (``fused.dynamics_terms``) with the inertial rates of the joint axes and points
-          (the base's ``v`` and ``ω`` included) and the subtree's momenta ``P_j``, ``Λ_j`` (about ``p_j``), all in
-          base coordinates.
-        """
-        batch = torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
-        q, qd = q.expand(*batch, self.nq), qd.expand(*batch, self.nv)
-        th, thd = q[..., 7:], qd[..., 6:]
-        R = quat.to_matrix(q[..., 3:7])
-        Rt = R.transpose(-1, -2)
-        v, w = qd[..., :3], qd[..., 3:6]
-        vb = (Rt @ v.unsqueeze(-1)).squeeze(-1)
-        kb = self.arm.kinematics(th, thd)  # base frame, as if the base were still
-        c, p = kb.com, kb.joints[..., :-1, :]
-        z = (kb.rot @ self.arm.axes.to(q).unsqueeze(-1)).squeeze(-1)  # joint axes, base frame
-        wl = w.unsqueeze(-2)
-        Om = wl + torch.cumsum(z * thd.unsqueeze(-1), dim=-2)  # link angular velocities (inertial, base frame)
-        rd = vb.unsqueeze(-2) + _cross(wl, c) + kb.V[..., :3]  # COM velocities
-        m_b, J_b = self.base.mass.to(q), self.base.inertia.to(q)
-        m, J = self.arm.mass.to(q), self.arm.inertia.to(q)
-        mom = m.unsqueeze(-1) * rd
-        I = kb.rot @ J @ kb.rot.transpose(-1, -2)
-        ang = _cross(c, mom) + (I @ Om.unsqueeze(-1)).squeeze(-1)  # about the base COM
-        rsum = lambda x: torch.flip(torch.cumsum(torch.flip(x, [-2]), -2), [-2])  # subtree sums i >= j
-        Pj, Lo = rsum(mom), rsum(ang)
-        Lam = Lo - _cross(p, Pj)  # about p_j
-        prev = torch.cat([wl, Om[..., :-1, :]], dim=-2)  # Ω_{j-1}: the base's ω for joint 1
-        zd = _cross(prev, z)
-        S = torch.cumsum(thd.unsqueeze(-1) * _cross(z, p), dim=-2)
-        S = torch.cat([torch.zeros_like(S[..., :1, :]), S[..., :-1, :]], dim=-2)
-        pd = vb.unsqueeze(-2) + _cross(prev, p) - S
-        g = self.gravity.to(q)
-        gb = (Rt @ g.unsqueeze(-1)).squeeze(-1).unsqueeze(-2)
-        mc = m.unsqueeze(-1) * c
-        Gj = rsum(_cross(mc, gb.expand_as(mc))) - _cross(p, rsum(m.unsqueeze(-1) * gb.expand_as(mc)))
-        d_th = (zd * Lam).sum(-1) + (_cross(pd, z) * Pj).sum(-1) + (z * Gj).sum(-1)
-        # momenta: P (world) and the angular momentum about the base COM in the base frame, joint momenta
-        P_world = m_b * v + (R @ Pj[..., 0, :].unsqueeze(-1)).squeeze(-1)
-        L_base = (J_b @ w.unsqueeze(-1)).squeeze(-1) + Lo[..., 0, :]
-        p_th = (z * Lam).sum(-1) + joints.rotor_momentum(self.arm.armature.to(q), thd)
-        h = mc.sum(-2)
-        d_r = ((m_b + m.sum()) * g).expand(*batch, 3)
-        d_phi = (Rt @ _cross(P_world, v).unsqueeze(-1)).squeeze(-1) + _cross(h, gb.squeeze(-2))
-        return torch.cat([d_r, d_phi, d_th], -1), torch.cat([P_world, L_base, p_th], -1)
+    def lagrangian_gradient(self, q, qd):
+        """``(∂̃L/∂q, ∂L/∂ν)``, each ``(..., 6 + n)`` (no joint forces), by the chain kernels' recursion with the
+        base's motion added to every link (:func:`torchdyn_arm.fused_floating.lagrangian_kernel`; the generic
+        autograd version is the oracle in the tests). With ``P`` the total linear momentum (world), ``R`` the
+        base attitude, ``h = Σ m_i c_i`` (``c_i`` the arm's COMs in the base frame) and ``g_b = Rᵀ g``:
+        ``∂̃L/∂δr = Σ m_i g``, ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b``, ``∂L/∂θ`` the screw identity of the chain's
+        recursion (:func:`torchdyn_arm.fused.dynamics_terms`) in base coordinates."""
+        out = calls.run(self, fused_floating.lagrangian_kernel, (q, qd), static=(False,))
+        return out[..., 0, :], out[..., 1, :]
 
     def _bias_terms(self, q, qd):
-        """``(∂̃L/∂q, ∂L/∂ν, Ṁ ν)`` from the analytic :meth:`lagrangian_gradient`; ``Ṁ ν`` (the momentum's rate
+        """``(∂̃L/∂q, ∂L/∂ν, Ṁ ν)`` from :meth:`lagrangian_gradient`; ``Ṁ ν`` (the momentum's rate
         along ``δ = ν``, ν held) by a double vjp of the analytic momentum instead of the generic third derivative
         pass over L (faster, and equal to rounding; forward mode would be one pass, but torch's forward-mode AD
         was slower than both here)."""
@@ -490,17 +450,14 @@ class FloatingBaseChain(FloatingSystem):
         return torch.cat([m[:, None, None] * X[..., :3, :], J @ X[..., 3:, :]], dim=-2)
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
-        """``M(q) = Kᵀ M̄ K`` plus the arm's rotor inertia on its joints' diagonal: ``(..., 6 + n, 6 + n)``."""
-        q = self._check_config(q, "q")
-        K = self.kinematics(q).K
-        rotors = torch.cat([torch.zeros(6, dtype=q.dtype, device=q.device), self.arm.armature.to(q)])
-        return mass_from_blocks(K, self.apply_mbar(K)) + torch.diag(rotors)
+        """``M(q)`` (``= Kᵀ M̄ K`` plus the arm's rotor inertia on its joints' diagonal), as the derivative of
+        the momentum along ν (:func:`torchdyn_arm.fused_floating.mass_kernel`): ``(..., 6 + n, 6 + n)``."""
+        return calls.run(self, fused_floating.mass_kernel, (self._check_config(q, "q"),))
 
     def kinetic_energy(self, q, qd):
-        """``½ Σ V_iᵀ M̄_i V_i + ½ Σ a_j θ̇_j²`` (links and the arm's rotors): ``(...)``, J."""
-        V = self.kinematics(q, qd).V
-        rotors = joints.rotor_energy(self.arm.armature.to(qd), qd[..., 6:]).sum(-1)
-        return 0.5 * (V * self.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
+        """``T = ½ νᵀ M ν = ½ νᵀ ∂L/∂ν`` (links and the arm's rotors): ``(...)``, J."""
+        p = calls.run(self, fused_floating.lagrangian_kernel, (q, qd), static=(True,))
+        return 0.5 * (p * qd).sum(-1)
 
     def potential_energy(self, q):
         """``-Σ m_i gᵀ r_i`` over the base and the links: ``(...)``, J."""

@@ -1,12 +1,10 @@
-"""The chain's public core calls on the fused path: kinematics, the kinematic Jacobian, the mass matrix and the
-dynamics as straight-line kernels built from :mod:`torchdyn_arm.fused` (the same recursion, dual numbers and
-unrolled solves as the DEL step), compiled ahead of time by :mod:`torchdyn_arm.aot`.
+"""The chain's public core calls as kernels: kinematics, the kinematic Jacobian, the mass matrix, the Lagrangian
+gradient and the dynamics as straight-line code built from :mod:`torchdyn_arm.fused` (the same recursion, dual
+numbers and unrolled solves as the DEL step).
 
-:class:`~torchdyn_arm.SerialChain` validates every input at its boundary and then calls :func:`run` when
-:func:`use_fused` says so: no gradient is needed (the packages take none; a call that needs one runs the
-general code, which autograd differentiates), compiling is enabled, and the batch is not empty; :func:`run`
-then serves the call from the compiled package once the call's signature is hot (:data:`COMPILE_AFTER_S`).
-The general eager code stays the oracle (``tests/test_fused_core.py`` holds these kernels to it to ~1e-12).
+:mod:`torchdyn_arm.calls` runs them, from a package compiled ahead of time by :mod:`torchdyn_arm.aot` or as the
+same code eagerly on tensors (which autograd differentiates); this module holds the kernels alone. The
+Jacobian-form formulation (``M = Kᵀ M̄ K``, ``∂T/∂q`` from ``K̇``) is their oracle in ``tests/oracles.py``.
 
 Layout: the kernels take the state in column layout, ``(n, B)`` per argument (one ``(B,)`` row per joint,
 which is what the unrolled code indexes), and return the public shapes with the batch flattened to ``B``.
@@ -14,23 +12,17 @@ which is what the unrolled code indexes), and return the public shapes with the 
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
-import math
-import time
+import warnings
 
 import torch
 
-from . import fused, kernels, structure
-from ._batch import differentiated, fwAD, module_requires_grad
+from . import fused
 from .algebra import Dual, cos, cross, entries, qmul, sin, solve, sub, tmatvec, tree
-from .aot import call, compile_enabled, is_built
 from .fused import _kinematics, _unpack, dynamics_terms
 from .joints import friction_force
 
-__all__ = ["use_fused", "needs_grad", "run", "general_code", "COMPILE_AFTER_S", "Dispatch", "joints_kernel",
-           "fk_kernel", "jacobian_kernel", "mass_kernel", "solve_kernel", "forward_dynamics", "inverse_dynamics_kernel",
-           "force_kernel", "quaternion_factors"]
+__all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "mass_kernel", "lagrangian_kernel", "solve_kernel",
+           "forward_dynamics", "inverse_dynamics_kernel", "force_kernel", "quaternion_factors"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -133,6 +125,14 @@ def mass_kernel(st, P, X, wv):
     return _stack(fused.mass_matrix(st, P, entries(X[0], st.n)))
 
 
+def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):
+    """``(∂L/∂q, ∂L/∂q̇)`` ``(B, 2, n)``, or ``∂L/∂q̇ = M q̇`` alone ``(B, n)`` (rotor inertia included; no joint
+    forces): :func:`torchdyn_arm.fused.dynamics_terms`. ``X = (q, q̇)``."""
+    q, v = X
+    A, B = dynamics_terms(st, P, entries(q, st.n), entries(v, st.n), momentum_only=momentum_only, damping=False)
+    return _stack(B) if momentum_only else _stack([A, B])
+
+
 def solve_kernel(st, P, X, wv):
     """``q̈ = M⁻¹ (τ + F_joint(q̇) - b)`` ``(B, n)`` by the unrolled elimination; ``X = (M (B, n, n), b, q̇, τ or
     None)`` with ``b`` the bias forces (and wrenches) from :func:`inverse_dynamics_kernel` and ``F_joint`` the
@@ -162,87 +162,14 @@ def force_kernel(st, P, X, wv, gravity: bool = False):
     return _stack(A)
 
 
-def quaternion_factors(chain, like: torch.Tensor) -> torch.Tensor:
-    """``(n, 2, 4)``: per joint ``F_i`` and ``F_i [0; s_i]`` (wxyz), the two factors of the local rotation."""
+def quaternion_factors(chain, like: torch.Tensor, detach: bool = True) -> torch.Tensor:
+    """``(n, 2, 4)``: per joint ``F_i`` and ``F_i [0; s_i]`` (wxyz), the two factors of the local rotation
+    (``detach=False``: with the autograd graph of the chain's tensors)."""
     from . import quaternion as quat
 
-    F = chain.rotations.detach().to(dtype=like.dtype, device=like.device)
-    s = chain.axes.detach().to(dtype=like.dtype, device=like.device)
+    c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
+    F, s = c(chain.rotations), c(chain.axes)
     return torch.stack([F, quat.multiply(F, torch.cat([torch.zeros_like(s[:, :1]), s], -1))], -2)
-
-
-# --------------------------------------------------------------------------------------------------------------
-# dispatch
-
-#: a signature (kernel, chain structure, dtype, device, batch 1 or more) moves to its compiled package once its
-#: calls have spent this many seconds in the general code, or at once when the package is already built (by this
-#: or an earlier process): compiling one takes seconds to minutes, so one-off calls never wait for a compiler
-#: and a loop pays it once per machine. 0: compile at the first call.
-COMPILE_AFTER_S = 10.0
-_SPENT: dict = {}  # signature -> seconds spent in the general code so far (inf: hot)
-_GENERAL = contextvars.ContextVar("torchdyn_arm_general_code", default=False)
-
-
-class Dispatch:
-    """What :func:`run` decided for one call: ``out`` (the fused result) or None; as a context manager around
-    the caller's general code it adds that code's wall time to the signature's account."""
-
-    __slots__ = ("out", "key", "t0")
-
-    def __init__(self, out, key):
-        self.out, self.key, self.t0 = out, key, None
-
-    def __enter__(self):
-        if self.out is None and self.key is not None:
-            self.t0 = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc):
-        if self.t0 is not None:
-            _SPENT[self.key] = _SPENT.get(self.key, 0.0) + time.perf_counter() - self.t0
-        return False
-
-
-@contextlib.contextmanager
-def general_code():
-    """Run the core calls on the general eager code inside this block: for the library's own one-off uses (a
-    solver already on its general path must not compile kernels for its building blocks)."""
-    token = _GENERAL.set(True)
-    try:
-        yield
-    finally:
-        _GENERAL.reset(token)
-
-
-def needs_grad(chain, tensors, wrenches) -> bool:
-    """Whether autograd needs the graph of a call on ``chain`` with these tensors and wrenches."""
-    if not torch.is_grad_enabled():
-        return False
-    if fwAD._current_level >= 0:  # forward-mode tangents count too (dual tensors take the general code)
-        return (any(differentiated(t) for t in tensors) or module_requires_grad(chain)
-                or any(differentiated(getattr(w, f)) for w in wrenches for f in ("force", "torque", "point")))
-    return (any(t is not None and t.requires_grad for t in tensors) or module_requires_grad(chain)
-            or any(getattr(w, f) is not None and getattr(w, f).requires_grad
-                   for w in wrenches for f in ("force", "torque", "point")))
-
-
-def use_fused(chain, tensors, wrenches=()) -> bool:
-    """Whether a validated call may run on the compiled fused kernels: compiling enabled, no gradient needed,
-    not inside :func:`general_code` or someone else's ``torch.compile`` trace, a non-empty batch."""
-    return (compile_enabled() and not _GENERAL.get() and not torch.compiler.is_compiling()
-            and not needs_grad(chain, tensors, wrenches)
-            and all(t is None or t.numel() > 0 for t in tensors))
-
-
-def _batch_shape(states, wrenches, dim: int) -> tuple:
-    shapes = [x.shape[:-1] for x in states if x is not None]
-    for w in wrenches:
-        shapes.append(w.force.shape[:-1])
-        if w.point is not None:
-            shapes.append(w.point.shape[:-1])
-        if w.torque is not None:
-            shapes.append(w.torque.shape if dim == 2 else w.torque.shape[:-1])
-    return tuple(torch.broadcast_shapes(*shapes))
 
 
 def forward_dynamics(invoke, st, P, X, wv):
@@ -250,7 +177,7 @@ def forward_dynamics(invoke, st, P, X, wv):
     (:func:`inverse_dynamics_kernel`), :func:`solve_kernel`. Fused into one, the loop body is so large that the
     C++ compiler takes many times longer for long chains; apart they compile fast, and the mass and
     bias packages are those of ``mass_matrix`` and ``bias_forces``. ``invoke(kernel, out_shape, *args)``
-    runs one kernel (:func:`run`)."""
+    runs one kernel (:func:`torchdyn_arm.calls.run`)."""
     q, v, tau = X
     n = st.n
     plain = st._replace(wrenches=(), has_tau=False)
@@ -262,43 +189,16 @@ def forward_dynamics(invoke, st, P, X, wv):
 forward_dynamics.plan = True
 
 
-def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
-    """``kernel`` on validated ``(..., n)`` ``states`` (None passes through; batch dims broadcast with each
-    other and the wrenches'), from its compiled package (:func:`torchdyn_arm.aot.call`), outputs ``(B, ...)``
-    reshaped to the batch, as a :class:`Dispatch` whose ``out`` is None while the signature is not hot yet
-    (:data:`COMPILE_AFTER_S`): the caller then runs the general code inside it. ``kernel`` may be a plan of
-    several kernels (:func:`forward_dynamics`). ``extra``: further (unbatched) tensors appended to ``X``;
-    ``tau``: the joint torques when the kernel's structure has them; ``static``: the kernel's trailing
-    settings (bools), baked into the package."""
-    like = next(x for x in states if x is not None)
-    n = chain.num_dof
-    batch = _batch_shape(states, wrenches, chain.dim)
-    B = math.prod(batch)
-    st = structure.structure_of(chain, wrenches, tau)
-    key = (kernel, st, static, like.dtype, like.device, B == 1)
-    spent = _SPENT.get(key)
-    X = tuple(None if x is None else x.expand(*batch, n).reshape(B, n).t() for x in states) + tuple(extra)
-    args = (st, kernels.kernel_params(chain, like), X, structure.wrench_values(wrenches, batch, like), *static)
-    plan = getattr(kernel, "plan", False)
-    if spent is None or spent < COMPILE_AFTER_S:  # not hot yet: fused only if its packages exist (checked once)
-        if spent is not None:
-            return Dispatch(None, key)
-        built = []
+_MOVED = {"use_fused": "may_compile", "needs_grad": "needs_grad", "general_code": "eager_code",
+          "COMPILE_AFTER_S": "COMPILE_AFTER_S"}
 
-        def check(fn, shape, *a):  # records whether the package exists; a placeholder stands for the output
-            built.append(is_built(fn, *a, batch=B))
-            return like.new_zeros(()).expand(B, *shape)
 
-        _ = kernel(check, *args) if plan else check(kernel, (), *args)
-        if not all(built) and COMPILE_AFTER_S > 0:
-            _SPENT[key] = 0.0
-            return Dispatch(None, key)
-    _SPENT[key] = math.inf
+def __getattr__(name: str):
+    """The dispatch names that moved to :mod:`torchdyn_arm.calls`, with a deprecation warning."""
+    if name not in _MOVED:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(f"torchdyn_arm.fused_core.{name} moved to torchdyn_arm.calls.{_MOVED[name]}", DeprecationWarning,
+                  stacklevel=2)
+    from . import calls
 
-    def invoke(fn, shape, *a):
-        label = f"{fn.__name__.removesuffix('_kernel')} of a {n}-link {st.kind} chain ({like.dtype})"
-        return call(fn, label, *a, batch=B)
-
-    out = kernel(invoke, *args) if plan else invoke(kernel, None, *args)
-    shape = lambda t: t.reshape(*batch, *t.shape[1:])
-    return Dispatch(tuple(shape(t) for t in out) if isinstance(out, tuple) else shape(out), key)
+    return getattr(calls, _MOVED[name])

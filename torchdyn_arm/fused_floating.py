@@ -34,19 +34,20 @@ from .fused import _kinematics, _link_point, _unpack, chain_params, dynamics_ter
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
-__all__ = ["floating_params", "warm_start", "warm_kernel", "newton_kernel", "chord_kernel",
-           "dense_jacobian_kernel", "velocity", "NEWTON"]
+__all__ = ["floating_params", "lagrangian_kernel", "mass_kernel", "warm_start", "warm_kernel", "newton_kernel",
+           "chord_kernel", "dense_jacobian_kernel", "velocity", "NEWTON"]
 
 #: Newton iterations (exact Jacobian) of a step before its chord iterations (the warm start is first order)
 NEWTON = 2
 
 
-def floating_params(system, like: torch.Tensor) -> tuple:
+def floating_params(system, like: torch.Tensor, detach: bool = True) -> tuple:
     """``(base mass (), base inertia (3, 3), gravity (3,), *the arm's kernel parameters)`` in ``like``'s
-    dtype/device (:func:`torchdyn_arm.fused.chain_params` of the arm, whose geometry is in the base frame)."""
-    c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
+    dtype/device (:func:`torchdyn_arm.fused.chain_params` of the arm, whose geometry is in the base frame;
+    ``detach=False``: with the autograd graph of the system's tensors)."""
+    c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
     b = system.base
-    return (c(b.mass), c(b.inertia), c(b.gravity), *chain_params(system.arm, like))
+    return (c(b.mass), c(b.inertia), c(b.gravity), *chain_params(system.arm, like, detach))
 
 
 def _arm(st: Structure, wrenches=()) -> Structure:
@@ -63,8 +64,9 @@ def _wrenches(st, wv, back):
     return total, out
 
 
-def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
-    """``(A, B)`` (6 + n Duals each; A None with ``momentum_only``): ``A = ∂̃L/∂q + τ + Σ Yᵀ F - D ν``,
+def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, damping: bool = True):
+    """``(A, B)`` (6 + n Duals each; A None with ``momentum_only``): ``A = ∂̃L/∂q + τ + Σ Yᵀ F + F_joint``
+    (``damping=False``: without the joints' forces ``F_joint``),
     ``B = ∂L/∂ν`` at the attitude ``Qm`` (4 Duals), joint angles ``th``, and velocity ``v`` (world), ``w``
     (base), ``thd``; ``wv``: the wrenches' values (:func:`torchdyn_arm.fused.wrench_values`)."""
     mb, Jb, g = Dual(P[0]), tree(P[1], 2), tree(P[2], 1)
@@ -84,7 +86,7 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False):
         zd=[plus(cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
     tau_th = None if tau is None else tau[6:]
     A_th, B_th, P0, L1 = dynamics_terms(arm, K._replace(gravity=gb), th, thd, tau_th, arm_wv, momentum_only,
-                                        kin=kin, totals=True)
+                                        damping=damping, kin=kin, totals=True)
     p_r = add(scale(mb, v), qrotate(Qm, P0))
     p_w = add(add(matvec(Jb, w), L1), cross(K.base, P0))  # about the base COM
     B = [*p_r, *p_w, *B_th]
@@ -166,6 +168,27 @@ def _momentum_matrix(st, P, q):
     _, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), entries(q[7:], n), nu[:3], nu[3:6], nu[6:],
                   None, momentum_only=True)
     return [[x.tangent(0)[j] for j in range(N)] for x in B]
+
+
+def _rows(xs) -> torch.Tensor:
+    """Duals or tensors (0-d entries broadcast) → ``(B, len(xs))``."""
+    return torch.stack(torch.broadcast_tensors(*(x.v if isinstance(x, Dual) else x for x in xs)), -1)
+
+
+def lagrangian_kernel(st: Structure, P, X, wv, momentum_only: bool = False):
+    """``(∂̃L/∂q, ∂L/∂ν)`` ``(B, 2, 6 + n)``, or ``∂L/∂ν`` alone ``(B, 6 + n)``, without the joints' forces, at
+    ``X = (q (7 + n, B), ν (6 + n, B))``."""
+    q, nu = X
+    n = st.n
+    V = entries(nu, n + 6)
+    A, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), entries(q[7:], n), V[:3], V[3:6], V[6:],
+                  None, momentum_only=momentum_only, damping=False)
+    return _rows(B) if momentum_only else torch.stack([_rows(A), _rows(B)], -2)
+
+
+def mass_kernel(st: Structure, P, X, wv):
+    """``M(q)`` ``(B, 6 + n, 6 + n)`` (the arm's rotor inertia included); ``X = (q,)``."""
+    return torch.stack([_rows(row) for row in _momentum_matrix(st, P, X[0])], -2)
 
 
 def velocity(st: Structure, P, q, p, stack: bool = True):

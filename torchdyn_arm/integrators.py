@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 import torch
 import torch.autograd.forward_ad as fwAD
 
-from . import aot, fused, fused_core, kernels, newton, structure
+from . import aot, calls, fused, kernels, newton, structure
 from ._batch import module_requires_grad, spd_solve, trusted
 from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
 from .chain import SerialChain
@@ -218,8 +218,8 @@ class VariationalIntegrator(Stepper):
                 if needs_grad and not adjoint:  # own copies: the graph keeps z; compiled outputs can view buffers
                     z = z.clone()
                     J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
-            else:  # the oracle of the fused step: its building blocks stay on the general code too
-                with fused_core.general_code():
+            else:  # the general adaptive solve: its building blocks run eagerly, no compile starts
+                with calls.eager_code():
                     z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, tol, needs_grad)
         all_ok = bool(converged.all())
         if not all_ok and on_failure is not None:

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from . import aot, fused_core, kernels, structure
+from . import aot, calls, kernels, structure
 from ._batch import trusted
 from .chain import SerialChain
 from .stepping import Stepper, Trajectory, broadcast
@@ -79,7 +79,7 @@ class RK4(Stepper):
             return back(torch.stack(xs, 1)), back(torch.stack(vs, 1))
 
     def _step(self, q, qd, tau, wrenches):
-        with fused_core.general_code():  # the oracle of the fused RK4 step
+        with calls.eager_code():  # the step on the chain's calls (gradients, compiling off): no compile starts
             return self._general_step(q, qd, tau, wrenches)
 
     def _general_step(self, q, qd, tau, wrenches):

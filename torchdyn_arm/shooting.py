@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from . import aot, fused_core, kernels, structure
+from . import aot, calls, fused_core, kernels, structure
 from . import identification as ident
 from ._batch import spd_solve
 from .chain import NonNegative, SerialChain
@@ -242,7 +242,7 @@ class Shooting:
         chain = self.physics(theta_m)
         q, p = (x[0] for x in self.kernels([chain], q0[None], qd0[None], self.tau,
                                            offsets=self._offsets([theta_m])))
-        with fused_core.general_code():  # the chain's own mass-matrix package would be one more compile
+        with calls.eager_code():  # the chain's own mass-matrix package would be one more compile
             return q, spd_solve(chain.mass_matrix(q), p)
 
     def residual(self, theta):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 import torch.autograd.forward_ad as fwAD
 
-from . import aot, fused_core, kernels, structure
+from . import aot, calls, kernels, structure
 from ._batch import check_number, module_requires_grad, trusted
 from .chain import SerialChain
 from .wrench import Wrench
@@ -155,7 +155,7 @@ class Stepper:
         self._plans[key] = plan
 
     def _needs_grad(self, tensors, wrenches) -> bool:
-        return fused_core.needs_grad(self.chain, tensors, wrenches)
+        return calls.needs_grad(self.chain, tensors, wrenches)
 
     @property
     def n(self) -> int:

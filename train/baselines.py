@@ -137,7 +137,7 @@ def hold_from_top(controller, env_kwargs: dict, episodes: int, seed: int) -> dic
     from gymnasium.utils import seeding
     from torchdyn_arm.envs.core import PendulumCore
 
-    from torchdyn_arm.fused_core import general_code
+    from torchdyn_arm.calls import eager_code
 
     kw = {k: v for k, v in env_kwargs.items() if k not in ("task", "max_episode_steps")}
     steps = env_kwargs.get("max_episode_steps", 200)
@@ -148,7 +148,7 @@ def hold_from_top(controller, env_kwargs: dict, episodes: int, seed: int) -> dic
     qd0 = np.stack([r.uniform(-0.05, 0.05, 2) for r in rngs])
     tt = lambda x: torch.as_tensor(x, dtype=core.dtype, device=core.device)
     core.qc = tt(q0).t().contiguous()
-    with general_code():
+    with eager_code():
         core.pc = core.integ.momentum(tt(q0), tt(qd0)).t().contiguous()
     obs, ret = core.observation(), np.zeros(episodes)
     for _ in range(steps):
