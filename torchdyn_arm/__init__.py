@@ -15,11 +15,12 @@ from . import (
     shooting,
     testing,
 )
-from .chain import JointLimits, PlanarChain, SerialChain, SpatialChain, double_pendulum
+from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
 from .fitting import load_chain  # noqa: E402
 from .floating import FloatingBaseChain, RigidBody
 from .integrators import VariationalIntegrator
 from .kinematics import Kinematics
+from .parameters import JointLimits
 from .rk4 import RK4
 from .stepping import ConvergenceError, StepInfo, Trajectory
 from .urdf import to_urdf

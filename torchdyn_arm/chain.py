@@ -1,12 +1,11 @@
-"""Serial chains as ``nn.Module`` subclasses: parameters, validation, and the Lagrangian dynamics built on K(q).
+"""Serial chains as ``nn.Module`` subclasses: parameters, validation, and the calls of their dynamics.
 
 The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
-The general (eager, autograd) dynamics of :class:`SerialChain` are built from the kinematic Jacobian:
-
-- ``M(q) = Kᵀ M̄ K`` with ``M̄ = blockdiag(m_1 I, J_1, …)``;
-- ``C(q, q̇) + G(q) = Kᵀ (M̄ K̇ q̇ + [0; ω × J ω] - W_gravity)`` (Newton–Euler per link, projected by Kᵀ);
-- ``∂T/∂q = K̇ᵀ M̄ K q̇ - Kᵀ [0; ω × J ω]``, which the variational integrator's DEL residual needs;
-- external wrenches ``Σ Yᵀ F`` by the Lagrange–d'Alembert principle.
+Every call validates its inputs here and then runs the chain's kernels (:mod:`torchdyn_arm.fused_core`, the
+recursions of :mod:`torchdyn_arm.fused`: the composite-rigid-body mass matrix, recursive Newton–Euler, the
+Lagrangian gradient by subtree sums), eagerly or compiled, the same code either way (:mod:`torchdyn_arm.calls`).
+``M(q) = Kᵀ M̄ K`` with ``M̄ = blockdiag(m_1 I, J_1, …)`` is the identity that ties them to the kinematic
+Jacobian (:meth:`SerialChain.kinematic_jacobian`, :meth:`SerialChain.mbar`).
 
 Units: SI (m, kg, kg·m², rad, N, N·m, s). Frames and shapes: DESIGN.md §2.
 """
@@ -14,7 +13,6 @@ Units: SI (m, kg, kg·m², rad, N, N·m, s). Frames and shapes: DESIGN.md §2.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -30,11 +28,21 @@ from ._batch import (
     check_last_dim,
     check_number,
 )
-from .kinematics import Kinematics, joint_quaternions, planar_kinematics, spatial_kinematics, turning
+from .kinematics import Kinematics, _perp, joint_quaternions, planar_kinematics, spatial_kinematics, turning
+from .parameters import (
+    JointLimits,
+    NonNegative,
+    Positive,
+    PositiveDefinite,
+    check_inertia,
+    check_joint_types,
+    check_positive,
+    param,
+    unit_axes,
+)
 from .wrench import Wrench, check_wrenches, wrench_fields
 
-__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "JointLimits", "double_pendulum", "mass_from_blocks",
-           "euclidean_midpoint"]
+__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
 
 
 def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
@@ -47,151 +55,6 @@ def euclidean_midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
     """Midpoint rule of a vector-space configuration: ``(q̄, v, pullback)`` with ``q̄ = (q0 + q1)/2``,
     ``v = (q1 - q0)/h`` and ``pullback(a, b) = (∂q̄/∂q0ᵀ a + ∂v/∂q0ᵀ b, ∂q̄/∂q1ᵀ a + ∂v/∂q1ᵀ b)``."""
     return 0.5 * (q0 + q1), (q1 - q0) / h, lambda a, b: (0.5 * a - b / h, 0.5 * a + b / h)
-
-
-# --------------------------------------------------------------------------------------------------------------
-# parametrizations for learnable physical parameters (positive masses, positive-definite inertias)
-
-
-class Positive(nn.Module):
-    """``x = exp(u)``: a positive parameter (masses, planar inertias)."""
-
-    def forward(self, u):
-        return torch.exp(u)
-
-    def right_inverse(self, x):
-        return torch.log(x)
-
-
-class NonNegative(nn.Module):
-    """``x = softplus(u)``: a non-negative parameter (damping); zero maps to a very small positive value."""
-
-    def forward(self, u):
-        return nn.functional.softplus(u)
-
-    def right_inverse(self, x):
-        x = x.clamp_min(1e-8)
-        return x + torch.log(-torch.expm1(-x))
-
-
-class PositiveDefinite(nn.Module):
-    """``J = L Lᵀ`` with ``L`` lower-triangular with ``exp`` on the diagonal: a positive-definite 3×3 inertia."""
-
-    def forward(self, u):
-        L = torch.tril(u, -1) + torch.diag_embed(torch.exp(torch.diagonal(u, dim1=-2, dim2=-1)))
-        return L @ L.transpose(-1, -2)
-
-    def right_inverse(self, x):
-        L = torch.linalg.cholesky(x)
-        return torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1)))
-
-
-# --------------------------------------------------------------------------------------------------------------
-
-
-def _param(x, name: str, shape: tuple, dtype=torch.float64) -> torch.Tensor:
-    if isinstance(x, bool):
-        raise ValueError(f"{name} must be a number or an array of shape {tuple(shape)}, got {x!r}")
-    if isinstance(x, torch.Tensor) and (x.is_complex() or x.dtype == torch.bool):
-        raise ValueError(f"{name} must be real, got dtype {x.dtype}")
-    try:
-        t = as_tensor(x, dtype=x.dtype if isinstance(x, torch.Tensor) else dtype)
-    except (TypeError, ValueError, RuntimeError):
-        raise ValueError(f"{name} must be a real array of shape {tuple(shape)}, got {x!r}") from None
-    if not t.is_floating_point():
-        t = t.to(dtype)
-    if tuple(t.shape) != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(t.shape)}")
-    if not bool(torch.isfinite(t.detach()).all()):
-        raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
-    return t
-
-
-def _check_positive(t: torch.Tensor, name: str) -> None:
-    bad = (t.detach() <= 0).nonzero().flatten().tolist()
-    if bad:
-        raise ValueError(f"{name} must be positive, got {t.detach().tolist()} (entries {bad})")
-
-
-def _unit_axes(axes: torch.Tensor, needed) -> torch.Tensor:
-    """``axes (n, d)`` normalized; a zero axis is an error where ``needed[i]`` (else it is left as it is)."""
-    norms = torch.linalg.vector_norm(axes.detach(), dim=-1)
-    for i in (norms < 1e-12).nonzero().flatten().tolist():
-        if needed[i]:
-            raise ValueError(f"axes[{i}] must be non-zero, got {axes[i].detach().tolist()}")
-    return axes / torch.where(norms < 1e-12, torch.ones_like(norms), norms)[:, None]
-
-
-def _check_inertia(J: torch.Tensor, name: str = "inertia") -> None:
-    Jd = J.detach()
-    asym = (Jd - Jd.transpose(-1, -2)).abs().amax(dim=(-1, -2))
-    tol = 1e-9 * Jd.abs().amax(dim=(-1, -2)).clamp_min(1.0)
-    for i in (asym > tol).nonzero().flatten().tolist():
-        raise ValueError(f"{name}[{i}] must be symmetric, got {Jd[i].tolist()}")
-    eig = torch.linalg.eigvalsh(Jd)
-    for i in (eig[..., 0] <= 0).nonzero().flatten().tolist():
-        raise ValueError(f"{name}[{i}] must be positive definite, got eigenvalues {eig[i].tolist()}")
-    # a mass distribution's principal moments satisfy I1 + I2 >= I3 (MuJoCo rejects a model that breaks it)
-    for i in (eig[..., 0] + eig[..., 1] < eig[..., 2] * (1 - 1e-9)).nonzero().flatten().tolist():
-        raise ValueError(f"{name}[{i}] must satisfy the triangle inequality of principal moments (I1 + I2 >= I3), "
-                         f"got principal moments {eig[i].tolist()}")
-
-
-class JointLimits(NamedTuple):
-    """Limits of the joints, each ``(n,)``: position ``lower`` ≤ ``upper`` (rad), ``velocity`` (rad/s) and
-    ``effort`` (N·m), positive; ``±inf`` where a joint has none. Model data (read from and written to URDF
-    ``<limit>`` and MJCF ``range`` / ``actuatorfrcrange``): the dynamics do not enforce them.
-    """
-
-    lower: torch.Tensor
-    upper: torch.Tensor
-    velocity: torch.Tensor
-    effort: torch.Tensor
-
-    @classmethod
-    def of(cls, limits, n: int) -> JointLimits:
-        """``limits`` (a :class:`JointLimits`, a mapping with any of its fields, or None: no limits) checked and
-        completed for ``n`` joints (float64 tensors). ``ValueError`` naming the field otherwise."""
-        given = {} if limits is None else dict(limits._asdict() if isinstance(limits, JointLimits) else limits)
-        unknown = sorted(set(given) - set(cls._fields))
-        if unknown:
-            raise ValueError(f"limits must have fields among {list(cls._fields)}, got {unknown}")
-        inf = float("inf")
-        default = {"lower": -inf, "upper": inf, "velocity": inf, "effort": inf}
-        out = {}
-        for name in cls._fields:
-            value = given.get(name)
-            t = torch.full((n,), default[name], dtype=torch.float64) if value is None else \
-                as_tensor(value, dtype=torch.float64).detach().clone()
-            if t.dim() == 0:
-                t = t.expand(n).clone()
-            if t.shape != (n,):
-                raise ValueError(f"limits.{name} must have shape ({n},), got {tuple(t.shape)}")
-            if bool(t.isnan().any()):
-                raise ValueError(f"limits.{name} must not be NaN, got {t.tolist()}")
-            if name in ("velocity", "effort") and bool((t <= 0).any()):
-                raise ValueError(f"limits.{name} must be positive (inf: none), got {t.tolist()}")
-            out[name] = t
-        if bool((out["lower"] > out["upper"]).any()):
-            raise ValueError(f"limits.lower must not exceed limits.upper, got {out['lower'].tolist()} and "
-                             f"{out['upper'].tolist()}")
-        return cls(**out)
-
-
-#: the joint types of a serial chain (URDF's names): turning about the joint's axis, or sliding along it
-JOINT_TYPES = ("revolute", "prismatic")
-
-
-def _joint_types(types, n: int) -> tuple:
-    """``types`` (None: all revolute) checked as ``n`` of :data:`JOINT_TYPES`; ``ValueError`` naming it."""
-    if types is None:
-        return ("revolute",) * n
-    if isinstance(types, str) or len(types) != n:
-        raise ValueError(f"joint_types must be a sequence of {n} of {list(JOINT_TYPES)}, got {types!r}")
-    for i, t in enumerate(types):
-        if t not in JOINT_TYPES:
-            raise ValueError(f"joint_types[{i}] must be one of {list(JOINT_TYPES)}, got {t!r}")
-    return tuple(types)
 
 
 class SerialChain(nn.Module):
@@ -213,22 +76,22 @@ class SerialChain(nn.Module):
         n = mass_t.shape[0]
         d = self.dim
         self._n = n
-        self._store("mass", _param(mass, "mass", (n,)))
-        _check_positive(self.mass, "mass")
-        self._store("a", _param(a, "a", (n, d)))
-        self._store("b", _param(b, "b", (n, d)))
-        self._store("gravity", _param(gravity, "gravity", (d,)))
-        self._store("base", _param(base, "base", (d,)))
+        self._store("mass", param(mass, "mass", (n,)))
+        check_positive(self.mass, "mass")
+        self._store("a", param(a, "a", (n, d)))
+        self._store("b", param(b, "b", (n, d)))
+        self._store("gravity", param(gravity, "gravity", (d,)))
+        self._store("base", param(base, "base", (d,)))
         for name, value in (("damping", damping), ("friction", friction), ("armature", armature)):
-            self._store(name, _param(torch.zeros(n, dtype=torch.float64) if value is None else value, name, (n,)))
+            self._store(name, param(torch.zeros(n, dtype=torch.float64) if value is None else value, name, (n,)))
             if bool((getattr(self, name).detach() < 0).any()):
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name).detach().tolist()}")
         if friction_velocity is None:
             friction_velocity = torch.full((n,), joints.FRICTION_VELOCITY, dtype=torch.float64)
-        self._store("friction_velocity", _param(friction_velocity, "friction_velocity", (n,)))
-        _check_positive(self.friction_velocity, "friction_velocity")
+        self._store("friction_velocity", param(friction_velocity, "friction_velocity", (n,)))
+        check_positive(self.friction_velocity, "friction_velocity")
         self._store_limits(JointLimits.of(limits, n))
-        self.joint_types = _joint_types(joint_types, n)
+        self.joint_types = check_joint_types(joint_types, n)
         # per joint, whether it slides: a structural constant, the kernels are specialized on it
         self.prismatic = tuple(t == "prismatic" for t in self.joint_types)
 
@@ -411,23 +274,28 @@ class SerialChain(nn.Module):
 
         Args: q ``(..., n)`` rad; link: ``0 <= link < n``; point: ``(..., d)`` offset from the link's COM in
         the link frame (m, like :class:`~torchdyn_arm.Wrench`'s), None for the COM. The end effector of the
-        last link is ``point=chain.b[-1]``. From the link's rows of ``K(q)``: ``J_x = K_r + ω × (R p)``.
+        last link is ``point=chain.b[-1]``. From the link's rows of ``K(q)`` and its orientation ``R``:
+        ``J_x = K_r + ω × (R p)``.
         """
         q = self._check_state(q, "q")
         n, d = self._n, self.dim
         if isinstance(link, bool) or not isinstance(link, int) or not 0 <= link < n:
             raise ValueError(f"link must be an int in [0, {n - 1}], got {link!r}")
-        kin = self.kinematics(q)
-        K = kin.K[..., link, :, :]  # (..., w, n)
+        K = self.kinematic_jacobian(q)
+        K = K.reshape(*K.shape[:-2], n, self.width, n)[..., link, :, :]  # (..., w, n)
         Kr, Kw = K[..., :d, :], K[..., d:, :]
         p = torch.zeros(d, dtype=q.dtype, device=q.device) if point is None else as_tensor(point, like=q)
         check_last_dim(p, d, "point")
-        arm = (kin.rot[..., link, :, :] @ p.unsqueeze(-1)).squeeze(-1)  # world offset R p, (..., d)
-        if d == 2:  # θ̇ e_z × (R p) = θ̇ (-y, x)
-            perp = torch.stack([-arm[..., 1], arm[..., 0]], -1).unsqueeze(-1)
-            Jr = Kr + perp * Kw
+        orientation = self.forward_kinematics(q)[1]
+        if d == 2:  # θ̇ e_z × (R p) = θ̇ (-y, x) with R p the world offset
+            th = orientation[..., link]
+            c, s = torch.cos(th), torch.sin(th)
+            arm = torch.stack([c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1]], -1)
+            Jr = Kr + _perp(arm).unsqueeze(-1) * Kw
             return torch.cat([Jr, Kw.expand(*Jr.shape[:-2], 1, n)], dim=-2)
-        Ww = kin.rot[..., link, :, :] @ Kw  # ω in world axes, (..., 3, n)
+        R = quat.to_matrix(orientation[..., link, :])
+        arm = (R @ p.unsqueeze(-1)).squeeze(-1)  # world offset R p, (..., 3)
+        Ww = R @ Kw  # ω in world axes, (..., 3, n)
         Kr, Ww = torch.broadcast_tensors(Kr, Ww)
         cross = torch.linalg.cross(Ww, arm.unsqueeze(-1).expand_as(Ww), dim=-2)
         return torch.cat([Kr + cross, Ww], dim=-2)
@@ -546,12 +414,12 @@ class PlanarChain(SerialChain):
                  armature=None, friction_velocity=None, limits=None, joint_types=None, axes=None):
         super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits,
                          joint_types)
-        self._store("inertia", _param(inertia, "inertia", (self._n,)))
-        _check_positive(self.inertia, "inertia")
+        self._store("inertia", param(inertia, "inertia", (self._n,)))
+        check_positive(self.inertia, "inertia")
         n = self._n
         if axes is None:
             axes = torch.tensor([[1.0, 0.0]] * n, dtype=torch.float64)
-        self._store("axes", _unit_axes(_param(axes, "axes", (n, 2)), self.prismatic))
+        self._store("axes", unit_axes(param(axes, "axes", (n, 2)), self.prismatic))
 
     def _constraint(self, name):
         return Positive if name == "inertia" else super()._constraint(name)
@@ -600,12 +468,12 @@ class SpatialChain(SerialChain):
         super().__init__(a, b, mass, gravity, base, damping, friction, armature, friction_velocity, limits,
                          joint_types)
         n = self._n
-        self._store("axes", _unit_axes(_param(axes, "axes", (n, 3)), (True,) * n))
-        self._store("inertia", _param(inertia, "inertia", (n, 3, 3)))
-        _check_inertia(self.inertia)
+        self._store("axes", unit_axes(param(axes, "axes", (n, 3)), (True,) * n))
+        self._store("inertia", param(inertia, "inertia", (n, 3, 3)))
+        check_inertia(self.inertia)
         if rotations is None:
             rotations = quat.identity(n, dtype=self.mass.dtype)
-        rot_t = _param(rotations, "rotations", (n, 4))
+        rot_t = param(rotations, "rotations", (n, 4))
         rn = torch.linalg.vector_norm(rot_t.detach(), dim=-1)
         for i in ((rn - 1).abs() > 1e-6).nonzero().flatten().tolist():
             raise ValueError(f"rotations[{i}] must be a unit quaternion (wxyz), got norm {rn[i].item():.6g}")
@@ -672,11 +540,11 @@ def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=Non
         >>> [[round(a, 4) for a in row] for row in M.tolist()]
         [[2.6667, 0.8333], [0.8333, 0.3333]]
     """
-    m = _param(masses, "masses", (2,))
-    ln = _param(lengths, "lengths", (2,), dtype=m.dtype).to(m.dtype)
-    _check_positive(ln, "lengths")
-    c = ln / 2 if com is None else _param(com, "com", (2,)).to(m.dtype)
-    J = m * ln**2 / 12 if inertia is None else _param(inertia, "inertia", (2,)).to(m.dtype)
+    m = param(masses, "masses", (2,))
+    ln = param(lengths, "lengths", (2,), dtype=m.dtype).to(m.dtype)
+    check_positive(ln, "lengths")
+    c = ln / 2 if com is None else param(com, "com", (2,)).to(m.dtype)
+    J = m * ln**2 / 12 if inertia is None else param(inertia, "inertia", (2,)).to(m.dtype)
     check_number(gravity, "gravity")
     zero = torch.zeros_like(ln)
     a = torch.stack([zero, -c], dim=-1)

@@ -35,13 +35,11 @@ from .algebra import Dual
 from .chain import (
     SerialChain,
     SpatialChain,
-    _check_inertia,
-    _check_positive,
-    _param,
     euclidean_midpoint,
 )
 from .discrete import forcing
 from .kinematics import Kinematics
+from .parameters import check_inertia, check_positive, param
 from .wrench import Wrench, check_wrenches, spatial_wrench_row
 
 __all__ = ["FloatingSystem", "RigidBody", "FloatingBaseChain"]
@@ -280,14 +278,14 @@ class RigidBody(FloatingSystem):
 
     def __init__(self, mass, inertia, gravity=(0.0, 0.0, -9.81)):
         super().__init__()
-        m = _param(mass, "mass", ())
-        _check_positive(m.reshape(1), "mass")
+        m = param(mass, "mass", ())
+        check_positive(m.reshape(1), "mass")
         J = as_tensor(inertia, dtype=m.dtype)
         if J.shape == (3,):
             J = torch.diag_embed(J)
-        J = _param(J, "inertia", (3, 3))
-        _check_inertia(J.unsqueeze(0))
-        for name, t in (("mass", m), ("inertia", J), ("gravity", _param(gravity, "gravity", (3,))),
+        J = param(J, "inertia", (3, 3))
+        check_inertia(J.unsqueeze(0))
+        for name, t in (("mass", m), ("inertia", J), ("gravity", param(gravity, "gravity", (3,))),
                         ("_damping", torch.zeros(6, dtype=m.dtype))):
             self.register_buffer(name, t)
 

@@ -35,8 +35,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .chain import NonNegative, PlanarChain, SerialChain, SpatialChain
+from .chain import PlanarChain, SerialChain, SpatialChain
 from .kinematics import planar_kinematics, spatial_kinematics
+from .parameters import NonNegative
 
 __all__ = ["JOINT_COLUMNS", "parameter_names", "inertial_parameters", "chain_from_parameters", "regressor",
            "BaseParameters", "base_parameters", "LeastSquares", "least_squares", "PhysicalParameters",

@@ -24,8 +24,9 @@ from torch.func import functional_call
 from . import aot, calls, fused_core, kernels, structure
 from . import identification as ident
 from ._batch import spd_solve
-from .chain import NonNegative, SerialChain
+from .chain import SerialChain
 from .integrators import VariationalIntegrator
+from .parameters import NonNegative
 from .solver import DEFAULT_ITERS, default_tolerance
 
 __all__ = ["windows", "fastest_windows", "choose_substeps", "NOISE_FLOOR", "held_rollout", "Physics",
