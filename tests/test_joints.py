@@ -9,10 +9,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import torch
-from oracles import JacobianForm
+from oracles import FloatingJacobianForm, JacobianForm
 
 import torchdyn_arm as tda
 from torchdyn_arm import algebra, structure
+from torchdyn_arm.discrete import del_residual
 from torchdyn_arm.export import to_mjcf, to_pinocchio
 from torchdyn_arm.joints import friction_force
 
@@ -340,6 +341,37 @@ def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
     assert_oracle_matches(chain, q, qd, tau, M, qacc)
 
 
+def test_floating_base_with_a_sliding_arm_matches_mujoco_and_steps_on_its_kernels():
+    """A free base carrying a revolute-prismatic-revolute arm: M and the accelerations against MuJoCo's free
+    joint with a slide, the Lagrangian gradient against autograd of the Jacobian-form Lagrangian, and the DEL
+    step on the floating-base kernels (run eagerly) equal to the general adaptive solve."""
+    g = torch.Generator().manual_seed(8)
+    arm = sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=8)
+    fb = tda.FloatingBaseChain(tda.RigidBody(2.0, [0.1, 0.2, 0.15]), arm)
+    assert structure.structure_of(fb).prismatic == (False, True, False)
+    Q = torch.nn.functional.normalize(torch.randn(4, generator=g), dim=0)
+    q = torch.cat([torch.randn(3, generator=g), Q, torch.randn(3, generator=g)])
+    v, tau = torch.randn(9, generator=g), torch.randn(3, generator=g)
+    M, qacc = mujoco_forward(fb, q, v, tau)
+    np.testing.assert_allclose(fb.mass_matrix(q).numpy(), M, atol=1e-10)
+    np.testing.assert_allclose(fb.forward_dynamics(q, v, tau).numpy(), qacc, atol=1e-9)
+    for got, want in zip(fb.lagrangian_gradient(q, v), FloatingJacobianForm(fb).lagrangian_gradient(q, v),
+                         strict=True):
+        torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-12)
+    qs, taus = torch.stack([q, q]), tau.expand(2, 3)
+    general = tda.VariationalIntegrator(fb, 0.01, compile=False)
+    fast = tda.VariationalIntegrator(fb, 0.01, compile=False, fast_iters=3)
+    p = general.momentum(qs, torch.stack([v, 0.5 * v]))
+    ref, (q1, p1, info) = general.step(qs, p, taus), fast.step(qs, p, taus, return_info=True)
+    assert bool(info.converged.all())
+    torch.testing.assert_close(q1, ref[0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(p1, ref[1], atol=1e-12, rtol=1e-12)
+    full = torch.cat([torch.zeros(2, 6), taus], -1)  # joint torques as generalized forces [0, 0, τ]
+    r, p_next = del_residual(FloatingJacobianForm(fb), qs, p, q1, 0.01, full)  # the oracle's DEL equations
+    assert float(r.abs().max()) < 1e-11
+    torch.testing.assert_close(p_next, p1, atol=1e-11, rtol=1e-11)
+
+
 def test_prismatic_frame_jacobian_matches_pinocchio():
     chain = sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=9)
     q, _, _ = states(3, seed=2)
@@ -393,6 +425,3 @@ def test_bad_joint_types_are_refused():
         tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types="prismatic")
     with pytest.raises(ValueError, match=r"axes\[1\] must be non-zero"):
         tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=["revolute", "prismatic"], axes=[[0, 0], [0, 0]])
-    arm = sliding_chain("spatial", ["revolute", "prismatic"], seed=1)
-    with pytest.raises(ValueError, match="arm must have revolute joints only"):
-        tda.FloatingBaseChain(tda.RigidBody(1.0, [0.1, 0.1, 0.1]), arm)

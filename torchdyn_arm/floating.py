@@ -363,9 +363,6 @@ class FloatingBaseChain(FloatingSystem):
             raise ValueError(f"base must be a RigidBody, got {type(base).__name__}")
         if not isinstance(arm, SpatialChain):
             raise ValueError(f"arm must be a SpatialChain, got {type(arm).__name__}")
-        if any(arm.prismatic):
-            raise ValueError(f"arm must have revolute joints only (a floating base's arm with prismatic joints is "
-                             f"not supported yet), got joint_types {list(arm.joint_types)}")
         self.base, self.arm = base, arm
         self.num_joints = arm.num_dof
 

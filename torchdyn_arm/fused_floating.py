@@ -51,7 +51,7 @@ def floating_params(system, like: torch.Tensor, detach: bool = True) -> tuple:
 
 
 def _arm(st: Structure, wrenches=()) -> Structure:
-    return Structure("spatial", st.n, wrenches, st.has_tau)
+    return Structure("spatial", st.n, wrenches, st.has_tau, st.prismatic)
 
 
 def _wrenches(st, wv, back):

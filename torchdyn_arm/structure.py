@@ -51,7 +51,7 @@ def structure_of(chain, wrenches=(), tau=None) -> Structure:
     (kind "floating", n the chain's joints)."""
     kind = system_kind(chain)
     n = chain.num_joints if kind == "floating" else chain.num_dof
-    prismatic = chain.prismatic if kind in ("planar", "spatial") else ()
+    prismatic = chain.arm.prismatic if kind == "floating" else chain.prismatic if kind != "rigid" else ()
     return Structure(kind, n, tuple((w.link, w.torque is not None, w.point is not None) for w in wrenches),
                      tau is not None, prismatic if any(prismatic) else ())
 
