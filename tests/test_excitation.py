@@ -54,6 +54,23 @@ def test_designed_excitation_respects_limits_and_is_better_conditioned():
     np.testing.assert_allclose(nominal.inverse_dynamics(*x).numpy(), ex.tau, atol=1e-10)
 
 
+def test_the_chains_joint_limits_bound_the_design():
+    """Position limits that exclude 0 on joint 1 and a velocity limit tighter than ``qd_max`` on joint 2: the
+    design stays within both (``JointLimits`` are model data that the excitation reads)."""
+    nominal = planar_guess([1.0, 0.8])
+    limits = {"lower": [0.3, -math.inf], "upper": [1.3, math.inf], "velocity": [math.inf, 2.0]}
+    limited = tda.PlanarChain(nominal.a, nominal.b, nominal.mass, nominal.inertia, gravity=nominal.gravity,
+                              limits=limits)
+    ex = E.design_excitation(limited, seconds=6.0, harmonics=5, qd_max=4.0, iters=150)
+    assert ex.q[:, 0].min() >= 0.3 - 0.01 and ex.q[:, 0].max() <= 1.3 + 0.01
+    assert np.abs(ex.qd[:, 1]).max() <= 2.0 * 1.01 and np.abs(ex.qd[:, 0]).max() <= 4.0 * 1.01
+    assert np.abs(ex.qd[:, 1]).max() > 1.0  # still excites the limited joint
+    with pytest.raises(ValueError, match="position limits of joint 1"):
+        tight = {"lower": [0.3, -math.inf], "upper": [0.31, math.inf]}
+        E.design_excitation(tda.PlanarChain(nominal.a, nominal.b, nominal.mass, nominal.inertia, limits=tight),
+                            seconds=2.0, harmonics=2, iters=0)
+
+
 def test_impossible_limits_are_a_clear_error():
     with pytest.raises(ValueError, match="exceeds tau_max"):
         E.design_excitation(planar_guess([1.0, 0.8]), seconds=2.0, tau_max=0.01, iters=5)

@@ -66,7 +66,9 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
     Args:
         seconds: one period, s (base frequency ``1 / seconds``); harmonics: L; rate: sample rate of the result.
         q_range: ``|q_j - q0_j|`` limit, rad (number or ``(n,)``); qd_max: ``|q̇_j|`` limit, rad/s;
-        tau_max: optional ``|τ_j|`` limit, N·m (nominal model); iters: Adam iterations; seed: initial guess;
+        tau_max: optional ``|τ_j|`` limit, N·m (nominal model); iters: Adam iterations; seed: initial guess.
+            The chain's own :class:`~torchdyn_arm.JointLimits` bound the design as well: positions within
+            ``[lower, upper]``, ``|q̇_j|`` within ``velocity``, ``|τ_j|`` within ``effort`` (where finite);
         joints: the joint models to identify as well (``identification.JOINT_COLUMNS``: ``"armature"``,
             ``"friction"``): their regressor columns join the conditioning, so that the design separates Coulomb
             friction (a column ``tanh(q̇ / v_s)``: the sign of the velocity) from damping (``q̇``) and inertia,
@@ -81,10 +83,19 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
     n, f = chain.num_dof, 1.0 / seconds
     lim = lambda x: torch.as_tensor(x, dtype=torch.float64).expand(n).clone() if x is not None else None
     q_range, qd_max, tau_max = lim(q_range), lim(qd_max), lim(tau_max)
+    limits = chain.limits
+    lower, upper = limits.lower.double(), limits.upper.double()
+    qd_max = torch.minimum(qd_max, limits.velocity.double())
+    effort = limits.effort.double()
+    if tau_max is not None or bool(torch.isfinite(effort).any()):
+        tau_max = effort if tau_max is None else torch.minimum(tau_max, effort)
     g = torch.Generator().manual_seed(seed)
     a = (0.3 * qd_max[:, None] / harmonics * torch.randn(n, harmonics, generator=g, dtype=torch.float64))
     b = (0.3 * qd_max[:, None] / harmonics * torch.randn(n, harmonics, generator=g, dtype=torch.float64))
-    q0 = torch.zeros(n, dtype=torch.float64)
+    # the centre starts at 0, or inside the position limits where 0 is outside them or close to one
+    span = upper - lower
+    inset = torch.where(torch.isfinite(span), 0.25 * span, torch.ones_like(span))
+    q0 = torch.zeros(n, dtype=torch.float64).clamp(lower + inset, upper - inset)
     a, b, q0 = (x.requires_grad_() for x in (a, b, q0))
     base = ident.base_parameters(chain, joints=joints)
     beta = base.of(ident.inertial_parameters(chain, base.joints).detach())
@@ -103,6 +114,7 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
         Y = base.columns(ident.regressor(chain, q, qd, qdd, base.joints)).reshape(-1, base.rank) * scale
         s = torch.linalg.svdvals(Y)
         pen = (torch.relu((q - q0).abs() - q_range) ** 2).sum() + (torch.relu(qd.abs() - qd_max) ** 2).sum()
+        pen = pen + (torch.relu(lower - q) ** 2).sum() + (torch.relu(q - upper) ** 2).sum()
         if tau_max is not None:
             tau = chain.inverse_dynamics(q, qd, qdd)
             pen = pen + (torch.relu(tau.abs() / tau_max - 1) ** 2).sum()
@@ -129,6 +141,12 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
                 worst = (x / limit).amax(0)
                 raise ValueError(f"the optimized trajectory exceeds {name} by up to {100 * (worst.max() - 1):.0f} % "
                                  f"(joint {int(worst.argmax()) + 1}); loosen the limits or raise harmonics")
+        scale_q = torch.where(torch.isfinite(span), span, q_range)  # 1 % of the position range
+        outside = torch.maximum(lower - q, q - upper).amax(0)
+        if bool((outside > 0.01 * scale_q).any()):
+            j = int((outside / scale_q).argmax())
+            raise ValueError(f"the optimized trajectory leaves the position limits of joint {j + 1} by "
+                             f"{float(outside[j]):.3g} rad; loosen the limits or raise harmonics")
         cond = math.exp(objective()[0].item())
     np_ = lambda x: x.detach().numpy()
     return Excitation(np_(t), np_(q), np_(qd), np_(qdd), np_(tau), cond, np_(a), np_(b), np_(q0), f)
