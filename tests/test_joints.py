@@ -88,9 +88,10 @@ def test_armature_matches_pinocchio_crba_aba_rnea():
                                pin.rnea(model, data, q.numpy(), qd.numpy(), tau.numpy()), atol=1e-10)
 
 
-def test_floating_arm_rotor_inertia_and_damping_match_mujoco():
-    g = torch.Generator().manual_seed(7)
-    arm = with_joints(tda.testing.random_spatial_chain(3, seed=7), seed=7, friction=False)
+def floating_matches_mujoco(arm, seed):
+    """A free base carrying the 3-joint ``arm`` at a random state: M and the accelerations under joint torques
+    equal MuJoCo's (free joint + the arm's joints); returns the system and the state ``(fb, q, v, tau)``."""
+    g = torch.Generator().manual_seed(seed)
     fb = tda.FloatingBaseChain(tda.RigidBody(2.0, [0.1, 0.2, 0.15]), arm)
     Q = torch.nn.functional.normalize(torch.randn(4, generator=g), dim=0)
     q = torch.cat([torch.randn(3, generator=g), Q, torch.randn(3, generator=g)])
@@ -98,6 +99,11 @@ def test_floating_arm_rotor_inertia_and_damping_match_mujoco():
     M, qacc = mujoco_forward(fb, q, v, tau)
     np.testing.assert_allclose(fb.mass_matrix(q).numpy(), M, atol=1e-10)
     np.testing.assert_allclose(fb.forward_dynamics(q, v, tau).numpy(), qacc, atol=1e-9)
+    return fb, q, v, tau
+
+
+def test_floating_arm_rotor_inertia_and_damping_match_mujoco():
+    floating_matches_mujoco(with_joints(tda.testing.random_spatial_chain(3, seed=7), seed=7, friction=False), 7)
 
 
 def test_rk4_rollout_with_armature_and_damping_matches_mujoco():
@@ -345,16 +351,8 @@ def test_floating_base_with_a_sliding_arm_matches_mujoco_and_steps_on_its_kernel
     """A free base carrying a revolute-prismatic-revolute arm: M and the accelerations against MuJoCo's free
     joint with a slide, the Lagrangian gradient against autograd of the Jacobian-form Lagrangian, and the DEL
     step on the floating-base kernels (run eagerly) equal to the general adaptive solve."""
-    g = torch.Generator().manual_seed(8)
-    arm = sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=8)
-    fb = tda.FloatingBaseChain(tda.RigidBody(2.0, [0.1, 0.2, 0.15]), arm)
+    fb, q, v, tau = floating_matches_mujoco(sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=8), 8)
     assert structure.structure_of(fb).prismatic == (False, True, False)
-    Q = torch.nn.functional.normalize(torch.randn(4, generator=g), dim=0)
-    q = torch.cat([torch.randn(3, generator=g), Q, torch.randn(3, generator=g)])
-    v, tau = torch.randn(9, generator=g), torch.randn(3, generator=g)
-    M, qacc = mujoco_forward(fb, q, v, tau)
-    np.testing.assert_allclose(fb.mass_matrix(q).numpy(), M, atol=1e-10)
-    np.testing.assert_allclose(fb.forward_dynamics(q, v, tau).numpy(), qacc, atol=1e-9)
     for got, want in zip(fb.lagrangian_gradient(q, v), FloatingJacobianForm(fb).lagrangian_gradient(q, v),
                          strict=True):
         torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-12)
