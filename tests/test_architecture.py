@@ -12,6 +12,10 @@ PACKAGE = Path(torchdyn_arm.__file__).parent
 LAYERS = [
     {"_batch", "aot", "algebra"},
     {"structure", "solver", "attitude", "joints", "quaternion", "wrench"},
+    {"algorithms.model"},
+    {"algorithms.kinematics"},
+    {"algorithms.lagrangian", "algorithms.crba"},
+    {"algorithms.rnea"},
     {"fused", "fused_rigid", "fused_floating"},
     {"kernels"},
     {"fused_core"},
@@ -28,21 +32,39 @@ def test_the_chains_run_their_calls_on_the_kernels_only():
     assert src.count("calls.run(") == 1
 
 
-def module_imports(path: Path) -> set[str]:
-    """The package modules ``path`` imports at module level (``from . import x``, ``from .x import y``)."""
+def test_each_algorithm_is_defined_once():
+    """The recursions live in torchdyn_arm/algorithms, one module each; no other module defines them."""
+    names = {"kinematics": "kinematics", "dynamics_terms": "lagrangian", "mass_matrix": "crba",
+             "inverse_dynamics": "rnea", "forward_dynamics": "rnea", "chain_params": "model", "unpack": "model"}
+    for p in [*PACKAGE.glob("*.py"), *(PACKAGE / "algorithms").glob("*.py")]:
+        tree = ast.parse(p.read_text())
+        defined = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+        for name, home in names.items():
+            if name in defined:
+                assert p == PACKAGE / "algorithms" / f"{home}.py", f"{name} is defined in {p.name}, not {home}.py"
+
+
+def module_imports(path: Path, package: str = "") -> set[str]:
+    """The package modules ``path`` imports at module level (``from . import x``, ``from .x import y``,
+    ``from ..x import y`` in a subpackage), named relative to ``torchdyn_arm`` (``algorithms.crba``)."""
     out = set()
     for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.ImportFrom) and node.level == 1:
-            if node.module:
-                out.add(node.module.split(".")[0])
-            else:
-                out.update(a.name for a in node.names)
+        if not isinstance(node, ast.ImportFrom) or node.level == 0:
+            continue
+        prefix = (package + ".") if node.level == 1 and package else ""
+        if node.module:
+            parts = node.module.split(".")
+            out.add(prefix + ".".join(parts[:2]) if parts[0] == "algorithms" else prefix + parts[0])
+        else:
+            out.update(prefix + a.name for a in node.names)
     return out
 
 
 def graph() -> dict[str, set[str]]:
-    mods = {p.stem: p for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
-    return {m: module_imports(p) & set(mods) for m, p in mods.items()}
+    mods = {p.stem: (p, "") for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
+    mods |= {f"algorithms.{p.stem}": (p, "algorithms") for p in (PACKAGE / "algorithms").glob("*.py")
+             if p.stem != "__init__"}
+    return {m: module_imports(p, pkg) & set(mods) for m, (p, pkg) in mods.items()}
 
 
 def test_module_imports_have_no_cycle():

@@ -14,6 +14,9 @@ from oracles import JacobianForm
 
 import torchdyn_arm as tda
 from torchdyn_arm import algebra, aot, fused, kernels, structure
+from torchdyn_arm.algorithms.crba import mass_matrix
+from torchdyn_arm.algorithms.lagrangian import dynamics_terms
+from torchdyn_arm.algorithms.rnea import forward_dynamics
 from torchdyn_arm.discrete import del_residual, forcing
 from torchdyn_arm.solver import CHORD_FACTOR
 
@@ -60,16 +63,16 @@ def test_dynamics_terms_mass_matrix_forward_dynamics_energy(kind, n):
     chain, q, v, tau, wrenches = make_case(kind, n)
     st, P, cols, wv = kernel_inputs(chain, q, tau, wrenches)
     Q, V = algebra.entries(cols(q), n), algebra.entries(cols(v), n)
-    A, B = fused.dynamics_terms(st, P, Q, V, cols(tau), wv)
+    A, B = dynamics_terms(st, P, Q, V, cols(tau), wv)
     stack = lambda xs: torch.stack([x.v if isinstance(x, algebra.Dual) else x for x in xs], -1)
     oracle = JacobianForm(chain)
     dL_dq, dL_dv = oracle.lagrangian_gradient(q, v)
     tol = dict(atol=1e-12, rtol=1e-12)
     torch.testing.assert_close(stack(A), dL_dq + forcing(oracle, q, v, tau, wrenches), **tol)
     torch.testing.assert_close(stack(B), dL_dv, **tol)
-    M = torch.stack([torch.stack(row, -1) for row in fused.mass_matrix(st, P, Q)], -2)
+    M = torch.stack([torch.stack(row, -1) for row in mass_matrix(st, P, Q)], -2)
     torch.testing.assert_close(M, oracle.mass_matrix(q), **tol)
-    acc = stack(fused.forward_dynamics(st, P, Q, list(cols(v).unbind(0)), cols(tau), wv))
+    acc = stack(forward_dynamics(st, P, Q, list(cols(v).unbind(0)), cols(tau), wv))
     torch.testing.assert_close(acc, oracle.forward_dynamics(q, v, tau, wrenches), **tol)
     E, tip = fused.energy_and_tip(st, P, cols(q), cols(v))
     torch.testing.assert_close(E, oracle.energy(q, v), **tol)
@@ -92,7 +95,7 @@ def test_del_step_and_exact_jacobian(kind, n):
     # derivative (autograd reference)
     oracle = JacobianForm(chain)
     r, p_next = del_residual(oracle, q, p, q1, h, tau, wrenches)
-    assert float(r.abs().max()) < 1e-12
+    assert float(r.abs().max()) < 1e-11 * (1 + float(p.abs().max()))  # the tolerance, scaled like the solver's
     torch.testing.assert_close(p_next, p1, atol=1e-12, rtol=1e-12)
     J = fused.del_jacobian(st, P, cols(q), cols(p), cols(q1), cols(tau), wv, h)
     ref = torch.autograd.functional.jacobian(lambda x: del_residual(oracle, q, p, x, h, tau, wrenches)[0].sum(0), q1)

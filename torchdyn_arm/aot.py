@@ -196,11 +196,13 @@ def _code_digest(path: str) -> str:
 
 
 def _source_digest(fn) -> str:
-    """Digest of the code of the modules the kernel comes from (its own module, the ``fused*.py`` modules and
-    :data:`KERNEL_SOURCES`)."""
+    """Digest of the code of the modules the kernel comes from (its own module, the ``fused*.py`` modules, the
+    :mod:`torchdyn_arm.algorithms` package and :data:`KERNEL_SOURCES`)."""
     here = os.path.dirname(__file__)
+    algorithms = os.path.join(here, "algorithms")
     files = {inspect.getsourcefile(fn), *(os.path.join(here, f) for f in os.listdir(here)
-                                          if (f.startswith("fused") and f.endswith(".py")) or f in KERNEL_SOURCES)}
+                                          if (f.startswith("fused") and f.endswith(".py")) or f in KERNEL_SOURCES),
+             *(os.path.join(algorithms, f) for f in os.listdir(algorithms) if f.endswith(".py"))}
     h = hashlib.sha256()
     for f in sorted(files):
         if f not in _SOURCE_DIGESTS:

@@ -86,7 +86,7 @@ def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
     """``kernel`` on validated ``(..., k)`` ``states`` (a chain's ``(..., n)``; a floating base's configurations
     ``(..., 7 + n)`` and velocities ``(..., 6 + n)``) (None passes through; batch dims broadcast with each other
     and the wrenches'), compiled or eagerly (see the module), its ``(B, ...)`` outputs reshaped to the batch.
-    ``kernel`` may be a plan of several kernels (:func:`torchdyn_arm.fused_core.forward_dynamics`). ``extra``:
+    ``kernel`` may be a plan of several kernels (:func:`torchdyn_arm.fused_core.forward_dynamics_plan`). ``extra``:
     builders ``(chain, like, detach)`` of further (unbatched) tensors appended to ``X``; ``tau``: the joint
     torques when the kernel's structure has them; ``static``: the kernel's trailing settings (bools), baked into
     a package."""

@@ -361,7 +361,7 @@ class SerialChain(nn.Module):
         """
         (q, qd, tau), wrenches = self._validate([("q", q, "state"), ("qd", qd, "state"), ("tau", tau, "force")],
                                                 wrenches)
-        return self._run(fused_core.forward_dynamics, (q, qd, tau), wrenches, tau=tau)
+        return self._run(fused_core.forward_dynamics_plan, (q, qd, tau), wrenches, tau=tau)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches: Sequence[Wrench] = ()):
         """Joint torques ``τ = M q̈ + C + G - F_joint - Σ Yᵀ F`` that produce ``qdd``: ``(..., n)``, N·m."""

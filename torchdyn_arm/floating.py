@@ -412,7 +412,7 @@ class FloatingBaseChain(FloatingSystem):
         autograd version is the oracle in the tests). With ``P`` the total linear momentum (world), ``R`` the
         base attitude, ``h = Σ m_i c_i`` (``c_i`` the arm's COMs in the base frame) and ``g_b = Rᵀ g``:
         ``∂̃L/∂δr = Σ m_i g``, ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b``, ``∂L/∂θ`` the screw identity of the chain's
-        recursion (:func:`torchdyn_arm.fused.dynamics_terms`) in base coordinates."""
+        recursion (:func:`torchdyn_arm.algorithms.lagrangian.dynamics_terms`) in base coordinates."""
         out = calls.run(self, fused_floating.lagrangian_kernel, (q, qd), static=(False,))
         return out[..., 0, :], out[..., 1, :]
 

@@ -1,6 +1,6 @@
 """The chain's public core calls as kernels: kinematics, the kinematic Jacobian, the mass matrix, the Lagrangian
-gradient and the dynamics as straight-line code built from :mod:`torchdyn_arm.fused` (the same recursion, dual
-numbers and unrolled solves as the DEL step).
+gradient and the dynamics as straight-line code built from :mod:`torchdyn_arm.algorithms` (the same recursions,
+dual numbers and unrolled solves as the DEL step).
 
 :mod:`torchdyn_arm.calls` runs them, from a package compiled ahead of time by :mod:`torchdyn_arm.aot` or as the
 same code eagerly on tensors (which autograd differentiates); this module holds the kernels alone. The
@@ -16,13 +16,16 @@ import warnings
 
 import torch
 
-from . import fused
 from .algebra import Dual, cos, cross, entries, qmul, sin, solve, sub, tmatvec, tree
-from .fused import _kinematics, _unpack, dynamics_terms
+from .algorithms.crba import mass_matrix
+from .algorithms.kinematics import kinematics
+from .algorithms.lagrangian import dynamics_terms
+from .algorithms.model import unpack
+from .algorithms.rnea import inverse_dynamics
 from .joints import friction_force
 
 __all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "mass_kernel", "lagrangian_kernel", "solve_kernel",
-           "forward_dynamics", "inverse_dynamics_kernel", "force_kernel", "quaternion_factors"]
+           "forward_dynamics_plan", "inverse_dynamics_kernel", "force_kernel", "quaternion_factors"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -55,7 +58,7 @@ def _stack(rows):
 def joints_kernel(st, P, X, wv):
     """Joint positions and the tip, ``(B, n + 1, d)``; ``X = (q,)``."""
     (q,) = X
-    kin = _kinematics(st, _unpack(st, P), entries(q, st.n))
+    kin = kinematics(st, unpack(st, P), entries(q, st.n))
     zero = torch.zeros_like(q[0])
     base = [zero + x.v for x in kin.p[0]]  # the base joint, broadcast to the batch
     return _stack([base, *kin.p[1:], kin.tip])
@@ -74,7 +77,7 @@ def fk_kernel(st, P, X, wv):
     general code. ``X = (q,)`` planar, ``(q, QF)`` spatial (``QF``: :func:`quaternion_factors`)."""
     n, q = st.n, X[0]
     Q = entries(q, n)
-    kin = _kinematics(st, _unpack(st, P), Q)
+    kin = kinematics(st, unpack(st, P), Q)
     com = _stack(kin.r)
     if st.kind == "planar":  # θ_i: the revolute joints' partial sums
         zero = torch.zeros_like(q[0])
@@ -98,7 +101,7 @@ def jacobian_kernel(st, P, X, wv):
     ``[ṙ_i (world); ω_i (body)]`` (spatial): column j of link i is joint j's screw at the COM (zero for
     j > i). ``X = (q,)``."""
     n, (q,) = st.n, X
-    kin = _kinematics(st, _unpack(st, P), entries(q, n))
+    kin = kinematics(st, unpack(st, P), entries(q, n))
     zero = torch.zeros_like(q[0])
     w = 3 if st.kind == "planar" else 6
     rows = []
@@ -122,12 +125,12 @@ def jacobian_kernel(st, P, X, wv):
 
 def mass_kernel(st, P, X, wv):
     """``M(q)`` ``(B, n, n)``; ``X = (q,)``."""
-    return _stack(fused.mass_matrix(st, P, entries(X[0], st.n)))
+    return _stack(mass_matrix(st, P, entries(X[0], st.n)))
 
 
 def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):
     """``(∂L/∂q, ∂L/∂q̇)`` ``(B, 2, n)``, or ``∂L/∂q̇ = M q̇`` alone ``(B, n)`` (rotor inertia included; no joint
-    forces): :func:`torchdyn_arm.fused.dynamics_terms`. ``X = (q, q̇)``."""
+    forces): :func:`torchdyn_arm.algorithms.lagrangian.dynamics_terms`. ``X = (q, q̇)``."""
     q, v = X
     A, B = dynamics_terms(st, P, entries(q, st.n), entries(v, st.n), momentum_only=momentum_only, damping=False)
     return _stack(B) if momentum_only else _stack([A, B])
@@ -138,7 +141,7 @@ def solve_kernel(st, P, X, wv):
     None)`` with ``b`` the bias forces (and wrenches) from :func:`inverse_dynamics_kernel` and ``F_joint`` the
     joints' damping and friction (:func:`torchdyn_arm.joints.friction_force`)."""
     M, b, v, tau = X
-    K = _unpack(st, P)
+    K = unpack(st, P)
     n = st.n
     F = [friction_force(K.damping[i].v, K.friction[i].v, K.friction_velocity[i].v, v[i]) for i in range(n)]
     rhs = [F[i] - b[i] + (0.0 if tau is None else tau[i]) for i in range(n)]
@@ -146,12 +149,12 @@ def solve_kernel(st, P, X, wv):
 
 
 def inverse_dynamics_kernel(st, P, X, wv, damping: bool = True):
-    """``M q̈ + C q̇ + G + D q̇ - Σ Yᵀ F`` ``(B, n)`` (:func:`torchdyn_arm.fused.inverse_dynamics`, recursive
+    """``M q̈ + C q̇ + G + D q̇ - Σ Yᵀ F`` ``(B, n)`` (:func:`torchdyn_arm.algorithms.rnea.inverse_dynamics`, recursive
     Newton–Euler). ``X = (q, q̇, q̈ or None)``; ``q̈`` None: zero (the bias forces ``C + G``, with
     ``damping=False`` and no wrenches)."""
     q, v, a = X
     n = st.n
-    return _stack(fused.inverse_dynamics(st, P, entries(q, n), list(v.unbind(0)),
+    return _stack(inverse_dynamics(st, P, entries(q, n), list(v.unbind(0)),
                                          None if a is None else list(a.unbind(0)), wv, damping))
 
 
@@ -172,9 +175,10 @@ def quaternion_factors(chain, like: torch.Tensor, detach: bool = True) -> torch.
     return torch.stack([F, quat.multiply(F, torch.cat([torch.zeros_like(s[:, :1]), s], -1))], -2)
 
 
-def forward_dynamics(invoke, st, P, X, wv):
-    """``q̈`` ``(B, n)`` as three kernels: :func:`mass_kernel`, the bias forces with the wrenches
-    (:func:`inverse_dynamics_kernel`), :func:`solve_kernel`. Fused into one, the loop body is so large that the
+def forward_dynamics_plan(invoke, st, P, X, wv):
+    """``q̈`` ``(B, n)``: :func:`torchdyn_arm.algorithms.rnea.forward_dynamics` as three kernels,
+    :func:`mass_kernel`, the bias forces with the wrenches (:func:`inverse_dynamics_kernel`) and
+    :func:`solve_kernel`. Fused into one, the loop body is so large that the
     C++ compiler takes many times longer for long chains; apart they compile fast, and the mass and
     bias packages are those of ``mass_matrix`` and ``bias_forces``. ``invoke(kernel, out_shape, *args)``
     runs one kernel (:func:`torchdyn_arm.calls.run`)."""
@@ -186,7 +190,7 @@ def forward_dynamics(invoke, st, P, X, wv):
     return invoke(solve_kernel, (n,), plain._replace(has_tau=tau is not None), P, (M, b.t(), v, tau), ())
 
 
-forward_dynamics.plan = True
+forward_dynamics_plan.plan = True
 
 
 _MOVED = {"use_fused": "may_compile", "needs_grad": "needs_grad", "general_code": "eager_code",

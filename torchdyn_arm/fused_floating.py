@@ -2,14 +2,16 @@
 group step of :mod:`torchdyn_arm.floating` as straight-line elementwise code, split into small kernels like the
 spatial chains' step (:func:`torchdyn_arm.kernels.split_step`).
 
-The physics is the general code's (``discrete.del_residual`` with the hooks of ``floating.py``; tests hold them
-equal to ~1e-12). ``q = [r, Q, θ]``, ``ν = [v (world), ω (base), θ̇]``, ``p = [p_r (world), p_ω (base), p_θ]``;
-the midpoint rule on the group: ``r̄, θ̄`` the midpoints, ``Q̄ = Q_k ⊗ m`` the geodesic midpoint attitude
-(``Δ = Q_k† Q_{k+1} = [s; u]``, ``m = (1 + Δ)/|1 + Δ|``), ``ω = (2/h) u``. The Lagrangian's gradient is the
-analytic one of ``FloatingBaseChain.lagrangian_gradient``, built on the chain kernels' recursion
-(:func:`torchdyn_arm.fused.dynamics_terms`) in the base frame with the base's motion added to every link:
-``Ω_i = ω + Ω_i⁰``, ``ṙ_i = v_b + ω × c_i + ṙ_i⁰``, ``ṗ_j = v_b + ω × p_j + ṗ_j⁰``, ``ż_j = ω × z_j + ż_j⁰``
-(``v_b = Rᵀ v``; ⁰: the chain's own rates with the base held), gravity ``g_b = Rᵀ g``. Then
+The physics is the one of every other path (the general adaptive solve runs ``discrete.del_residual`` on
+the same Lagrangian gradient, :meth:`~torchdyn_arm.floating.FloatingBaseChain.lagrangian_gradient`, which is
+this module's :func:`lagrangian_kernel` run eagerly). ``q = [r, Q, θ]``, ``ν = [v (world), ω (base), θ̇]``,
+``p = [p_r (world), p_ω (base), p_θ]``; the midpoint rule on the group: ``r̄, θ̄`` the midpoints,
+``Q̄ = Q_k ⊗ m`` the geodesic midpoint attitude (``Δ = Q_k† Q_{k+1} = [s; u]``, ``m = (1 + Δ)/|1 + Δ|``),
+``ω = (2/h) u``. The Lagrangian's gradient is the chain's recursion
+(:func:`torchdyn_arm.algorithms.lagrangian.dynamics_terms`) in the base frame with the base's motion added to
+every link: ``Ω_i = ω + Ω_i⁰``, ``ṙ_i = v_b + ω × c_i + ṙ_i⁰``, ``ṗ_j = v_b + ω × p_j + ṗ_j⁰``,
+``ż_j = ω × z_j + ż_j⁰`` (``v_b = Rᵀ v``; ⁰: the chain's own rates with the base held), gravity ``g_b = Rᵀ g``.
+Then
 
 - ``∂̃L/∂δr = M_total g``, ``∂̃L/∂δφ = Rᵀ (P × v) + h × g_b`` (``h = Σ m_i c_i``), ``∂L/∂θ`` the chain's;
 - ``p = [m_b v + R P⁰, J_b ω + Λ⁰ + p_1 × P⁰, p_θ]`` (``P⁰``, ``Λ⁰``: the chain's momentum and its angular
@@ -30,7 +32,9 @@ import torch
 
 from . import attitude
 from .algebra import Dual, add, cross, entries, matvec, qconj, qexp, qmul, qrotate, scale, solve, tree
-from .fused import _kinematics, _link_point, _unpack, chain_params, dynamics_terms
+from .algorithms.kinematics import kinematics, link_point
+from .algorithms.lagrangian import dynamics_terms
+from .algorithms.model import chain_params, unpack
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
@@ -43,7 +47,7 @@ NEWTON = 2
 
 def floating_params(system, like: torch.Tensor, detach: bool = True) -> tuple:
     """``(base mass (), base inertia (3, 3), gravity (3,), *the arm's kernel parameters)`` in ``like``'s
-    dtype/device (:func:`torchdyn_arm.fused.chain_params` of the arm, whose geometry is in the base frame;
+    dtype/device (:func:`torchdyn_arm.algorithms.model.chain_params` of the arm, whose geometry is in the base frame;
     ``detach=False``: with the autograd graph of the system's tensors)."""
     c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
     b = system.base
@@ -75,9 +79,9 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, da
     on_arm = [x for x in loads if x[0] > 0]  # the arm's kernels see them in the base frame, links from 0
     arm = _arm(st, tuple((link - 1, t is not None, pt is not None) for link, _, t, pt in on_arm))
     arm_wv = [x for _, f, t, pt in on_arm for x in (f, t, pt) if x is not None]
-    K = _unpack(arm, P[3:])
+    K = unpack(arm, P[3:])
     gb, vb = qrotate(back, g), qrotate(back, v)
-    kin = _kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
+    kin = kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
     plus = lambda x, y: x if y is None else add(x, y)
     kin = kin._replace(
         w=[add(w, x) for x in kin.w],
@@ -106,7 +110,7 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, da
     if loads:  # on the base: the world force, and the moment about the base COM (base frame)
         d_r = add(d_r, f_world)
         for link, f, t, pt in loads:
-            x = _link_point(arm, kin, link - 1, pt) if link > 0 else pt  # from the base COM (None: at it)
+            x = link_point(arm, kin, link - 1, pt) if link > 0 else pt  # from the base COM (None: at it)
             if x is not None:
                 d_phi = add(d_phi, cross(x, f))
             if t is not None:

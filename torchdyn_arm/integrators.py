@@ -12,9 +12,10 @@ from collections.abc import Callable, Sequence
 import torch
 import torch.autograd.forward_ad as fwAD
 
-from . import aot, calls, fused, kernels, newton, structure
+from . import aot, calls, kernels, newton, structure
 from ._batch import module_requires_grad, spd_solve, trusted
 from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
+from .algorithms.model import chain_params
 from .chain import SerialChain
 from .floating import FloatingBaseChain, RigidBody
 from .rk4 import RK4  # noqa: F401  (integrators.RK4 stays importable)
@@ -289,7 +290,7 @@ class VariationalIntegrator(Stepper):
 
     def _params_with_graph(self, like):
         """The chain's kernel parameters with their graph to its tensors when they need gradients, else ()."""
-        return fused.chain_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
+        return chain_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
 
     def _adjoint_call(self, wrenches, batch, mode, params: bool):
         """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau[, gP (m,)])`` on the

@@ -15,6 +15,7 @@ import weakref
 import torch
 
 from . import fused, fused_floating, fused_rigid
+from .algorithms.model import chain_params
 from .aot import call
 from .solver import CHORD_FACTOR
 from .structure import Structure, split, system_kind
@@ -24,15 +25,16 @@ __all__ = ["SYSTEMS", "JOINT_MODELS", "kernel_params", "parameter_batch", "batch
            "shared_split_step", "del_jacobian_call"]
 
 
-#: a chain's joint-model tensors, the last entries of its kernel parameters (:func:`torchdyn_arm.fused.chain_params`)
+#: a chain's joint-model tensors, the last entries of its kernel parameters
+#: (:func:`torchdyn_arm.algorithms.model.chain_params`)
 JOINT_MODELS = ("damping", "friction", "friction_velocity", "armature")
 
 #: per system kind (the model class's ``kind``): the module of its DEL kernels, the builder of its kernel
 #: parameters in that module, and the names of the tensors they derive from (a floating base: its base's, then
 #: its arm's; a parametrized tensor is read through its property)
 SYSTEMS = {
-    "planar": (fused, fused.chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS)),
-    "spatial": (fused, fused.chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS,
+    "planar": (fused, chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS)),
+    "spatial": (fused, chain_params, ("axes", "a", "b", "mass", "inertia", "gravity", "base", *JOINT_MODELS,
                                             "rotations")),
     "rigid": (fused_rigid, fused_rigid.rigid_params, ("mass", "inertia", "gravity")),
     "floating": (fused_floating, fused_floating.floating_params, None),
@@ -68,7 +70,7 @@ def _source_tensors(chain) -> list:
 
 #: the entries of a chain's kernel parameters that :func:`parameter_batch` gives one value per model: the
 #: inertial ones and the joint models (the last entries of every chain's layout are ``axes, a, b, mass,
-#: inertia, gravity, base`` and the joint models: :func:`torchdyn_arm.fused.chain_params`)
+#: inertia, gravity, base`` and the joint models: :func:`torchdyn_arm.algorithms.model.chain_params`)
 _PER_MODEL = tuple(k in ("a", "b", "mass", "inertia", *JOINT_MODELS) for k in SYSTEMS["planar"][2])
 
 
@@ -84,7 +86,7 @@ def parameter_batch(chains, like: torch.Tensor, repeat: int) -> tuple:
     kinematic ones stay shared. The kernels are elementwise in every parameter entry, so an entry ``(B,)``
     broadcasts like the state's rows: one step or rollout simulates K models (``tests/test_fitting.py`` checks
     it against each chain's own rollout)."""
-    Ps = [fused.chain_params(c, like) for c in chains]
+    Ps = [chain_params(c, like) for c in chains]
     return tuple(torch.stack([P[k] for P in Ps], -1).repeat_interleave(repeat, -1).contiguous() if b else Ps[0][k]
                  for k, b in enumerate(batched_entries(Ps[0])))
 

@@ -1,0 +1,128 @@
+"""Inverse dynamics of a serial chain by the recursive Newton–Euler algorithm (world frame), and forward
+dynamics on it with the composite-rigid-body mass matrix."""
+
+from __future__ import annotations
+
+from ..algebra import (
+    Dual,
+    add,
+    add_any,
+    cross,
+    dot,
+    matvec,
+    perp,
+    scale,
+    solve,
+    sub,
+    tmatvec,
+)
+from ..structure import Structure
+from .crba import batched, mass_matrix
+from .kinematics import kinematics
+from .lagrangian import joint_force, link_loads
+from .model import unpack
+
+__all__ = ["inverse_dynamics", "forward_dynamics"]
+
+
+def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True):
+    """``τ = M q̈ + C q̇ + G - F_joint(q̇) - Σ Yᵀ F`` (n tensors) by the recursive Newton–Euler algorithm in the
+    world frame (``M`` with the rotor inertia): ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors;
+    ``damping=False`` leaves the joints' forces out.
+
+    Forward: angular velocities ``ω_i`` (from ``kinematics``), accelerations ``α_i = α_{i-1} + z_i q̈_i +
+    ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)`` from the base's
+    ``a(p_1) = -g`` (gravity as a fictitious base acceleration); per link ``f_i = m_i a(r_i)`` and the moment
+    about its COM ``n_i = I_i α_i + ω_i × I_i ω_i`` (``I_i = R_i J_i R_iᵀ``). Backward: the subtree's force and
+    moment about ``p_j`` (the external wrenches subtracted), ``τ_j = z_j · N_j``. About half the trace of a
+    dual pass ``d/dt (M q̇) - ∂L/∂q`` of :func:`dynamics_terms`, so it compiles much faster."""
+    n, planar = st.n, st.kind == "planar"
+    K = unpack(st, P)
+    q = [x if isinstance(x, Dual) else Dual(x) for x in q]
+    v = [x if isinstance(x, Dual) else Dual(x) for x in v]
+    a = None if a is None else [x if isinstance(x, Dual) else Dual(x) for x in a]
+    kin = kinematics(st, K, q, v)
+    acc_p = scale(-1.0, K.gravity)
+    f, nm = [], []
+    alpha = None
+    for i in range(n):
+        w = kin.w[i]
+        if st.slides(i):  # the frame slides: a(p_i) gains q̈_i z_i and the Coriolis term 2 q̇_i ω × z_i (in the
+            # spatial recursion one of the two came with the velocity difference of the step to p_i)
+            if a is not None:
+                acc_p = add(acc_p, scale(a[i], kin.z[i]))
+            if kin.zd[i] is not None:
+                acc_p = add(acc_p, scale((2.0 if planar else 1.0) * v[i], kin.zd[i]))
+        if planar:
+            if a is not None and not st.slides(i):
+                alpha = a[i] if alpha is None else alpha + a[i]
+            arm = sub(kin.r[i], kin.p[i])
+            acc_r = acc_p if w is None else add(acc_p, scale(-(w * w), arm))
+            if alpha is not None:
+                acc_r = add(acc_r, scale(alpha, perp(arm)))
+            nm.append(None if alpha is None else K.inertia[i] * alpha)
+        else:
+            z, R = kin.z[i], kin.rot[i]
+            if not st.slides(i):
+                da = None if a is None else scale(a[i], z)
+                if kin.zd[i] is not None:
+                    da = add_any(da, scale(v[i], kin.zd[i]))
+                alpha = add_any(alpha, da)
+            acc_r = acc_p
+            if w is not None:
+                rel_v = kin.rd[i] if kin.pd[i] is None else sub(kin.rd[i], kin.pd[i])
+                acc_r = add(acc_p, cross(w, rel_v))
+            if alpha is not None:
+                acc_r = add(acc_r, cross(alpha, sub(kin.r[i], kin.p[i])))
+            inertia = lambda x, R=R, J=K.inertia[i]: matvec(R, tuple(dot(J[r], tmatvec(R, x)) for r in range(3)))
+            mom = None if w is None else cross(w, inertia(w))
+            nm.append(mom if alpha is None else add_any(inertia(alpha), mom))
+        f.append(scale(K.mass[i], acc_r))
+        if i < n - 1:  # a(p_{i+1}) of the point of link i where p_{i+1} is
+            nxt = kin.p[i + 1]
+            arm = sub(nxt, kin.p[i])
+            if planar:
+                if w is not None:
+                    acc_p = add(acc_p, scale(-(w * w), arm))
+                if alpha is not None:
+                    acc_p = add(acc_p, scale(alpha, perp(arm)))
+            else:
+                if w is not None:
+                    rel_v = kin.pd[i + 1] if kin.pd[i] is None else sub(kin.pd[i + 1], kin.pd[i])
+                    acc_p = add(acc_p, cross(w, rel_v))
+                if alpha is not None:
+                    acc_p = add(acc_p, cross(alpha, arm))
+    loads = link_loads(st, K, kin, wv, gravity=False)
+    tau = [None] * n
+    F = N = None
+    for j in reversed(range(n)):
+        pj = kin.p[j]
+        if j < n - 1:
+            N = add_any(N, cross(sub(kin.p[j + 1], pj), F))
+        N = add_any(N, add_any(cross(sub(kin.r[j], pj), f[j]), nm[j]))
+        F = f[j] if F is None else add(F, f[j])
+        for x, fe, te in loads[j]:  # external wrenches act against the inertial forces
+            ext = add_any(cross(sub(x, pj), fe), te)
+            N = add_any(N, -ext if planar else scale(-1.0, ext))
+            F = sub(F, fe)
+        if st.slides(j):  # the force along the sliding axis
+            t = dot(kin.z[j], F)
+        else:
+            t = N if planar else dot(kin.z[j], N)
+        if damping:
+            t = t - joint_force(K, j, v[j])
+        if a is not None:  # the rotor's inertia
+            t = t + K.armature[j] * a[j]
+        tau[j] = batched(t.v, q)
+    return tau
+
+
+def forward_dynamics(st: Structure, P, q, v, tau=None, wv=(), M=None):
+    """``q̈ = M⁻¹ (τ - b)`` (n tensors) with ``b`` the bias of :func:`inverse_dynamics` at ``q̈ = 0`` (Coriolis,
+    gravity, the joints' forces and the wrenches) and ``M`` the composite-rigid-body mass matrix
+    (:func:`torchdyn_arm.algorithms.crba.mass_matrix`, or its rows given). ``q``: n Duals, ``v``: n tensors,
+    ``tau``: n rows or None."""
+    if M is None:
+        M = mass_matrix(st, P, q)
+    b = inverse_dynamics(st, P, q, v, None, wv)
+    return solve(M, [-b[i] if tau is None else tau[i] - b[i] for i in range(st.n)])
