@@ -106,7 +106,8 @@ def checkout(rev: str, where: Path) -> Path:
 
 
 def measure(src: Path, mode: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(src)}
+    # compile in the call (the warm-up builds every package), not in a worker while eager code serves the calls
+    env = {**os.environ, "PYTHONPATH": str(src), "TORCHDYN_ARM_BACKGROUND_COMPILE": "0"}
     if mode == "eager":
         env["TORCHDYN_ARM_COMPILE"] = "0"
     out = subprocess.run([sys.executable, "-c", _MEASURE, str(src), mode], env=env, cwd=src,
