@@ -62,9 +62,13 @@ def needs_grad(chain, tensors, wrenches) -> bool:
 def may_compile(chain, tensors, wrenches=()) -> bool:
     """Whether a validated call may run from a compiled package: compiling enabled, ``chain.fused``, no gradient
     needed, not inside :func:`eager_code` or someone else's ``torch.compile`` trace, a non-empty batch."""
+    return not needs_grad(chain, tensors, wrenches) and _compilable(chain, tensors)
+
+
+def _compilable(chain, tensors) -> bool:
+    """:func:`may_compile` but for the gradient."""
     return (getattr(chain, "fused", True) and compile_enabled() and not _EAGER.get()
-            and not torch.compiler.is_compiling() and not needs_grad(chain, tensors, wrenches)
-            and all(t is None or t.numel() > 0 for t in tensors))
+            and not torch.compiler.is_compiling() and all(t is None or t.numel() > 0 for t in tensors))
 
 
 def _batch_shape(states, wrenches, dim: int) -> tuple:
@@ -94,13 +98,14 @@ def run(chain, kernel, states, wrenches=(), extra=(), tau=None, static=()):
     batch = _batch_shape(states, wrenches, getattr(chain, "dim", 3))
     B = math.prod(batch)
     st = structure.structure_of(chain, wrenches, tau)
-    compiled = may_compile(chain, states, wrenches)
-    if compiled:
-        P = kernels.kernel_params(chain, like)
-    else:  # the parameters with their graph: the eager code is differentiated through them
+    grad = needs_grad(chain, states, wrenches)
+    compiled = not grad and _compilable(chain, states)
+    if grad:  # the parameters with their graph: the eager code is differentiated through them
         P = kernels.SYSTEMS[chain.kind][1](chain, like, detach=False)
+    else:
+        P = kernels.kernel_params(chain, like)
     X = tuple(None if x is None else x.expand(*batch, x.shape[-1]).reshape(B, x.shape[-1]).t() for x in states)
-    X = X + tuple(b(chain, like, not compiled) for b in extra)
+    X = X + tuple(b(chain, like, not grad) for b in extra)
     args = (st, P, X, structure.wrench_values(wrenches, batch, like), *static)
     plan = getattr(kernel, "plan", False)
     key = (kernel, st, static, like.dtype, like.device, B == 1)

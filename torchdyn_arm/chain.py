@@ -1,8 +1,8 @@
 """Serial chains as ``nn.Module`` subclasses: parameters, validation, and the calls of their dynamics.
 
 The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
-Every call validates its inputs here and then runs the chain's kernels (:mod:`torchdyn_arm.fused_core`, the
-recursions of :mod:`torchdyn_arm.fused`: the composite-rigid-body mass matrix, recursive Newton–Euler, the
+Every call validates its inputs here and then runs the chain's kernels (:mod:`torchdyn_arm.fused_core`, on the
+recursions of :mod:`torchdyn_arm.algorithms`: the composite-rigid-body mass matrix, recursive Newton–Euler, the
 Lagrangian gradient by subtree sums), eagerly or compiled, the same code either way (:mod:`torchdyn_arm.calls`).
 ``M(q) = Kᵀ M̄ K`` with ``M̄ = blockdiag(m_1 I, J_1, …)`` is the identity that ties them to the kinematic
 Jacobian (:meth:`SerialChain.kinematic_jacobian`, :meth:`SerialChain.mbar`).
