@@ -16,6 +16,7 @@ LAYERS = [
     {"algorithms.kinematics"},
     {"algorithms.lagrangian", "algorithms.crba"},
     {"algorithms.rnea"},
+    {"residual"},
     {"fused", "fused_rigid", "fused_floating"},
     {"kernels"},
     {"fused_core"},
@@ -42,6 +43,20 @@ def test_each_algorithm_is_defined_once():
         for name, home in names.items():
             if name in defined:
                 assert p == PACKAGE / "algorithms" / f"{home}.py", f"{name} is defined in {p.name}, not {home}.py"
+
+
+def test_the_del_residual_is_assembled_once():
+    """One DEL residual: the kernels of every system and the general tensor path run the midpoint rules of
+    residual.py; no other module applies the attitude's midpoint rule or assembles a residual of its own."""
+    for p in PACKAGE.glob("*.py"):
+        src = p.read_text()
+        if p.stem not in ("residual", "attitude"):
+            assert "attitude.pullback(" not in src and "attitude.midpoint(" not in src, p.name
+        defined = {n.name for n in ast.parse(src).body if isinstance(n, ast.FunctionDef)}
+        if p.stem not in ("residual", "discrete"):  # discrete.del_residual: the same on a system's tensors
+            assert "del_residual" not in defined, p.name
+    for kernels in ("fused", "fused_rigid", "fused_floating"):
+        assert "del_residual(" in (PACKAGE / f"{kernels}.py").read_text(), kernels
 
 
 def module_imports(path: Path, package: str = "") -> set[str]:

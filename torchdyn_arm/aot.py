@@ -178,7 +178,7 @@ _SOURCE_DIGESTS: dict = {}
 
 
 #: the modules every kernel's code may come from, besides the kernel's own module and the ``fused*.py`` ones
-KERNEL_SOURCES = ("algebra.py", "attitude.py", "joints.py", "kernels.py", "solver.py", "structure.py")
+KERNEL_SOURCES = ("algebra.py", "attitude.py", "joints.py", "kernels.py", "residual.py", "solver.py", "structure.py")
 
 
 def _code_digest(path: str) -> str:

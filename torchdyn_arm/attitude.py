@@ -11,7 +11,7 @@ the midpoint's body perturbation and ``b`` of ``ω`` to those of body rotation v
     ``B1 = (s I + [u]×)/h``,  ``B0 = -(s I - [u]×)/h``,
 
 applied as quaternion products. The entries are :class:`~torchdyn_arm.algebra.Dual` numbers, so the same code
-serves the eager model (``floating.attitude_midpoint``, on tensors, differentiated by autograd) and the kernels
+serves the eager model (the systems' ``midpoint`` hooks, on tensors, differentiated by autograd) and the kernels
 (``fused_rigid``, ``fused_floating``, with exact Newton Jacobians).
 """
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from .algebra import add, cross, qconj, qmul, qrotate, recip, scale, sqrt, sub
 
-__all__ = ["midpoint", "pullback"]
+__all__ = ["midpoint", "pullback", "directions"]
 
 
 def midpoint(D):
@@ -44,3 +44,10 @@ def pullback(D, inv, m, a, b, h):
         c0 = add(c0, sub(qrotate(m, a), scale(inv, qmul(ma, Dc)[1:])))
         c1 = add(c1, scale(inv, qmul(Dc, ma)[1:]))
     return c0, c1
+
+
+def directions(D):
+    """``∂Δ/∂δφ_j = ½ Δ ⊗ [0; e_j]`` (three 4-tuples, j = 1..3): the directions of ``Δ ⊗ exp(δφ)`` at ``δφ = 0``,
+    which seed the dual numbers of Newton's exact Jacobian along the attitude's retraction."""
+    w, x, y, z = D
+    return tuple(tuple(0.5 * c for c in col) for col in ((-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w)))

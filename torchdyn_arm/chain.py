@@ -12,6 +12,7 @@ Units: SI (m, kg, kg·m², rad, N, N·m, s). Frames and shapes: DESIGN.md §2.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -40,9 +41,10 @@ from .parameters import (
     param,
     unit_axes,
 )
+from .residual import on_tensors, vector
 from .wrench import Wrench, check_wrenches, wrench_fields
 
-__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks", "euclidean_midpoint"]
+__all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks"]
 
 
 def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
@@ -51,10 +53,18 @@ def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
     return K.reshape(*batch, links * w, dofs).transpose(-1, -2) @ MK.reshape(*MK.shape[:-3], links * w, dofs)
 
 
-def euclidean_midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
-    """Midpoint rule of a vector-space configuration: ``(q̄, v, pullback)`` with ``q̄ = (q0 + q1)/2``,
-    ``v = (q1 - q0)/h`` and ``pullback(a, b) = (∂q̄/∂q0ᵀ a + ∂v/∂q0ᵀ b, ∂q̄/∂q1ᵀ a + ∂v/∂q1ᵀ b)``."""
-    return 0.5 * (q0 + q1), (q1 - q0) / h, lambda a, b: (0.5 * a - b / h, 0.5 * a + b / h)
+def __getattr__(name: str):
+    if name == "euclidean_midpoint":  # its home is the residual module's vector midpoint rule
+        warnings.warn("torchdyn_arm.chain.euclidean_midpoint is deprecated; use SerialChain.midpoint "
+                      "(torchdyn_arm.residual.vector)", DeprecationWarning, stacklevel=2)
+        return _scaled_midpoint
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _scaled_midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
+    """The former ``euclidean_midpoint``: its pullback took the covectors times ``h``."""
+    qm, v, pull = on_tensors(vector, q0, q1, h)
+    return qm, v, lambda a, b: pull(a / h, b / h)
 
 
 class SerialChain(nn.Module):
@@ -222,9 +232,11 @@ class SerialChain(nn.Module):
 
     @staticmethod
     def midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
-        """Midpoint ``q̄``, discrete velocity ``v`` and the pullback of the step ``q0 → q1`` (see
-        :func:`euclidean_midpoint`); :func:`torchdyn_arm.discrete.del_residual` is written against this hook."""
-        return euclidean_midpoint(q0, q1, h)
+        """Midpoint ``q̄ = (q0 + q1)/2``, discrete velocity ``v = (q1 - q0)/h`` (each ``(..., n)``) and the
+        pullback ``(A, B) -> ((h/2) A - B, (h/2) A + B)`` of the step ``q0 → q1``: the vector midpoint rule
+        :func:`torchdyn_arm.residual.vector` on tensors; :func:`torchdyn_arm.discrete.del_residual` is written
+        against this hook."""
+        return on_tensors(vector, q0, q1, h)
 
     def mbar(self, like: torch.Tensor) -> torch.Tensor:
         """Per-link blocks of ``M̄ = blockdiag(m_i I_d, J_i)``: ``(n, w, w)``, in ``like``'s dtype/device."""

@@ -1,8 +1,9 @@
 """Discrete mechanics: the midpoint discrete Lagrangian, its Legendre transforms and the DEL residual.
 
 This module holds the general form of the discrete Euler–Lagrange (DEL) equations (DESIGN.md §2), on any
-system's tensors and differentiated by autograd; the fused kernels (``fused.py``, ``fused_rigid.py``,
-``fused_floating.py``) write the same equations on :mod:`torchdyn_arm.algebra` and are tested equal to these.
+system's tensors and differentiated by autograd (the general adaptive solve, constraints, the tests' oracles);
+the kernels assemble the same residual on :mod:`torchdyn_arm.algebra` (:mod:`torchdyn_arm.residual`), and both
+run the midpoint rules of :mod:`torchdyn_arm.residual` (a system's ``midpoint`` hook is one of them on tensors).
 For a time step h, controls held constant over the step, and ``q̄ = (q_k + q_{k+1})/2``, ``v = (q_{k+1} - q_k)/h``:
 
 - ``L_d(q_k, q_{k+1}) = h L(q̄, v)``;
@@ -18,12 +19,13 @@ The functions take any system with ``midpoint(q0, q1, h)``, ``lagrangian_gradien
 
 On a Lie group (the floating base's attitude, DESIGN.md §2) the same formulas hold in the tangent space:
 ``system.midpoint`` returns ``q̄``, the discrete velocity ``v`` (for a quaternion ``ω = (2/h) Hᵀ L(Q_k)ᵀ Q_{k+1}``)
-and the pullback that maps covectors at ``(q̄, v)`` to covectors of perturbations of ``q_k`` and ``q_{k+1}``, so
+and the pullback that maps the continuous covectors at ``(q̄, v)`` to the discrete ones of perturbations of
+``q_k`` and ``q_{k+1}``, so
 
-    ``(D₁L_d + F_d⁻, D₂L_d + F_d⁺) = pullback(h (∂L/∂q̄ + F), h ∂L/∂v)``,
+    ``(D₁L_d + F_d⁻, D₂L_d + F_d⁺) = pullback(∂L/∂q̄ + F, ∂L/∂v)``,
 
-which is the formula above for the vector-space midpoint (``∂q̄/∂q_i = I/2``, ``∂v/∂q_{k+1} = -∂v/∂q_k = I/h``).
-The forcing is the virtual work of ``F`` at the midpoint, ``h F · δq̄``.
+which is the formula above for the vector-space midpoint (``∂q̄/∂q_i = I/2``, ``∂v/∂q_{k+1} = -∂v/∂q_k = I/h``,
+and ``L_d = h L``). The forcing is the virtual work of ``F`` at the midpoint, ``h F · δq̄``.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ def del_terms(system, q0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = (
     """
     qm, v, pullback = system.midpoint(q0, q1, h)
     dL_dq, dL_dv = system.lagrangian_gradient(qm, v)
-    return pullback(h * (dL_dq + forcing(system, qm, v, tau, wrenches)), h * dL_dv)
+    return pullback(dL_dq + forcing(system, qm, v, tau, wrenches), dL_dv)
 
 
 def del_residual(system, q0, p0, q1, h: float, tau=None, wrenches: Sequence[Wrench] = ()):

@@ -28,18 +28,14 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from . import attitude, calls, fused_floating
+from . import calls, fused_floating
 from . import quaternion as quat
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
-from .algebra import Dual
-from .chain import (
-    SerialChain,
-    SpatialChain,
-    euclidean_midpoint,
-)
+from .chain import SerialChain, SpatialChain
 from .discrete import forcing
 from .kinematics import Kinematics
 from .parameters import check_inertia, check_positive, param
+from .residual import floating_step, on_tensors
 from .wrench import Wrench, check_wrenches, spatial_wrench_row
 
 __all__ = ["FloatingSystem", "RigidBody", "FloatingBaseChain"]
@@ -47,25 +43,6 @@ __all__ = ["FloatingSystem", "RigidBody", "FloatingBaseChain"]
 
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.linalg.cross(*torch.broadcast_tensors(a, b))
-
-
-def attitude_midpoint(Q0: torch.Tensor, Q1: torch.Tensor, h: float):
-    """The midpoint rule on the attitude of a step ``Q0 → Q1`` (``(..., 4)`` unit quaternions, time step ``h``):
-    ``(Q̄ (..., 4), ω (..., 3), pullback)`` with the geodesic midpoint ``Q̄``, the discrete body angular velocity
-    ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1`` and ``pullback(a, b) -> (c0, c1)`` mapping covectors ``a`` of the body-frame
-    perturbation of ``Q̄`` and ``b`` of ``ω`` (each ``(..., 3)``) to those of body rotation vectors applied to
-    ``Q0`` and ``Q1``. The formulas are :mod:`torchdyn_arm.attitude`'s (the kernels' own), run on tensors."""
-    D = quat.multiply(quat.conjugate(Q0), Q1)
-    Dd = tuple(Dual(x) for x in D.unbind(-1))
-    inv, m = attitude.midpoint(Dd)
-    m_t = torch.stack([x.v for x in m], -1)
-
-    def pullback(a, b):
-        duals = lambda x: tuple(Dual(c) for c in x.unbind(-1))
-        c0, c1 = attitude.pullback(Dd, inv, m, duals(a), duals(b), h)
-        return tuple(torch.stack(torch.broadcast_tensors(*(x.v for x in c)), -1) for c in (c0, c1))
-
-    return quat.multiply(Q0, m_t), (2.0 / h) * D[..., 1:], pullback
 
 
 def _cat(*xs: torch.Tensor) -> torch.Tensor:
@@ -152,20 +129,10 @@ class FloatingSystem(nn.Module):
 
     def midpoint(self, q0: torch.Tensor, q1: torch.Tensor, h: float):
         """``(q̄, ν, pullback)`` of the step ``q0 → q1``: midpoints of r and θ, the geodesic midpoint attitude,
-        ``v = (r1 - r0)/h``, ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1``, ``θ̇ = (θ1 - θ0)/h``; ``pullback(a, b)`` maps covectors
-        ``a`` (of q̄) and ``b`` (of ν) to those of tangent perturbations of q0 and q1."""
-        Qm, w, attitude = attitude_midpoint(q0[..., 3:7], q1[..., 3:7], h)
-        rm, vr, position = euclidean_midpoint(q0[..., :3], q1[..., :3], h)
-        tm, vt, joints = euclidean_midpoint(q0[..., 7:], q1[..., 7:], h)
-        qm, v = _cat(rm, Qm, tm), _cat(vr, w, vt)
-
-        def pullback(a, b):
-            r0, r1 = position(a[..., :3], b[..., :3])
-            w0, w1 = attitude(a[..., 3:6], b[..., 3:6])
-            j0, j1 = joints(a[..., 6:], b[..., 6:])
-            return _cat(r0, w0, j0), _cat(r1, w1, j1)
-
-        return qm, v, pullback
+        ``v = (r1 - r0)/h``, ``ω = (2/h) Hᵀ L(Q0)ᵀ Q1``, ``θ̇ = (θ1 - θ0)/h``; ``pullback(A, B)`` maps the
+        continuous covectors ``A`` (of q̄) and ``B`` (of ν) to the discrete ones of tangent perturbations of q0 and
+        q1 (:func:`torchdyn_arm.residual.floating`, the kernels' midpoint rule, on tensors)."""
+        return on_tensors(floating_step, q0, q1, h)
 
     # -- energies ---------------------------------------------------------------------------------------------
 

@@ -22,6 +22,7 @@ from .algorithms.kinematics import kinematics
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import unpack
 from .algorithms.rnea import forward_dynamics
+from .residual import del_residual, vector
 from .solver import scaled_error
 from .structure import Structure
 
@@ -30,13 +31,10 @@ __all__ = ["del_step", "del_jacobian", "del_adjoint", "energy_and_tip", "velocit
 
 
 def _residual(st, P, Q0, Pk, z, tau, wv, h):
-    """DEL residual ``r = p0 + (h/2) A(q̄, v) - B(q̄, v)`` and ``p1 = (h/2) A + B`` (lists of Duals) at ``q1 = z``
-    (Duals: tangents give ∂r/∂q1); the general form is :func:`torchdyn_arm.discrete.del_residual`, which this
-    equals (tested)."""
-    qm = [0.5 * (Q0[i] + z[i]) for i in range(st.n)]
-    v = [(z[i] - Q0[i]) / h for i in range(st.n)]
-    A, B = dynamics_terms(st, P, qm, v, tau, wv)
-    return [Pk[i] + (0.5 * h) * A[i] - B[i] for i in range(st.n)], [(0.5 * h) * A[i] + B[i] for i in range(st.n)]
+    """``(r, p1)`` (lists of Duals) of the chain's DEL step at ``q1 = z`` (Duals: tangents give ∂r/∂q1):
+    :func:`torchdyn_arm.residual.del_residual` with the vector midpoint rule and the Lagrangian gradient of
+    :func:`~torchdyn_arm.algorithms.lagrangian.dynamics_terms`."""
+    return del_residual(vector(Q0, z, h), lambda qm, v: dynamics_terms(st, P, qm, v, tau, wv), Pk)
 
 
 def del_step(st: Structure, P, q0, p0, tau, wv, h: float, iters: int, stack: bool = True):

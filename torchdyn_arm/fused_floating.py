@@ -35,6 +35,7 @@ from .algebra import Dual, add, cross, entries, matvec, qconj, qexp, qmul, qrota
 from .algorithms.kinematics import kinematics, link_point
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import chain_params, unpack
+from .residual import del_residual, floating
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
@@ -120,21 +121,11 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, da
 
 def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
     """``(r, p1)`` (6 + n Duals each) of the step from ``q0`` (7 + n tensors) with momentum ``p0`` to
-    ``[r1, Q0 ⊗ D, th1]`` (Duals: their tangents give the Jacobian)."""
-    n = st.n
-    r0, Q0, th0 = q0[:3], tuple(Dual(x) for x in q0[3:7]), q0[7:]
-    inv, m = attitude.midpoint(D)
-    v = [(r1[i] - r0[i]) / h for i in range(3)]
-    w = scale(2.0 / h, D[1:])
-    thm = [0.5 * (th1[i] + th0[i]) for i in range(n)]
-    thd = [(th1[i] - th0[i]) / h for i in range(n)]
-    A, B = _terms(st, P, qmul(Q0, m), thm, v, w, thd, tau, wv)
-    half = [(0.5 * h) * x for x in A]
-    c0, c1 = attitude.pullback(D, inv, m, scale(h, A[3:6]), scale(h, B[3:6]), h)
-    lin = lambda k: (half[k] - B[k] + p0[k], half[k] + B[k])  # (a Dual on the left: see algebra.Dual)
-    rows = [lin(k) for k in range(3)] + list(zip((c0[k] + p0[3 + k] for k in range(3)), c1, strict=True)) \
-        + [lin(6 + k) for k in range(n)]
-    return [x for x, _ in rows], [y for _, y in rows]
+    ``[r1, Q0 ⊗ D, th1]`` (Duals: their tangents give the Jacobian): :func:`torchdyn_arm.residual.del_residual`
+    on :func:`~torchdyn_arm.residual.floating`'s midpoint rule."""
+    step = floating([*q0[:3], *(Dual(x) for x in q0[3:7]), *q0[7:]], r1, D, th1, h)
+    terms = lambda qm, v: _terms(st, P, tuple(qm[3:7]), qm[7:], v[:3], v[3:6], v[6:], tau, wv)
+    return del_residual(step, terms, p0)
 
 
 def _relative(q0, q1):
@@ -149,9 +140,9 @@ def _dense(st, P, q0, p0, q1, tau, wv, h):
     E = torch.eye(N, dtype=q1.dtype, device=q1.device)
     e = lambda k: E[k].unsqueeze(-1)  # the seed of increment k, (N, 1)
     r1 = [Dual(q1[i], (e(i),)) for i in range(3)]
-    Dw, Dx, Dy, Dz = D = _relative(q0, q1)
-    cols = ((-Dx, Dw, Dz, -Dy), (-Dy, -Dz, Dw, Dx), (-Dz, Dy, -Dx, Dw))  # D ⊗ [0; e_j]: ∂D/∂δφ_j = ½ of it
-    Dd = tuple(Dual(D[c], (sum(0.5 * cols[j][c] * e(3 + j) for j in range(3)),)) for c in range(4))
+    D = _relative(q0, q1)
+    dirs = attitude.directions(D)
+    Dd = tuple(Dual(D[c], (sum(dirs[j][c] * e(3 + j) for j in range(3)),)) for c in range(4))
     th1 = [Dual(q1[7 + i], (e(6 + i),)) for i in range(n)]
     r, p1 = _residual(st, P, list(q0.unbind(0)), list(p0.unbind(0)), r1, Dd, th1, tau, wv, h)
     return [x.v for x in r], [x.v for x in p1], [[x.tangent(0)[j] for j in range(N)] for x in r]

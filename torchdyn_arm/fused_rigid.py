@@ -37,6 +37,7 @@ from .algebra import (
     sub,
     tree,
 )
+from .residual import del_residual, rotation
 from .solver import scaled_error
 from .structure import wrench_entries
 
@@ -63,15 +64,18 @@ def _body_torque(st, wv, Q):
 
 
 def _attitude(st, P, Q0, pw0, D, tau, wv, h):
-    """``(r_ω, p1_ω)`` (3-tuples of Duals) of the relative rotation ``D`` (a 4-tuple of Duals)."""
+    """``(r_ω, p1_ω)`` (3 Duals each) of the relative rotation ``D`` (a 4-tuple of Duals):
+    :func:`torchdyn_arm.residual.del_residual` with the attitude's midpoint rule, ``A`` the body torque at the
+    midpoint attitude and ``B = J ω``."""
     _, J, _, _ = P
-    inv, m = attitude.midpoint(D)
-    torque = None if tau is None else tuple(Dual(tau[3 + i]) for i in range(3))
-    if st.wrenches:
-        torque = add_any(torque, _body_torque(st, wv, qmul(Q0, m)))
-    b = scale(2.0, matvec(J, D[1:]))  # h J ω with ω = (2/h) u
-    c0, c1 = attitude.pullback(D, inv, m, None if torque is None else scale(h, torque), b, h)
-    return add(pw0, c0), c1
+
+    def terms(Qm, w):
+        torque = None if tau is None else tuple(Dual(tau[3 + i]) for i in range(3))
+        if st.wrenches:
+            torque = add_any(torque, _body_torque(st, wv, tuple(Qm)))
+        return torque, matvec(J, w)
+
+    return del_residual(rotation(Q0, D, h), terms, pw0)
 
 
 def _translation(st, P, r0, pr0, tau, wv, h):
@@ -95,10 +99,10 @@ def _world_forces(st, wv):
 
 
 def _seed(D):
-    """``D`` with the tangents ``½ D ⊗ [0; e_j]`` of ``D ⊗ exp(δφ)`` at ``δφ = 0``, j = 1..3."""
-    w, x, y, z = D
-    cols = ((-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w))  # D ⊗ [0; e_j]
-    return tuple(Dual(D[c], tuple(0.5 * cols[j][c] for j in range(3))) for c in range(4))
+    """``D`` with the tangents ``∂Δ/∂δφ_j`` of ``D ⊗ exp(δφ)`` at ``δφ = 0`` (:func:`torchdyn_arm.attitude.directions`),
+    j = 1..3."""
+    dirs = attitude.directions(D)
+    return tuple(Dual(D[c], tuple(dirs[j][c] for j in range(3))) for c in range(4))
 
 
 def _warm(st, P, Q0, pw0, tau, wv, h):
