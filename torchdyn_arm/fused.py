@@ -23,7 +23,7 @@ from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import unpack
 from .algorithms.rnea import forward_dynamics
 from .residual import del_residual, vector
-from .solver import scaled_error
+from .solver import newton, scaled_error
 from .structure import Structure
 
 __all__ = ["del_step", "del_jacobian", "del_adjoint", "energy_and_tip", "velocity", "rk4_step", "warm_kernel",
@@ -51,10 +51,8 @@ def del_step(st: Structure, P, q0, p0, tau, wv, h: float, iters: int, stack: boo
     v0 = solve(M, [x.v for x in Pk])
     acc = forward_dynamics(st, P, Q0, v0, tau, wv, M)
     z = [Q0[i].v + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(n)]
-    for _ in range(iters):
-        r, _ = _residual(st, P, Q0, Pk, seed(z, n), tau, wv, h)
-        dz = solve([[r[i].tangent(j) for j in range(n)] for i in range(n)], [x.v for x in r])
-        z = [z[i] - dz[i] for i in range(n)]
+    z = newton(lambda Z: _residual(st, P, Q0, Pk, Z, tau, wv, h)[0], z, lambda x: seed(x, n),
+               lambda x, d: [a + b for a, b in zip(x, d, strict=True)], iters)
     return _finish(st, P, Q0, Pk, z, tau, wv, h, stack)
 
 

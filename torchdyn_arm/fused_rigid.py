@@ -33,12 +33,11 @@ from .algebra import (
     qrotate,
     recip,
     scale,
-    solve,
     sub,
     tree,
 )
 from .residual import del_residual, rotation
-from .solver import scaled_error
+from .solver import newton, scaled_error
 from .structure import wrench_entries
 
 __all__ = ["rigid_params", "del_step", "del_jacobian", "velocity"]
@@ -131,11 +130,8 @@ def del_step(st, P, q0, p0, tau, wv, h: float, iters: int, stack: bool = True):
     ``(q1 (7, B), p1 (6, B), scaled residual (B,))``."""
     Pt, r0, Q0, pr0, pw0 = _rows(P, q0, p0)
     r1, pr1 = _translation(st, Pt, r0, pr0, tau, wv, h)
-    D = _warm(st, Pt, Q0, pw0, tau, wv, h)
-    for _ in range(iters):
-        r, _ = _attitude(st, Pt, Q0, pw0, _seed(D), tau, wv, h)
-        d = solve([[x.tangent(j) for j in range(3)] for x in r], [x.v for x in r])
-        D = qmul(D, qexp([-x for x in d]))
+    D = newton(lambda Dd: _attitude(st, Pt, Q0, pw0, Dd, tau, wv, h)[0], _warm(st, Pt, Q0, pw0, tau, wv, h), _seed,
+               lambda x, d: qmul(x, qexp(d)), iters)
     r, pw1 = _attitude(st, Pt, Q0, pw0, tuple(Dual(x) for x in D), tau, wv, h)
     Q1 = qmul(tuple(x.v for x in Q0), D)
     # the translational residual is zero by construction (closed form): the attitude's is the error
