@@ -10,17 +10,16 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import torch
-import torch.autograd.forward_ad as fwAD
 
-from . import aot, calls, kernels, newton, structure
-from ._batch import module_requires_grad, spd_solve, trusted
-from .adjoint import FusedAdjoint, FusedRollout, ImplicitStep, LazyVelocity
-from .algorithms.model import chain_params
+from . import calls, kernels, newton, structure
+from ._batch import spd_solve, trusted
+from .adjoint import FusedAdjoint, ImplicitStep
 from .chain import SerialChain
 from .floating import FloatingBaseChain, RigidBody
+from .kernel_steps import KernelSteps
 from .rk4 import RK4  # noqa: F401  (integrators.RK4 stays importable)
 from .solver import DEFAULT_ITERS, default_tolerance
-from .stepping import ConvergenceError, StepInfo, Stepper, Trajectory, broadcast, subset_wrench
+from .stepping import ConvergenceError, StepInfo, Stepper, Trajectory, broadcast
 from .wrench import Wrench
 
 __all__ = ["VariationalIntegrator"]
@@ -146,6 +145,12 @@ class VariationalIntegrator(Stepper):
             return "compiled"
         return "eager" if self.compile is False and self.fast_iters is not None else None
 
+    @property
+    def _kernels(self) -> KernelSteps:
+        """This integrator's route on the kernels (:mod:`torchdyn_arm.kernel_steps`)."""
+        return KernelSteps(self.chain, self.dt, self.fast_iters or DEFAULT_ITERS, self._general_solve, self._step,
+                           self.velocity)
+
     # -- continuous Legendre transforms ---------------------------------------------------------------------
 
     def momentum(self, q, qd):
@@ -207,18 +212,19 @@ class VariationalIntegrator(Stepper):
         tol = self._tolerance(q.dtype)
         needs_grad = self._needs_grad((q, p, tau), wrenches)
         mode = None if general else self._fused_mode(wrenches)
-        adjoint = needs_grad and mode is not None and self._adjoint_serves(wrenches)
+        route = self._kernels
+        adjoint = needs_grad and mode is not None and route.adjoint_serves(wrenches)
         with torch.no_grad():
             q0d, p0d = q0.detach(), p0.detach()
             taud = None if tau is None else tau.detach().expand(*batch, tau.shape[-1])
             wd = [Wrench(w.link, *(None if getattr(w, f) is None else getattr(w, f).detach()
                                    for f in ("force", "torque", "point"))) for w in wrenches]
             if mode is not None:
-                z, p1, converged, err, it = self._fused_solve(q0d, p0d, taud, wd, batch, tol, mode)
+                z, p1, converged, err, it = route.solve(q0d, p0d, taud, wd, batch, tol, mode)
                 J = None
                 if needs_grad and not adjoint:  # own copies: the graph keeps z; compiled outputs can view buffers
                     z = z.clone()
-                    J = self._fused_jacobian(q0d, p0d, z, taud, wd, batch, mode)
+                    J = route.jacobian(q0d, p0d, z, taud, wd, batch, mode)
             else:  # the general adaptive solve: its building blocks run eagerly, no compile starts
                 with calls.eager_code():
                     z, p1, converged, err, it, J = self._general_solve(q0d, p0d, taud, wd, tol, needs_grad)
@@ -234,8 +240,8 @@ class VariationalIntegrator(Stepper):
             )
         if adjoint:
             tau_b = None if tau is None else tau.expand(*batch, tau.shape[-1])
-            Pg = self._params_with_graph(q0)
-            z, p1 = FusedAdjoint.apply(q0, p0, tau_b, z, p1, self._adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
+            Pg = route.params_with_graph(q0)
+            z, p1 = FusedAdjoint.apply(q0, p0, tau_b, z, p1, route.adjoint_call(wd, batch, mode, bool(Pg)), *Pg)
         elif needs_grad:
             # rebuild the residual once with the graph, at the root, and attach the IFT correction
             dc0g = None if self.constraints is None else newton.constraint_jacobian(self.chain, self.constraints, q0)
@@ -247,76 +253,6 @@ class VariationalIntegrator(Stepper):
             return q1, p1, StepInfo(converged, err, it)
         return q1, p1
 
-    # -- the fused fast path (fixed-base chains) --------------------------------------------------------------
-
-    def _kernel_args(self, q0, p0, tau, wrenches, batch):
-        """Static structure, parameters and the column-layout ``(n, B)`` state of a flat batch."""
-        st = structure.structure_of(self.chain, wrenches, tau)
-        cols = lambda x: x.reshape(-1, x.shape[-1]).t()  # (n, B); made contiguous by the kernel call if needed
-        return (st, kernels.kernel_params(self.chain, q0), cols(q0), cols(p0), None if tau is None else cols(tau),
-                structure.wrench_values(wrenches, batch, q0))
-
-    def _fused_solve(self, q0, p0, tau, wrenches, batch, tol, mode):
-        """The fused fixed-iteration step; samples that miss ``tol`` are re-solved alone by the general solver."""
-        n, nv, iters = self.chain.nq, self.chain.nv, self.fast_iters or DEFAULT_ITERS
-        st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-        q1c, p1c, err, it = kernels.del_step_call(st, self.dt, iters, P, q0c, p0c, tauc, wv, tol,
-                                                compile=mode == "compiled", batch=q0c.shape[-1])
-        z, p1 = q1c.t().reshape(*batch, n), p1c.t().reshape(*batch, nv)
-        err = err.reshape(batch)
-        converged = err <= tol  # NaN compares False
-        if not bool(converged.all()):
-            bad = (~converged).reshape(-1).nonzero().squeeze(-1)
-            flat = lambda x: x.reshape(-1, x.shape[-1])[bad]
-            wsub = [subset_wrench(w, batch, bad) for w in wrenches]
-            zb, pb, cb, eb, it_b, _ = self._general_solve(flat(q0), flat(p0), None if tau is None else flat(tau),
-                                                          wsub, tol, False)
-            z, p1 = z.reshape(-1, n).clone(), p1.reshape(-1, nv).clone()
-            z[bad], p1[bad] = zb, pb
-            z, p1 = z.reshape(*batch, n), p1.reshape(*batch, nv)
-            err, converged = err.reshape(-1).clone(), converged.reshape(-1).clone()
-            err[bad], converged[bad] = eb, cb
-            err, converged = err.reshape(batch), converged.reshape(batch)
-            it = max(it, it_b)
-        return z, p1, converged, err, it
-
-    def _adjoint_serves(self, wrenches) -> bool:
-        """Whether the fused adjoint kernel can carry a fused step's gradients: a fixed-base chain (not a rigid
-        body), no wrench needing a gradient, outside a forward-mode level."""
-        return (isinstance(self.chain, SerialChain) and fwAD._current_level < 0
-                and not structure.split(structure.structure_of(self.chain, wrenches))
-                and not any(getattr(w, f) is not None and getattr(w, f).requires_grad
-                            for w in wrenches for f in ("force", "torque", "point")))
-
-    def _params_with_graph(self, like):
-        """The chain's kernel parameters with their graph to its tensors when they need gradients, else ()."""
-        return chain_params(self.chain, like, detach=False) if module_requires_grad(self.chain) else ()
-
-    def _adjoint_call(self, wrenches, batch, mode, params: bool):
-        """The backward of a fused step: ``(q0, p0, q1, tau, gq1, gp1) -> (gq0, gp0, gtau[, gP (m,)])`` on the
-        adjoint kernel (``params``: also the cotangents of the kernel parameters)."""
-        n = self.chain.nq
-
-        def adjoint(q0, p0, q1, tau, gq1, gp1):
-            st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-            cols = lambda x: x.reshape(-1, n).t()
-            out = aot.call(kernels.adjoint_kernel, ("del_adjoint", st, q0.dtype), st, self.dt, params, P, q0c,
-                             p0c, cols(q1), tauc, wv, cols(gq1), cols(gp1), compile=mode == "compiled",
-                             batch=q0c.shape[-1])
-            return (*(g.t().reshape(*batch, n) for g in out[:3]), *out[3:])
-
-        return adjoint
-
-    def _fused_jacobian(self, q0, p0, q1, tau, wrenches, batch, mode):
-        """Exact DEL Jacobian at the root from the fused kernel, for the implicit gradient: ``(..., n, n)``."""
-        n, nv = self.chain.nq, self.chain.nv
-        st, P, q0c, p0c, tauc, wv = self._kernel_args(q0, p0, tau, wrenches, batch)
-        q1c = q1.reshape(-1, n).t()
-        J = kernels.del_jacobian_call(st, self.dt, P, q0c, p0c, q1c, tauc, wv, compile=mode == "compiled",
-                                    batch=q1c.shape[-1])
-        # a copy: the compiled output can be a view of a larger buffer, which the backward would keep alive
-        return J.reshape(*batch, nv, nv).clone()
-
     def _general_solve(self, q0, p0, tau, wrenches, tol, needs_grad):
         """The adaptive Newton solve of :mod:`torchdyn_arm.newton` with this integrator's settings."""
         return newton.solve(self.chain, self.dt, q0, p0, tau, wrenches, tol, constraints=self.constraints,
@@ -324,12 +260,12 @@ class VariationalIntegrator(Stepper):
 
     def _rollout(self, q0, qd0, controls, wrenches):
         p0 = self.momentum(q0, qd0)
-        mode = self._fused_mode(wrenches)
+        mode, route = self._fused_mode(wrenches), self._kernels
         if mode is not None and controls:
             if not self._needs_grad((q0, qd0, *controls), wrenches):
-                return self._fused_rollout(q0, p0, controls, wrenches, mode)
-            if self._adjoint_serves(wrenches):
-                return self._fused_rollout_adjoint(q0, p0, controls, wrenches, mode)
+                return route.rollout(q0, p0, controls, wrenches, mode, self._tolerance(q0.dtype))
+            if route.adjoint_serves(wrenches):
+                return route.rollout_adjoint(q0, p0, controls, wrenches, mode, self._tolerance(q0.dtype))
         q, p = q0, p0
         qs, ps, conv = [q], [p], []
         for tau in controls:
@@ -340,71 +276,4 @@ class VariationalIntegrator(Stepper):
         Q = torch.stack(torch.broadcast_tensors(*qs), dim=-2)
         P = torch.stack(torch.broadcast_tensors(*ps), dim=-2)
         C = torch.stack(conv, dim=-1) if conv else torch.ones(*Q.shape[:-2], 0, dtype=torch.bool)
-        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=self._times(len(qs), q0))
-
-    def _fused_rollout_adjoint(self, q0, p0, controls, wrenches, mode):
-        """A differentiable fused rollout: the steps as :meth:`_fused_rollout` (no per-step validation or
-        autograd node), the backward one adjoint kernel call per step, in reverse (:class:`FusedRollout`); the
-        velocities are the fused kernel's, differentiated through the general code only when a loss uses them
-        (:class:`LazyVelocity`: at batch 1024 × 1000 steps building their graph up front was most of the time)."""
-        n = self.chain.nq
-        batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
-                                                                       for t in controls))
-        q0, p0 = q0.expand(*batch, n), p0.expand(*batch, n)
-        wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
-        with torch.no_grad():
-            plain = self._fused_rollout(q0.detach(), p0.detach(), [None if t is None else t.detach()
-                                                                   for t in controls], wd, mode)
-        taus = None if controls[0] is None else torch.stack([t.expand(*batch, n) for t in controls], -2)
-        Pg = self._params_with_graph(q0)
-        Q, P = FusedRollout.apply(q0, p0, taus, plain.q, plain.p, self._adjoint_call(wd, batch, mode, bool(Pg)),
-                                   *Pg)
-        leaves = [t for t in (*self.chain.parameters(), *self.chain.buffers()) if t.requires_grad]
-        qd = LazyVelocity.apply(Q, P, plain.qd, self.velocity, *leaves)
-        return Trajectory(q=Q, qd=qd, p=P, converged=plain.converged, t=plain.t)
-
-    def _times(self, count, like):
-        return self.dt * torch.arange(count, dtype=like.dtype, device=like.device)
-
-    def _fused_rollout(self, q0, p0, controls, wrenches, mode):
-        """All steps on the fused kernel in column layout (no per-step validation, conversion or host sync);
-        afterwards, samples with a step that missed the tolerance are re-simulated from that step by
-        :meth:`_step` (fused, with the per-sample adaptive fallback)."""
-        n, nv = self.chain.nq, self.chain.nv
-        batch = torch.broadcast_shapes(q0.shape[:-1], p0.shape[:-1], *(() if t is None else t.shape[:-1]
-                                                                       for t in controls))
-        with torch.no_grad():
-            q0, p0 = q0.expand(*batch, n), p0.expand(*batch, nv)
-            tol = self._tolerance(q0.dtype)
-            wd = [Wrench(w.link, w.force, w.torque, w.point) for w in wrenches]
-            st, P, q, p, _, wv = self._kernel_args(q0, p0, None, wd, batch)
-            st = st._replace(has_tau=controls[0] is not None)
-            cols = lambda t: None if t is None else t.expand(*batch, nv).reshape(-1, nv).t().contiguous()
-            iters = self.fast_iters or DEFAULT_ITERS
-            qs, ps, errs = [q], [p], []
-            for tau in controls:
-                q, p, err, _ = kernels.del_step_call(st, self.dt, iters, P, q, p, cols(tau), wv, tol,
-                                                   compile=mode == "compiled", batch=q.shape[-1])
-                qs.append(q)
-                ps.append(p)
-                errs.append(err)
-            Q, Pm = torch.stack(qs, 1), torch.stack(ps, 1)  # (n, T + 1, B)
-            C = torch.stack(errs, 0) <= tol  # (T, B)
-            if not bool(C.all()):  # redo the samples that failed, together, from the first failed step
-                bad = (~C.all(0)).nonzero().squeeze(-1)
-                first = int((~C[:, bad]).any(1).nonzero()[0])
-                qb, pb = Q[:, first, bad].t(), Pm[:, first, bad].t()
-                wb = [subset_wrench(w, batch, bad) for w in wd]
-                for k in range(first, len(controls)):
-                    tau = controls[k]
-                    tb = None if tau is None else tau.expand(*batch, nv).reshape(-1, nv)[bad]
-                    # one sample alone would need a batch-1 kernel of its own (a compile): the general solver
-                    qb, pb, info = self._step(qb, pb, tb, wb, return_info=True, general=len(bad) == 1)
-                    Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
-            T1 = Q.shape[1]
-            sv = st._replace(wrenches=(), has_tau=False)
-            V = aot.call(kernels.velocity_kernel, ("velocity", sv, q0.dtype), sv, P, Q.reshape(n, -1),
-                           Pm.reshape(nv, -1), compile=mode == "compiled", batch=Q[0].numel())
-            back = lambda X: X.reshape(X.shape[0], T1, -1).permute(2, 1, 0).reshape(*batch, T1, X.shape[0])
-            return Trajectory(q=back(Q), qd=back(V), p=back(Pm), converged=C.t().reshape(*batch, T1 - 1),
-                              t=self._times(T1, q0))
+        return Trajectory(q=Q, qd=self.velocity(Q, P), p=P, converged=C, t=route.times(len(qs), q0))
