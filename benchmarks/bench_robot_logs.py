@@ -16,8 +16,17 @@ link 1's inertia about that joint); the held-out prediction RMS over 0.25 s wind
 measured state (Savitzky–Golay angle and velocity) with the measured torques (RK4 at 1 ms), on each test
 recording. Least squares uses Savitzky–Golay derivatives of half-width 8, 15 and 25 (32–100 ms); it is
 simulated from its base parameters directly (``M`` and the forces from the regressor), since an estimate
-need not be a physical body. Run: ``python benchmarks/bench_robot_logs.py`` (2 threads; the fits' kernels
-compile once per machine first).
+need not be a physical body.
+
+``--arm``: a 3-joint spatial arm (:func:`arm_chains`: base yaw, shoulder and elbow pitch, with damping, Coulomb
+friction and rotor inertia) driven by fast random torques (±1, ±4 and ±0.6 N·m held 0.1 s: the shoulder goes
+over the top, the elbow turns through full revolutions at up to ~16 rad/s), logged the same way; held out:
+another 10 s of random torques and a velocity-pumping motion (up to ~25 rad/s, faster than the training data).
+M and G errors over the training workspace and over [-π, π]³; the rotor errors of joints 2 and 3 (joint 1's is
+lumped with link 1's inertia about the vertical axis).
+
+Run: ``python benchmarks/bench_robot_logs.py [--arm]`` (2 threads; the fits' kernels compile once per machine
+first).
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -136,31 +146,93 @@ def least_squares(template, motion, half: int):
     return pi, time.perf_counter() - t0
 
 
-def main():
-    setup_threads(2)
+class Case(NamedTuple):
+    """One benchmark robot: the truth, the user's template, the training log and the held-out ones, which rotor
+    inertias are identifiable (the first joint's is lumped with link 1's inertia about that axis) and the
+    states the M and G errors are taken over."""
+
+    name: str
+    truth: object
+    template: object
+    train: object
+    tests: dict
+    rotors: list
+    spaces: dict
+
+
+def pendulum_case() -> Case:
     truth = truth_chain()
     train = log(truth, tda.testing.held_torques(round(10 * RATE), 2, hold=25, amplitude=2.0, seed=3), 10.0, 1)
     tests = {"random torques": log(truth, tda.testing.held_torques(round(10 * RATE), 2, hold=25, amplitude=2.0,
                                                                    seed=11), 10.0, 2),
              "swing-up": log(truth, pumping, 6.0, 3)}
+    t = F.planar_guess([1.0, 0.8], gravity=9.81)
+    template = tda.PlanarChain(t.a, t.b, t.mass, t.inertia, gravity=t.gravity, damping=t.damping,
+                               friction_velocity=truth.friction_velocity)
+    return Case("double pendulum", truth, template, train, tests, [1],
+                {"whole space": tda.testing.whole_space(2, np.abs(train.qd).max(0))})
+
+
+def arm_chains():
+    """``(truth, template)``: a 3-joint arm (axes z-y-y: base yaw, shoulder and elbow pitch; links 0.1, 0.35 and
+    0.3 m; 2.5, 1.6 and 0.8 kg with COMs off the link axes and random inertias) with damping, Coulomb friction
+    (0.3, 0.25, 0.1 N·m) and rotor inertia (0.04, 0.03, 0.01 kg·m²), and the guess a user starts from: masses
+    15-25 % off, COMs at the link midpoints, small isotropic inertias, uniform damping, no friction or rotors."""
+    f64 = lambda x: torch.tensor(x, dtype=torch.float64)
+    z, y = [0, 0, 1], [0, 1, 0]
+    ends = f64([[0, 0, 0.1], [0, 0, 0.35], [0, 0, 0.3]])
+    off = 0.015 * torch.randn(3, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    truth = tda.SpatialChain(axes=[z, y, y], a=ends * f64([0.5, 0.55, 0.45])[:, None] + off,
+                             b=ends - (ends * f64([0.5, 0.55, 0.45])[:, None] + off), mass=f64([2.5, 1.6, 0.8]),
+                             inertia=0.02 * tda.testing.random_inertia(torch.Generator().manual_seed(4), 3),
+                             damping=f64([0.08, 0.06, 0.03]), friction=f64([0.3, 0.25, 0.1]),
+                             armature=f64([0.04, 0.03, 0.01]), friction_velocity=f64([0.01] * 3))
+    template = tda.SpatialChain(axes=[z, y, y], a=ends * 0.5, b=ends * 0.5, mass=f64([2.0, 2.0, 0.6]),
+                                inertia=0.005 * torch.eye(3, dtype=torch.float64).expand(3, 3, 3),
+                                damping=f64([0.05] * 3), friction_velocity=f64([0.01] * 3))
+    return truth, template
+
+
+def arm_pumping(k, q, qd):
+    """A fast motion the fit never saw: torque along each joint's velocity, saturated, strongest at the base."""
+    return np.array([0.5, 1.5, 0.25]) * np.tanh(qd / 0.5) + np.where(np.abs(qd) < 1e-3, 0.3, 0.0)
+
+
+def arm_case() -> Case:
+    truth, template = arm_chains()
+    amp = np.array([1.0, 4.0, 0.6])  # N·m: the shoulder also fights gravity (about 4 N·m outstretched)
+    held = lambda seed: tda.testing.held_torques(round(10 * RATE), 3, hold=25, amplitude=1.0, seed=seed) * amp
+    train = log(truth, held(5), 10.0, 4)
+    tests = {"random torques": log(truth, held(13), 10.0, 5), "pumping": log(truth, arm_pumping, 6.0, 6)}
+    return Case("3-joint arm", truth, template, train, tests, [1, 2],
+                {"workspace": tda.testing.workspace(train), "whole space":
+                 tda.testing.whole_space(3, np.abs(train.qd).max(0))})
+
+
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--arm", action="store_true", help="the 3-joint spatial arm instead of the double pendulum")
+    args = ap.parse_args(argv)
+    setup_threads(2)
+    case = arm_case() if args.arm else pendulum_case()
+    truth, template, train, tests = case.truth, case.template, case.train, case.tests
     speeds = {k: np.abs(m.qd).max(0).round(1).tolist() for k, m in {"train": train, **tests}.items()}
-    print(f"recorded speeds (rad/s, per joint): {speeds}")
-    space = tda.testing.whole_space(2, np.abs(train.qd).max(0))
-    template = F.planar_guess([1.0, 0.8], gravity=9.81)
-    template = tda.PlanarChain(template.a, template.b, template.mass, template.inertia, gravity=template.gravity,
-                               damping=template.damping, friction_velocity=truth.friction_velocity)
+    print(f"{case.name}: recorded speeds (rad/s, per joint): {speeds}")
     true_pi = ident.inertial_parameters(truth, JOINTS)
+    n = truth.num_dof
     rows = []
 
     def report(label, model_pi, simulate, wall):
-        e = ident.dynamics_errors(truth, model_pi, true_pi, *space, joints=JOINTS)
-        n = 2
+        errs = [ident.dynamics_errors(truth, model_pi, true_pi, *space, joints=JOINTS)
+                for space in case.spaces.values()]
         f = model_pi[-n:]
-        a2 = model_pi[-2 * n + 1]
+        a = model_pi[-2 * n:-n]
         ferr = float(((f - truth.friction).abs() / truth.friction).max())
-        aerr = float(abs(a2 - truth.armature[1]) / truth.armature[1])
+        aerr = float(max(abs(a[j] - truth.armature[j]) / truth.armature[j] for j in case.rotors))
         rms = [held_out_rms(simulate, m) for m in tests.values()]
-        rows.append((label, e["mass_matrix"], e["gravity"], ferr, aerr, *rms, wall))
+        rows.append((label, *(e[k] for e in errs for k in ("mass_matrix", "gravity")), ferr, aerr, *rms, wall))
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -174,14 +246,16 @@ def main():
         report(f"least squares, friction + rotor columns (SG ±{half})", pi,
                lambda q0, qd0, tau, pi=pi: rk4_from_regressor(template, pi, q0, qd0, tau, train.dt), wall)
     report("truth", true_pi, chain_simulator(truth, train.dt), 0.0)
-    head = ("method", "M", "G", "friction (worst)", "rotor a2", *(f"held-out {WINDOW} s RMS, {k} (rad)"
-                                                                   for k in tests), "wall (s)")
-    print(table([(r[0], *(f"{100 * v:.3g} %" for v in r[1:5]), *(f"{v:.2e}" for v in r[5:-1]), f"{r[-1]:.1f}")
-                 for r in rows], list(head)))
+    rotors = ", ".join(f"a{j + 1}" for j in case.rotors)
+    head = ("method", *(f"{x} ({k})" for k in case.spaces for x in ("M", "G")), "friction (worst)",
+            f"rotor {rotors} (worst)", *(f"held-out {WINDOW} s RMS, {k} (rad)" for k in tests), "wall (s)")
+    e = 2 * len(case.spaces) + 2
+    print(table([(r[0], *(f"{100 * v:.3g} %" for v in r[1:e + 1]), *(f"{v:.2e}" for v in r[e + 1:-1]),
+                  f"{r[-1]:.1f}") for r in rows], list(head)))
     OUT.mkdir(exist_ok=True)
-    (OUT / "robot_logs.json").write_text(json.dumps({"speeds": speeds,
-                                                     "rows": [dict(zip(head, r, strict=True)) for r in rows]},
-                                                    indent=2))
+    name = "robot_logs_arm.json" if args.arm else "robot_logs.json"
+    (OUT / name).write_text(json.dumps({"speeds": speeds, "rows": [dict(zip(head, r, strict=True)) for r in rows]},
+                                       indent=2))
 
 
 if __name__ == "__main__":

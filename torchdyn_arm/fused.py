@@ -1,5 +1,6 @@
-"""The DEL step of a serial chain as kernels: the residual, the one-kernel step with its exact Jacobian, the
-split step's kernels (warm start, Newton, chord), the adjoint, energy, velocity and RK4, on the algorithms of
+"""The DEL step of a serial chain as kernels: the one-kernel step with its exact Jacobian, the split step's
+kernels (warm start, Newton, chord), the adjoint, energy, velocity and RK4, on the DEL residual of
+:mod:`torchdyn_arm.residual` (the vector midpoint rule) and the algorithms of
 :mod:`torchdyn_arm.algorithms` (kinematics, the Lagrangian gradient, CRBA, RNEA), written on
 :mod:`torchdyn_arm.algebra` so that the traced graph is purely elementwise (compiled ahead of time by
 :mod:`torchdyn_arm.aot`, or run eagerly on tensors).

@@ -2,8 +2,9 @@
 :mod:`torchdyn_arm.floating` as straight-line elementwise code, compiled like the chain kernels of
 :mod:`torchdyn_arm.fused`.
 
-The physics is the general code's, written for one body (``discrete.del_residual`` with the hooks of
-``floating.py``; tests hold them equal to ~1e-12): ``q = [r, Q]``, ``p = [p_r (world), p_ω (body)]``, the
+The rotation's residual is :func:`torchdyn_arm.residual.del_residual` with the attitude's midpoint rule
+(:func:`torchdyn_arm.residual.rotation`, which the general code runs on tensors too; tests hold the two paths
+equal to ~1e-12): ``q = [r, Q]``, ``p = [p_r (world), p_ω (body)]``, the
 midpoint rule on the group with the geodesic midpoint attitude. With ``Δ = Q_k† Q_{k+1} = [s; u]``:
 
 - translation is linear: ``r_{k+1} = r_k + (h/m) (p_r + (h/2)(m g + f))`` in closed form (``f``: the world
