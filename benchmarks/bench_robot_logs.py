@@ -22,8 +22,9 @@ need not be a physical body.
 friction and rotor inertia) driven by fast random torques (±1, ±4 and ±0.6 N·m held 0.1 s: the shoulder goes
 over the top, the elbow turns through full revolutions at up to ~16 rad/s), logged the same way; held out:
 another 10 s of random torques and a velocity-pumping motion (up to ~25 rad/s, faster than the training data).
-M and G errors over the training workspace and over [-π, π]³; the rotor errors of joints 2 and 3 (joint 1's is
-lumped with link 1's inertia about the vertical axis).
+M and G errors over the training workspace and over [-π, π]³; the elbow's rotor error (the base's rotor is
+lumped with link 1's inertia about the vertical axis, the shoulder's with link 2's about its pitch axis: each
+pair only enters ``M`` as a sum).
 
 Run: ``python benchmarks/bench_robot_logs.py [--arm]`` (2 threads; the fits' kernels compile once per machine
 first).
@@ -148,8 +149,8 @@ def least_squares(template, motion, half: int):
 
 class Case(NamedTuple):
     """One benchmark robot: the truth, the user's template, the training log and the held-out ones, which rotor
-    inertias are identifiable (the first joint's is lumped with link 1's inertia about that axis) and the
-    states the M and G errors are taken over."""
+    inertias are identifiable (a rotor whose joint axis only one link's inertia turns about is lumped with that
+    inertia) and the states the M and G errors are taken over."""
 
     name: str
     truth: object
@@ -204,7 +205,7 @@ def arm_case() -> Case:
     held = lambda seed: tda.testing.held_torques(round(10 * RATE), 3, hold=25, amplitude=1.0, seed=seed) * amp
     train = log(truth, held(5), 10.0, 4)
     tests = {"random torques": log(truth, held(13), 10.0, 5), "pumping": log(truth, arm_pumping, 6.0, 6)}
-    return Case("3-joint arm", truth, template, train, tests, [1, 2],
+    return Case("3-joint arm", truth, template, train, tests, [2],
                 {"workspace": tda.testing.workspace(train), "whole space":
                  tda.testing.whole_space(3, np.abs(train.qd).max(0))})
 
