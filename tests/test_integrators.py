@@ -26,6 +26,24 @@ def test_del_terms_are_derivatives_of_the_discrete_lagrangian():
     torch.testing.assert_close(r, torch.zeros(3), atol=1e-12, rtol=0)
 
 
+def test_the_midpoint_hooks_pull_back_the_continuous_covectors():
+    """A chain's midpoint hook: ``((h/2) A - B, (h/2) A + B)`` by hand; the deprecated ``euclidean_midpoint``
+    keeps its old convention (covectors times h) with a warning."""
+    (q0, q1, A, B), h = (torch.randn(4, 3) for _ in range(4)), 0.1
+    qm, v, pull = tda.PlanarChain.midpoint(q0, q1, h)
+    torch.testing.assert_close(qm, (q0 + q1) / 2, atol=1e-15, rtol=0)
+    torch.testing.assert_close(v, (q1 - q0) / h, atol=1e-13, rtol=0)
+    c0, c1 = pull(A, B)
+    torch.testing.assert_close(c0, h / 2 * A - B, atol=1e-15, rtol=0)
+    torch.testing.assert_close(c1, h / 2 * A + B, atol=1e-15, rtol=0)
+    from torchdyn_arm import chain as chain_module
+
+    with pytest.warns(DeprecationWarning, match="euclidean_midpoint"):
+        old = chain_module.euclidean_midpoint
+    c0_old, _ = old(q0, q1, h)[2](h * A, h * B)
+    torch.testing.assert_close(c0_old, c0, atol=1e-14, rtol=0)
+
+
 def acrobot_chain():
     """Gymnasium Acrobot-v1's double pendulum (m = l = 1, COM at mid-link, I = 1 about the COM, g = 9.8)."""
     return tda.double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)
