@@ -2,7 +2,8 @@
 
 Each revision is checked out (``git worktree``) into a temporary folder and measured in its own process with that
 folder first on ``PYTHONPATH``: DEL steps of the double pendulum (batch 1 and 4096), the ``gym.make`` env step,
-the vector env at 1024 envs, and (``--arm``) a 3-link spatial chain's DEL step at batch 4096; or (``--eager``)
+the vector env at 1024 envs, and (``--arm``) the DEL steps of a 3-link spatial chain, a rigid body and a
+floating base with a 2-link arm at batch 4096; or (``--eager``)
 the chains' eager calls (compiling off) that autograd differentiates: the mass matrix, forward dynamics and the
 Lagrangian gradient with its backward, of a 2-link planar and a 7-link spatial chain at batch 1 and 1024. Every
 case is
@@ -84,6 +85,23 @@ if sys.argv[2] == "arm":
     q = 0.3 * torch.randn(4096, 3, dtype=torch.float64)
     p = va.momentum(q, torch.zeros_like(q))
     res["3-link spatial DEL step, batch 4096"] = median(lambda: va.step(q, p), 20)
+    from torchdyn_arm import quaternion as quat
+    body = tda.RigidBody(2.0, [[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])
+    limbs = tda.SpatialChain(axes=[[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]], a=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.05]],
+                             b=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.0]], mass=[0.5, 0.4],
+                             inertia=[[[0.01, 0.001, 0.0], [0.001, 0.02, 0.0], [0.0, 0.0, 0.02]],
+                                      [[0.01, 0.0, 0.0], [0.0, 0.03, 0.002], [0.0, 0.002, 0.03]]],
+                             base=[0.3, 0.0, 0.1])
+    floating = tda.FloatingBaseChain(tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]]),
+                                     limbs)
+    for name, system in (("rigid body", body), ("floating base + 2-link arm", floating)):
+        g = torch.Generator().manual_seed(0)
+        r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)
+        n = system.num_joints
+        vs = tda.VariationalIntegrator(system, 0.01)
+        q = torch.cat([r(4096, 3), quat.normalize(r(4096, 4)), r(4096, n)], -1)
+        p = vs.momentum(q, torch.cat([r(4096, 3), 3 * r(4096, 3), r(4096, n)], -1))
+        res[f"{name} DEL step, batch 4096"] = median(lambda: vs.step(q, p), 20)
 env = gym.make(ENV_ID)
 env.reset(seed=0)
 a = np.zeros(2, dtype=np.float32)
@@ -123,7 +141,9 @@ def main(argv=None) -> None:
     ap.add_argument("before", help="git revision measured first (e.g. a commit of main)")
     ap.add_argument("after", nargs="?", default=None, help="git revision (default: the working tree)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
-    ap.add_argument("--arm", action="store_true", help="also a 3-link spatial chain's DEL step at batch 4096")
+    ap.add_argument("--arm", action="store_true",
+                    help="also the DEL steps of a 3-link spatial chain, a rigid body and a floating base with a "
+                    "2-link arm at batch 4096")
     ap.add_argument("--eager", action="store_true", help="the chains' eager calls instead (compiling off)")
     args = ap.parse_args(argv)
     mode = "eager" if args.eager else "arm" if args.arm else "-"
