@@ -86,15 +86,9 @@ if sys.argv[2] == "arm":
     p = va.momentum(q, torch.zeros_like(q))
     res["3-link spatial DEL step, batch 4096"] = median(lambda: va.step(q, p), 20)
     from torchdyn_arm import quaternion as quat
-    body = tda.RigidBody(2.0, [[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])
-    limbs = tda.SpatialChain(axes=[[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]], a=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.05]],
-                             b=[[0.2, 0.0, 0.0], [0.25, 0.0, 0.0]], mass=[0.5, 0.4],
-                             inertia=[[[0.01, 0.001, 0.0], [0.001, 0.02, 0.0], [0.0, 0.0, 0.02]],
-                                      [[0.01, 0.0, 0.0], [0.0, 0.03, 0.002], [0.0, 0.002, 0.03]]],
-                             base=[0.3, 0.0, 0.1])
-    floating = tda.FloatingBaseChain(tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]]),
-                                     limbs)
-    for name, system in (("rigid body", body), ("floating base + 2-link arm", floating)):
+    sys.path.insert(0, f"{src}/benchmarks")
+    from bench_floating import systems  # the revision's own
+    for name, system in systems().items():
         g = torch.Generator().manual_seed(0)
         r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)
         n = system.num_joints
