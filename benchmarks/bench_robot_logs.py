@@ -187,10 +187,10 @@ def arm_chains():
                              b=ends - (ends * f64([0.5, 0.55, 0.45])[:, None] + off), mass=f64([2.5, 1.6, 0.8]),
                              inertia=0.02 * tda.testing.random_inertia(torch.Generator().manual_seed(4), 3),
                              damping=f64([0.08, 0.06, 0.03]), friction=f64([0.3, 0.25, 0.1]),
-                             armature=f64([0.04, 0.03, 0.01]), friction_velocity=f64([0.01] * 3))
+                             armature=f64([0.04, 0.03, 0.01]), friction_velocity=0.01)
     template = tda.SpatialChain(axes=[z, y, y], a=ends * 0.5, b=ends * 0.5, mass=f64([2.0, 2.0, 0.6]),
                                 inertia=0.005 * torch.eye(3, dtype=torch.float64).expand(3, 3, 3),
-                                damping=f64([0.05] * 3), friction_velocity=f64([0.01] * 3))
+                                damping=f64([0.05] * 3), friction_velocity=0.01)
     return truth, template
 
 

@@ -191,6 +191,18 @@ def test_friction_force_is_dissipative_smooth_and_tends_to_dry_friction():
     torch.testing.assert_close(Fd.tangent(0), dF)
 
 
+def test_one_friction_velocity_serves_every_joint():
+    base = tda.testing.random_spatial_chain(3, seed=2)
+    kw = dict(axes=base.axes, a=base.a, b=base.b, mass=base.mass, inertia=base.inertia, friction=[0.2, 0.1, 0.3])
+    one = tda.SpatialChain(**kw, friction_velocity=0.05)
+    each = tda.SpatialChain(**kw, friction_velocity=[0.05, 0.05, 0.05])
+    torch.testing.assert_close(one.friction_velocity, each.friction_velocity, atol=0, rtol=0)
+    qd = torch.linspace(-0.2, 0.2, 9, dtype=torch.float64)[:, None].expand(9, 3)
+    torch.testing.assert_close(one.joint_force(qd), each.joint_force(qd), atol=0, rtol=0)
+    with pytest.raises(ValueError, match="friction_velocity"):
+        tda.SpatialChain(**kw, friction_velocity=-0.05)
+
+
 # --------------------------------------------------------------------------------------------------------------
 # gradients through the DEL step with joint models
 

@@ -97,7 +97,9 @@ class SerialChain(nn.Module):
             if bool((getattr(self, name).detach() < 0).any()):
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name).detach().tolist()}")
         if friction_velocity is None:
-            friction_velocity = torch.full((n,), joints.FRICTION_VELOCITY, dtype=torch.float64)
+            friction_velocity = joints.FRICTION_VELOCITY
+        if isinstance(friction_velocity, (int, float)) and not isinstance(friction_velocity, bool):
+            friction_velocity = torch.full((n,), float(friction_velocity), dtype=torch.float64)  # every joint's
         self._store("friction_velocity", param(friction_velocity, "friction_velocity", (n,)))
         check_positive(self.friction_velocity, "friction_velocity")
         self._store_limits(JointLimits.of(limits, n))
@@ -406,7 +408,8 @@ class PlanarChain(SerialChain):
         gravity: ``(2,)`` world gravity (m/s²). base: ``(2,)`` world position of joint 1 (m).
         damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
         friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
-            (``(n,)`` rad/s, positive; default :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
+            (``(n,)`` rad/s, or one number for every joint; positive; default
+            :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
             ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
         armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
         limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
@@ -462,7 +465,8 @@ class SpatialChain(SerialChain):
             ``R_i = R_{i-1} F_i S_i(q_i)``.
         damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
         friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
-            (``(n,)`` rad/s, positive; default :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
+            (``(n,)`` rad/s, or one number for every joint; positive; default
+            :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
             ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
         armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
         limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
