@@ -124,3 +124,19 @@ def test_package_digest_follows_code_not_documentation(tmp_path):
     assert digest('"""A module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 3 * x\n') != base
     # a string that is the function's value is code, not its docstring
     assert digest('def f(x):\n    return "Twice x."\n') != digest('def f(x):\n    "Twice x."\n')
+
+
+def test_every_system_validates_at_one_boundary():
+    """The input checks of the chains and the floating systems live in boundary.py; no model defines its own
+    ``_validate`` or borrows another class's."""
+    from torchdyn_arm.boundary import Boundary
+    from torchdyn_arm.chain import SerialChain
+    from torchdyn_arm.floating import FloatingSystem
+
+    assert issubclass(SerialChain, Boundary) and issubclass(FloatingSystem, Boundary)
+    for p in PACKAGE.glob("*.py"):
+        tree = ast.parse(p.read_text())
+        defines = {n.name for c in ast.walk(tree) if isinstance(c, ast.ClassDef) for n in c.body
+                   if isinstance(n, (ast.FunctionDef, ast.Assign)) and getattr(n, "name", None) == "_validate"}
+        borrows = "_validate = " in p.read_text()
+        assert p.name == "boundary.py" or not (defines or borrows), f"{p.name} defines its own _validate"

@@ -21,14 +21,8 @@ from torch.nn.utils import parametrize
 
 from . import calls, fused_core, joints
 from . import quaternion as quat
-from ._batch import (
-    as_tensor,
-    check_compatible,
-    check_finite,
-    check_float_dtype,
-    check_last_dim,
-    check_number,
-)
+from ._batch import as_tensor, check_last_dim, check_number
+from .boundary import Boundary
 from .kinematics import Kinematics, _perp, joint_quaternions, planar_kinematics, spatial_kinematics, turning
 from .parameters import (
     JointLimits,
@@ -42,7 +36,7 @@ from .parameters import (
     unit_axes,
 )
 from .residual import on_tensors, vector
-from .wrench import Wrench, check_wrenches, wrench_fields
+from .wrench import Wrench, check_wrenches
 
 __all__ = ["SerialChain", "PlanarChain", "SpatialChain", "double_pendulum", "mass_from_blocks"]
 
@@ -67,11 +61,23 @@ def _scaled_midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
     return qm, v, lambda a, b: pull(a / h, b / h)
 
 
-class SerialChain(nn.Module):
-    """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly).
+class SerialChain(Boundary, nn.Module):
+    """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly); the calls
+    validate their inputs by :class:`~torchdyn_arm.boundary.Boundary`.
 
     Subclasses set ``dim`` (2 or 3), ``width`` (velocity rows per link: 3 or 6) and implement
     ``kinematics(q, qd=None) -> Kinematics`` and ``_inertia_blocks(like)``.
+
+    The joint model, keywords of both chains:
+
+    Args:
+        damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
+        friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
+            (``(n,)`` rad/s, or one number for every joint; positive; default
+            :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
+            ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
+        armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
+        limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
     """
 
     dim: int
@@ -172,41 +178,6 @@ class SerialChain(nn.Module):
     def _like(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return t.to(dtype=x.dtype, device=x.device)
 
-    def _check_state(self, x: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
-        """A ``(..., n)`` float32/float64 tensor, finite unless ``finite=False`` (the integrators check that
-        lazily: only when a step fails, so the hot path pays no host sync)."""
-        check_last_dim(x, self._n, name)
-        check_float_dtype(x, name)
-        return check_finite(x, name) if finite else x
-
-    def _validate(self, states, wrenches=None, finite: bool = True):
-        """The boundary check of a call with several inputs: ``states`` as ``(name, x, kind)`` with kind
-        ``"config"``, ``"state"`` or ``"force"`` (x None passes through), then the wrenches (normalized to the
-        first state's dtype and device), then one dtype and device for all and broadcasting batch dims.
-        Returns ``(list of tensors, wrenches)``."""
-        checks = {"config": self._check_config, "state": self._check_state, "force": self._check_force}
-        out = [None if x is None else checks[kind](x, name, finite=finite) for name, x, kind in states]
-        ws = None if wrenches is None else self._check_wrenches(wrenches, like=out[0], finite=finite)
-        named = [(name, x, 1) for (name, _, _), x in zip(states, out, strict=True)]
-        fields = wrench_fields(ws or (), self.dim)
-        check_compatible(*named, *fields)
-        if self.dim == 2 and ws:
-            self._check_planar_torques(named, fields)
-        return out, ws
-
-    @staticmethod
-    def _check_planar_torques(named, fields) -> None:
-        """A planar torque is one number per sample: it may not add batch dims of its own (a ``(3,)`` torque
-        beside unbatched states and force is a 3-vector given to a planar chain, not a batch of three)."""
-        shapes = [t.shape[: t.dim() - k] for n, t, k in (*named, *fields)
-                  if isinstance(t, torch.Tensor) and not n.endswith(".torque")]
-        batch = torch.broadcast_shapes(*shapes)
-        for name, t, _ in fields:
-            if name.endswith(".torque") and torch.broadcast_shapes(batch, t.shape) != batch:
-                raise ValueError(f"{name} of a planar chain is one number per sample (about +z), of a shape "
-                                 f"within the batch shape {tuple(batch)} of the other inputs; got shape "
-                                 f"{tuple(t.shape)} (a 3-vector torque needs a SpatialChain)")
-
     # -- configuration space (a vector space here; floating systems override these hooks) ----------------------
 
     @property
@@ -218,9 +189,6 @@ class SerialChain(nn.Module):
     def nv(self) -> int:
         """Velocity (tangent) size (= n for a fixed-base chain)."""
         return self._n
-
-    _check_config = _check_state
-    _check_force = _check_state
 
     @staticmethod
     def retract(q: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
@@ -406,13 +374,7 @@ class PlanarChain(SerialChain):
         mass: ``(n,)`` link masses (kg), positive.
         inertia: ``(n,)`` link inertias about their COM (kg·m²), positive.
         gravity: ``(2,)`` world gravity (m/s²). base: ``(2,)`` world position of joint 1 (m).
-        damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
-        friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
-            (``(n,)`` rad/s, or one number for every joint; positive; default
-            :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
-            ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
-        armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
-        limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
+        damping, friction, friction_velocity, armature, limits: the joint model (:class:`SerialChain`).
         joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``.
         axes: optional ``(n, 2)`` directions a prismatic joint slides along, in link i's frame (normalized;
             default +x; unused by revolute joints).
@@ -463,13 +425,7 @@ class SpatialChain(SerialChain):
         gravity: ``(3,)`` world gravity (m/s²). base: ``(3,)`` world position of joint 1 (m).
         rotations: optional ``(n, 4)`` fixed joint-frame rotations F_i (wxyz, link i-1 → joint i), default identity:
             ``R_i = R_{i-1} F_i S_i(q_i)``.
-        damping: optional ``(n,)`` viscous joint damping (N·m·s/rad), non-negative.
-        friction: optional ``(n,)`` Coulomb friction (N·m), non-negative, smoothed over ``friction_velocity``
-            (``(n,)`` rad/s, or one number for every joint; positive; default
-            :data:`torchdyn_arm.joints.FRICTION_VELOCITY`): the force
-            ``-f tanh(q̇ / v_s)`` (:mod:`torchdyn_arm.joints`).
-        armature: optional ``(n,)`` rotor inertia (kg·m²), non-negative, added to ``M``'s diagonal.
-        limits: optional :class:`JointLimits` (or a mapping of some of its fields): model data, not enforced.
+        damping, friction, friction_velocity, armature, limits: the joint model (:class:`SerialChain`).
         joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``: a prismatic joint i keeps
             ``R_i = R_{i-1} F_i`` and moves link i's frame by ``q_i R_i s_i`` (m) along its axis.
     """

@@ -31,7 +31,8 @@ from torch import nn
 from . import calls, fused_floating
 from . import quaternion as quat
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim, spd_solve
-from .chain import SerialChain, SpatialChain
+from .boundary import Boundary
+from .chain import SpatialChain
 from .discrete import forcing
 from .kinematics import Kinematics
 from .parameters import check_inertia, check_positive, param
@@ -51,7 +52,7 @@ def _cat(*xs: torch.Tensor) -> torch.Tensor:
     return torch.cat([x.expand(*batch, x.shape[-1]) for x in xs], dim=-1)
 
 
-class FloatingSystem(nn.Module):
+class FloatingSystem(Boundary, nn.Module):
     """Shared configuration space, validation and dynamics of floating-base systems (not instantiated directly).
 
     Subclasses set ``num_joints`` and implement ``kinetic_energy``, ``potential_energy``, ``mass_matrix``,
@@ -90,13 +91,6 @@ class FloatingSystem(nn.Module):
             raise ValueError(f"{name}[..., 3:7] must be a unit quaternion (wxyz), got norms from "
                              f"{float(norm.min()):.6g} to {float(norm.max()):.6g}")
         return q
-
-    def _check_state(self, x: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
-        check_last_dim(x, self.nv, name)
-        check_float_dtype(x, name)
-        return check_finite(x, name) if finite else x
-
-    _validate = SerialChain._validate
 
     def _check_force(self, tau: torch.Tensor, name: str, finite: bool = True) -> torch.Tensor:
         """Generalized force ``(..., 6 + n)``; joint torques alone ``(..., n)`` are padded with a zero base wrench."""
