@@ -135,8 +135,7 @@ def test_every_system_validates_at_one_boundary():
 
     assert issubclass(SerialChain, Boundary) and issubclass(FloatingSystem, Boundary)
     for p in PACKAGE.glob("*.py"):
-        tree = ast.parse(p.read_text())
-        defines = {n.name for c in ast.walk(tree) if isinstance(c, ast.ClassDef) for n in c.body
-                   if isinstance(n, (ast.FunctionDef, ast.Assign)) and getattr(n, "name", None) == "_validate"}
-        borrows = "_validate = " in p.read_text()
-        assert p.name == "boundary.py" or not (defines or borrows), f"{p.name} defines its own _validate"
+        src = p.read_text()
+        defines = any(isinstance(n, ast.FunctionDef) and n.name == "_validate" for n in ast.walk(ast.parse(src)))
+        borrows = "_validate = " in src
+        assert p.name == "boundary.py" or not (defines or borrows), f"{p.name} defines or borrows a _validate"
