@@ -33,6 +33,8 @@ MODE_DEFAULTS = {
     "pendubot": {"torque_limit": 10.0, "push_magnitude": 1.5, "inertia": None, "hold_bonus": 0.0},
 }
 TASKS = ("swingup", "balance")
+#: per task, the start state's centre angles (rad) and the half width of its uniform draw (rad, rad/s): q and q̇
+START = {"swingup": ((0.0, 0.0), 0.1), "balance": ((math.pi, 0.0), 0.05)}
 MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is treated as blown up
 
 
@@ -47,7 +49,7 @@ class EnvConfig(NamedTuple):
 
 class EnvNumbers(NamedTuple):
     """The numbers that configure an env's step, runtime inputs of the compiled step (one package serves every
-    torque limit, cost, bonus and time step): :meth:`tensor` packs them, :func:`env_step` unpacks them."""
+    torque limit, cost, bonus, time step and joint limit): :meth:`tensor` packs them, :meth:`of` unpacks them."""
 
     dt: float  # control period, s
     torque_limit: float  # N·m
@@ -58,10 +60,21 @@ class EnvNumbers(NamedTuple):
     hold_bonus: float
     length: float  # m, l1 + l2
     success_steps: float  # control steps near the top that make a success
+    lower: tuple  # rad, per joint: the position limits (the chain's, -inf: none)
+    upper: tuple  # rad, per joint (inf: none)
+    max_velocity: tuple  # rad/s, per joint: the velocity limits (inf: none)
 
     def tensor(self, dtype: torch.dtype, device) -> torch.Tensor:
-        """``(9,)`` tensor of the fields, in order."""
-        return torch.tensor([float(x) for x in self], dtype=dtype, device=device)
+        """``(15,)`` tensor of the fields, in order (a per-joint field: its two entries)."""
+        flat = [float(v) for x in self for v in (x if isinstance(x, tuple) else (x,))]
+        return torch.tensor(flat, dtype=dtype, device=device)
+
+    @classmethod
+    def of(cls, numbers: torch.Tensor) -> EnvNumbers:
+        """The fields of a :meth:`tensor` ``(15,)``: 0-d tensors, and ``(2, 1)`` columns for the per-joint ones
+        (they broadcast against column-layout ``(2, N)`` states)."""
+        x = numbers.unbind(0)
+        return cls(*x[:9], numbers[9:11, None], numbers[11:13, None], numbers[13:15, None])
 
 
 def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
@@ -80,10 +93,12 @@ def env_step(cfg: EnvConfig, numbers, st, P, physics, q, p, a, t, on_target, pus
     actions (clipped to [-1, 1] here); ``t, on_target (N,)`` int64 counters; pushes ``(K, N)`` start and end
     times and ``(K, 2, N)`` forces;
     ``physics(q, p, tau, (force, point)) -> (q, p, ok)`` advances one substep, with q and p as lists of
-    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (16, N))`` with packed = [obs (6), reward, terminated,
-    failed, is_success, push force (2), tip (2), t, on_target] (float64): the one device→host copy of a step.
+    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (17, N))`` with packed = [obs (6), reward, terminated,
+    failed, is_success, push force (2), tip (2), t, on_target, limit_exceeded] (float64): the one device→host
+    copy of a step. An env whose joints leave their position or velocity limits terminates (a robot's safety
+    stop).
     """
-    n = EnvNumbers(*numbers.unbind(0))
+    n = EnvNumbers.of(numbers)
     a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
     tau = joint_torques(a, cfg.joints, n.torque_limit)
     time = (t * n.dt).to(q.dtype)[None, :]
@@ -122,13 +137,16 @@ def env_step(cfg: EnvConfig, numbers, st, P, physics, q, p, a, t, on_target, pus
         terminated = height < 0.75
         reward = 1.0 - ctrl
         success = ~terminated
+    exceeded = ((q1 < n.lower) | (q1 > n.upper) | (qd.abs() > n.max_velocity)).any(0)
+    terminated = terminated | exceeded
+    success = success & ~exceeded
     failed = ~ok
     reward = torch.where(failed, torch.zeros_like(reward), reward)
     v = qd.clamp(-MAX_SPEED, MAX_SPEED)
     c, s = torch.cos(q1), torch.sin(q1)
     f = lambda x: x.to(q.dtype)
     packed = torch.stack([c[0], s[0], c[1], s[1], v[0], v[1], reward, f(terminated), f(failed), f(success),
-                          force[0], force[1], tip[0], tip[1], f(t), f(on_target)], 0)
+                          force[0], force[1], tip[0], tip[1], f(t), f(on_target), f(exceeded)], 0)
     return q1, p1, t, on_target, packed
 
 
@@ -160,7 +178,8 @@ class PendulumCore:
     def __init__(self, num_envs: int, *, masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None,
                  gravity=9.81, damping=(0.0, 0.0), dt=0.05, substeps=4, actuation="full", task="swingup",
                  torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2,
-                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, hold_bonus=None, compile=None, device="cpu"):
+                 max_episode_steps=200, ctrl_cost=0.01, energy_cost=1.0, hold_bonus=None, limits=None, compile=None,
+                 device="cpu"):
         if actuation not in ACTUATION:
             raise ValueError(f"actuation must be one of {sorted(ACTUATION)}, got {actuation!r}")
         if task not in TASKS:
@@ -185,16 +204,16 @@ class PendulumCore:
         self.n = num_envs
         self.device = torch.device(device)
         self.dtype = torch.float64
+        self.joints = ACTUATION[actuation]
+        self.torque_limit = float(defaults["torque_limit"] if torque_limit is None else torque_limit)
         self.chain = tda.double_pendulum(masses, lengths, com=com, inertia=inertia, gravity=gravity,
-                                         damping=damping).to(device=self.device)
+                                         damping=damping, limits=self._limits(limits, task)).to(device=self.device)
         self.length = float(sum(lengths))
         self.dt, self.substeps = float(dt), substeps
         # the general integrator: the eager path, and the fallback for envs whose fixed iterations missed tol
         self.integ = tda.VariationalIntegrator(self.chain, self.dt / substeps, on_failure="flag", compile=False)
         self.compile = compile
         self.actuation, self.task = actuation, task
-        self.joints = ACTUATION[actuation]
-        self.torque_limit = float(defaults["torque_limit"] if torque_limit is None else torque_limit)
         self.push_magnitude, self.push_duration, self.push_rate = push_magnitude, push_duration, push_rate
         self.max_episode_steps = max_episode_steps
         self.ctrl_cost = ctrl_cost
@@ -218,17 +237,48 @@ class PendulumCore:
         self.push_force = z(self.K, 2, num_envs)
         self.tip_point = self.chain.b[1].to(self.device)  # COM of link 2 -> tip, in link 2's frame
         self.success_steps = round(2.0 / self.dt)
-        self._packed = z(16, num_envs)  # the last step's packed output (device, column layout)
+        self._packed = z(17, num_envs)  # the last step's packed output (device, column layout)
         self.st = structure.structure_of(self.chain, [tda.Wrench(1, self.tip_point, point=self.tip_point)], z2)
         self.P = kernels.kernel_params(self.chain, z2)
         # 3 fixed iterations at h = 12.5 ms; an env that misses tol is redone by the adaptive solver
         self.cfg = EnvConfig(substeps, DEFAULT_ITERS, task, self.joints)
+        lim = self.chain.limits
         self.numbers = EnvNumbers(self.dt, self.torque_limit, float(ctrl_cost), self.energy_cost, self.energy_top,
-                                  self.energy_gap, self.hold_bonus, self.length,
-                                  self.success_steps).tensor(self.dtype, self.device)
+                                  self.energy_gap, self.hold_bonus, self.length, self.success_steps,
+                                  *(tuple(x.tolist()) for x in (lim.lower, lim.upper, lim.velocity))
+                                  ).tensor(self.dtype, self.device)
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
         self.fast_tol = torch.tensor(default_tolerance(self.dtype), dtype=self.dtype, device=self.device)
         self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step
+
+    def _limits(self, limits, task: str) -> dict:
+        """The chain's joint limits: the position and velocity ones given (``limits``, a mapping with any of
+        ``lower``, ``upper``, ``velocity``: 2 numbers each, or one for both joints), the effort ones the torque
+        limit on the actuated joints (none on a passive one). The position and velocity limits must leave room
+        for the task's start states; ``ValueError`` naming them otherwise."""
+        given = {} if limits is None else limits
+        if not isinstance(given, dict):
+            raise ValueError(f"limits must be a mapping with any of 'lower', 'upper', 'velocity', got {limits!r}")
+        if "effort" in given:
+            raise ValueError("limits must not give 'effort': the env's effort limit is torque_limit (N·m on the "
+                             f"actuated joints), got limits['effort'] = {given['effort']!r}")
+        unknown = sorted(set(given) - {"lower", "upper", "velocity"})
+        if unknown:
+            raise ValueError(f"limits must have keys among ['lower', 'upper', 'velocity'], got {unknown}")
+        inf = math.inf
+        effort = [self.torque_limit if j in self.joints else inf for j in range(2)]
+        checked = tda.JointLimits.of({**given, "effort": effort}, 2)
+        # the start states of reset
+        centre, w = START[task]
+        centre = torch.tensor(centre, dtype=torch.float64)
+        if bool(((checked.lower > centre - w) | (checked.upper < centre + w)).any()):
+            raise ValueError(f"limits.lower and limits.upper must contain the {task} task's start angles "
+                             f"{(centre - w).tolist()} to {(centre + w).tolist()} rad, got {checked.lower.tolist()} "
+                             f"and {checked.upper.tolist()}")
+        if bool((checked.velocity <= w).any()):
+            raise ValueError(f"limits.velocity must exceed the {task} task's start speeds ({w} rad/s), got "
+                             f"{checked.velocity.tolist()}")
+        return checked._asdict()
 
     @property
     def q(self) -> torch.Tensor:
@@ -261,9 +311,9 @@ class PendulumCore:
             if pushes:
                 gaps[k] = rng.exponential(1.0 / self.push_rate, K)
                 u1[k] = rng.random(2 * K)
-        w = 0.1 if self.task == "swingup" else 0.05
+        centre, w = START[self.task]
         x = -w + (w - -w) * u0  # as rng.uniform(-w, w, 4) computes it
-        q0 = x[:, :2] + (0.0 if self.task == "swingup" else np.array([math.pi, 0.0]))
+        q0 = x[:, :2] + np.array(centre)
         qd0 = x[:, 2:]
         starts = np.cumsum(gaps, -1)
         angle = 0.0 + (2 * math.pi - 0.0) * u1[:, :K]
@@ -373,6 +423,7 @@ class PendulumCore:
             "tip": packed[:, 12:14].copy(),
             "is_success": packed[:, 9] > 0,
             "solver_failed": failed,
+            "limit_exceeded": packed[:, 16] > 0,
         }
         return packed[:, :6].astype(np.float32), packed[:, 6].copy(), terminated, failed, info
 

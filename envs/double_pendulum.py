@@ -69,15 +69,17 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     Truncation after ``max_episode_steps`` (200 steps = 10 s by default, registered) or when the solver fails
     to converge or the state blows up (``info["solver_failed"]``; the observation stays the last good one).
-    ``"balance"`` terminates when the tip falls below 0.75 (l1 + l2). ``info["is_success"]``: swing-up: the tip
-    has been within 0.1 (l1 + l2) of the top for the last 2 s; balance: not fallen.
+    ``"balance"`` terminates when the tip falls below 0.75 (l1 + l2). Both tasks terminate when a joint leaves
+    the model's position or velocity limits (``limits``; a robot's safety stop, ``info["limit_exceeded"]``).
+    ``info["is_success"]``: swing-up: the tip has been within 0.1 (l1 + l2) of the top for the last 2 s;
+    balance: not fallen (neither: not at a limit).
 
     ## Arguments
 
     ``gym.make("torchdyn_arm/ForcedDoublePendulum-v1", actuation="full", task="swingup", masses=(1, 1),
     lengths=(1, 1), com=None, inertia=None, gravity=9.81, damping=(0, 0), dt=0.05, substeps=4,
     torque_limit=None, push_magnitude=None, push_duration=0.2, push_rate=0.2, ctrl_cost=0.01, energy_cost=1.0,
-    hold_bonus=None, compile=None, render_mode=None)``
+    hold_bonus=None, limits=None, compile=None, render_mode=None)``
 
     - physics: the ``tda.double_pendulum`` preset (COM mid-link, inertia: see the mode table below), ``dt`` the
       control period (s), ``substeps`` integrator steps per control step;
@@ -93,6 +95,11 @@ class ForcedDoublePendulumEnv(gym.Env):
       | ``"pendubot"`` | 10 | 1.5 | uniform rods | 0 |
 
       (with uniform rods the acrobot's LQR basin at the top is < 0.03 rad: it is not held even without pushes);
+    - ``limits``: the joints' position and velocity limits, a mapping with any of ``lower``, ``upper`` (rad) and
+      ``velocity`` (rad/s), two numbers each (or one for both joints; none by default). They are data of the
+      env's model (``env.unwrapped.core.chain.limits``, with the effort limit ``torque_limit`` on the actuated
+      joints, written by ``to_urdf`` / ``to_mjcf``), and the step terminates an episode that leaves them. They
+      must contain the task's start states;
     - pushes: pulses of ``push_magnitude · U(0.5, 1)`` N in a random direction, ``push_duration`` s long, arriving
       as a Poisson process of ``push_rate`` per second (0 disables); the current push is ``info["push_force"]``.
     - ``compile``: ``None`` (default) runs each step as one compiled call (fused DEL kernels); ``False`` runs
@@ -112,7 +119,8 @@ class ForcedDoublePendulumEnv(gym.Env):
       which the acrobot and the pendubot could not hold the top).
     * v1: the swing-up reward of the full mode adds the hold bonus (``hold_bonus=1``; same dynamics, same
       success rule). v0 stays registered: ``gym.make("torchdyn_arm/ForcedDoublePendulum-v0")`` is v1 with
-      ``hold_bonus=0``.
+      ``hold_bonus=0``. Later in both, same dynamics and rewards by default: the model carries joint limits
+      (``limits``; none unless given) and an episode that leaves them terminates (``info["limit_exceeded"]``).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -141,7 +149,7 @@ class ForcedDoublePendulumEnv(gym.Env):
 
     def _info(self, info):
         if info is None:
-            return {"push_force": np.zeros(2), "is_success": False, "solver_failed": False}
+            return {"push_force": np.zeros(2), "is_success": False, "solver_failed": False, "limit_exceeded": False}
         return {k: v[0] for k, v in info.items()}
 
     def step(self, action):

@@ -74,7 +74,7 @@ class ForcedDoublePendulumVectorEnv(gym.vector.VectorEnv):
         self._prev_done[:] = False
         n = self.num_envs
         info = {"push_force": np.zeros((n, 2)), "is_success": np.zeros(n, dtype=bool),
-                "solver_failed": np.zeros(n, dtype=bool)}
+                "solver_failed": np.zeros(n, dtype=bool), "limit_exceeded": np.zeros(n, dtype=bool)}
         return self.core.observation(), self._masked(info)
 
     @staticmethod

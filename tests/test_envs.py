@@ -196,6 +196,38 @@ def test_push_reaches_the_physics_and_shows_in_info():
     assert np.abs(calm - pushed).max() > 1e-2
 
 
+def test_joint_limits_are_model_data_and_stop_an_episode():
+    """The env's model carries its limits (effort: the torque limit on the actuated joint), and an episode ends
+    at the first step whose state leaves the position or velocity limits: against the same env without limits,
+    whose states are checked against the limits here."""
+    from torchdyn_arm.export import to_mjcf
+
+    limits = {"upper": (0.6, 2.0), "velocity": 6.0}
+    env = gym.make(ENV_ID, actuation="acrobot", limits=limits, push_rate=0.0, compile=False)
+    lim = env.unwrapped.core.chain.limits
+    np.testing.assert_array_equal(lim.effort.numpy(), [np.inf, 10.0])
+    np.testing.assert_array_equal(lim.upper.numpy(), [0.6, 2.0])
+    np.testing.assert_array_equal(lim.lower.numpy(), [-np.inf, -np.inf])
+    xml = to_mjcf(env.unwrapped.core.chain)
+    assert xml.count("actuatorfrcrange") == 1 and 'actuatorfrcrange="-10 10"' in xml
+    free = gym.make(ENV_ID, actuation="acrobot", push_rate=0.0, compile=False)
+    env.reset(seed=0)
+    free.reset(seed=0)
+    for k in range(200):
+        obs, r, term, _, info = env.step(np.array([1.0]))
+        fobs, fr, fterm, _, finfo = free.step(np.array([1.0]))
+        core = free.unwrapped.core
+        q, qd = core.q[0].numpy(), core.velocity()[0].numpy()
+        beyond = bool((q > limits["upper"]).any() or (np.abs(qd) > limits["velocity"]).any())
+        assert not fterm and not finfo["limit_exceeded"]
+        assert (term, info["limit_exceeded"]) == (beyond, beyond), k
+        np.testing.assert_array_equal(obs, fobs)
+        assert r == fr
+        if term:
+            break
+    assert term and k > 5  # it ran, and then it stopped
+
+
 def test_render_rgb_array_frames_are_not_empty():
     env = gym.make(ENV_ID, render_mode="rgb_array", push_rate=5.0, push_magnitude=5.0)
     env.reset(seed=0)
@@ -275,13 +307,16 @@ def test_compiled_env_step_equals_the_eager_env(monkeypatch):
     # the numbers that configure a step are runtime inputs: v0 (no hold bonus) with another torque limit, cost
     # and control period runs on the same package, with its own rewards
     built = len(aot._PACKAGES)
-    other = dict(kw, torque_limit=2.5, ctrl_cost=0.05, dt=0.04)
+    other = dict(kw, torque_limit=2.5, ctrl_cost=0.05, dt=0.04, limits={"lower": -0.4, "upper": 0.3, "velocity": 3.0})
     v0 = rollout(gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v0", **other), actions[:10], seed=7)
     assert len(aot._PACKAGES) == built, "a new package was compiled for new env numbers"
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "0")
     v0_eager = rollout(gym.make_vec("torchdyn_arm/ForcedDoublePendulum-v0", **other), actions[:10], seed=7)
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
     np.testing.assert_allclose(v0[1], v0_eager[1], atol=1e-9)
+    stops = [i["limit_exceeded"] for i in v0[2]]
+    np.testing.assert_array_equal(stops, [i["limit_exceeded"] for i in v0_eager[2]])
+    assert np.any(stops)  # the limits stopped some episode
     assert np.abs(v0[1] - fast[1][:10]).max() > 1e-3  # and they are not v1's
     # force the fallback: a zero tolerance on the fast path fails every env; the general solver redoes them
     venv.unwrapped.core.fast_tol.fill_(0.0)

@@ -240,6 +240,21 @@ def test_env_arguments_are_validated(name, bad, vector):
             gym.make(ENV_ID, **{name: bad})
 
 
+@pytest.mark.parametrize("limits", [{"effort": 3.0}, {"lower": 0.0}, {"upper": (3.0, 0.05)}, {"velocity": 0.05},
+                                    {"lower": (1.0, 2.0, 3.0)}, {"upper": float("nan")}, {"speed": 1.0}, "upper"])
+@pytest.mark.parametrize("vector", [False, True])
+def test_env_limits_are_validated(limits, vector):
+    """The env's joint limits: position and velocity ones only (its effort limit is ``torque_limit``), of the
+    right size, and leaving room for the task's start states."""
+    with pytest.raises(ValueError, match="limits"):
+        if vector:
+            gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", limits=limits)
+        else:
+            gym.make(ENV_ID, limits=limits)
+    with pytest.raises(ValueError, match="balance task's start"):
+        gym.make(ENV_ID, task="balance", limits={"upper": 3.0})
+
+
 @pytest.mark.parametrize("kw", [dict(lengths=(0.0, 1.0)), dict(lengths=(-1.0, 1.0)), dict(masses=(1.0, math.nan)),
                                 dict(lengths=(1.0, 1.0, 1.0)), dict(com=(0.5,)), dict(gravity=True)])
 def test_preset_arguments_are_named(kw):

@@ -495,7 +495,7 @@ class SpatialChain(SerialChain):
 
 
 def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=None, gravity=9.81,
-                    damping=None) -> PlanarChain:
+                    damping=None, limits=None) -> PlanarChain:
     """The planar double pendulum preset: hangs straight down at ``q = 0``.
 
     Args:
@@ -503,6 +503,7 @@ def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=Non
         com: distances joint i → COM i along the link (m); default mid-link ``l_i / 2``.
         inertia: inertias about the COM (kg·m²); default the uniform rod ``m_i l_i² / 12``.
         gravity: magnitude g (m/s²), pointing along -y. damping: optional ``(2,)`` viscous joint damping.
+        limits: optional joint limits (:class:`JointLimits` or a mapping of some of its fields): model data.
 
     Gymnasium's Acrobot-v1 is ``double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)``.
 
@@ -522,4 +523,4 @@ def double_pendulum(masses=(1.0, 1.0), lengths=(1.0, 1.0), com=None, inertia=Non
     a = torch.stack([zero, -c], dim=-1)
     b = torch.stack([zero, -(ln - c)], dim=-1)
     g = as_tensor(gravity, like=m)
-    return PlanarChain(a, b, m, J, gravity=torch.stack([torch.zeros_like(g), -g]), damping=damping)
+    return PlanarChain(a, b, m, J, gravity=torch.stack([torch.zeros_like(g), -g]), damping=damping, limits=limits)

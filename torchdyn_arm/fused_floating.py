@@ -35,7 +35,7 @@ from .algebra import Dual, add, cross, entries, matvec, qconj, qexp, qmul, qrota
 from .algorithms.kinematics import kinematics, link_point
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import chain_params, unpack
-from .residual import del_residual, floating
+from .residual import del_residual, floating, relative
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
@@ -129,8 +129,8 @@ def _residual(st, P, q0, p0, r1, D, th1, tau, wv, h):
 
 
 def _relative(q0, q1):
-    """``Δ = Q0† ⊗ Q1`` (4 tensors) of column-layout configurations."""
-    return qmul(qconj(tuple(q0[3:7].unbind(0))), tuple(q1[3:7].unbind(0)))
+    """:func:`~torchdyn_arm.residual.relative` (4 tensors) of column-layout configurations."""
+    return relative(tuple(q0[3:7].unbind(0)), tuple(q1[3:7].unbind(0)))
 
 
 def _dense(st, P, q0, p0, q1, tau, wv, h):

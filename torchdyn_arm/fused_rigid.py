@@ -21,23 +21,8 @@ from __future__ import annotations
 import torch
 
 from . import attitude
-from .algebra import (
-    Dual,
-    add,
-    add_any,
-    cross,
-    entries,
-    matvec,
-    qconj,
-    qexp,
-    qmul,
-    qrotate,
-    recip,
-    scale,
-    sub,
-    tree,
-)
-from .residual import del_residual, rotation
+from .algebra import Dual, add, add_any, cross, entries, matvec, qconj, qexp, qmul, qrotate, recip, scale, sub, tree
+from .residual import del_residual, relative, rotation
 from .solver import newton, scaled_error
 from .structure import wrench_entries
 
@@ -148,7 +133,7 @@ def del_jacobian(st, P, q0, p0, q1, tau, wv, h: float) -> torch.Tensor:
     attitude residual does not depend on ``r1``."""
     Pt, r0, Q0, pr0, pw0 = _rows(P, q0, p0)
     Q1 = entries(q1, 7)[3:]
-    D = qmul(qconj(tuple(x.v for x in Q0)), tuple(x.v for x in Q1))
+    D = relative(tuple(x.v for x in Q0), tuple(x.v for x in Q1))
     r, _ = _attitude(st, Pt, Q0, pw0, _seed(D), tau, wv, h)
     zero = torch.zeros_like(q0[0])
     diag = zero - (Pt[0].v / h)

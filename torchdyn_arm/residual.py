@@ -33,7 +33,8 @@ import torch
 from . import attitude
 from .algebra import Dual, qconj, qmul, scale
 
-__all__ = ["Step", "vector", "rotation", "joined", "floating", "floating_step", "on_tensors", "del_residual"]
+__all__ = ["Step", "relative", "vector", "rotation", "joined", "floating", "floating_step", "on_tensors",
+           "del_residual"]
 
 
 class Step(NamedTuple):
@@ -58,6 +59,11 @@ def vector(q0, q1, h: float) -> Step:
         return [x - y for x, y in zip(half, B, strict=True)], [x + y for x, y in zip(half, B, strict=True)]
 
     return Step(qm, v, pull)
+
+
+def relative(Q0, Q1):
+    """The relative rotation ``Δ = Q0† ⊗ Q1`` of a step's attitudes (4 entries each): the attitude's unknown."""
+    return qmul(qconj(Q0), Q1)
 
 
 def rotation(Q0, D, h: float) -> Step:
@@ -94,7 +100,7 @@ def floating(q0, r1, D, th1, h: float) -> Step:
 
 def floating_step(q0, q1, h: float) -> Step:
     """:func:`floating` of the step ``q0 → q1`` (7 + n Dual entries each), ``Δ = Q0† ⊗ Q1``."""
-    return floating(q0, q1[:3], qmul(qconj(q0[3:7]), q1[3:7]), q1[7:], h)
+    return floating(q0, q1[:3], relative(q0[3:7], q1[3:7]), q1[7:], h)
 
 
 def on_tensors(step_of, q0: torch.Tensor, q1: torch.Tensor, h: float):

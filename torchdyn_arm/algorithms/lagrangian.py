@@ -18,17 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from ..algebra import (
-    Dual,
-    add,
-    add_any,
-    cross,
-    dot,
-    matvec,
-    scale,
-    sub,
-    tmatvec,
-)
+from ..algebra import Dual, add, add_any, cross, dot, matvec, scale, sub, tmatvec
 from ..joints import friction_force, rotor_momentum
 from ..structure import Structure, wrench_entries
 from .kinematics import Kin, kinematics, link_point

@@ -3,19 +3,7 @@ dynamics on it with the composite-rigid-body mass matrix."""
 
 from __future__ import annotations
 
-from ..algebra import (
-    Dual,
-    add,
-    add_any,
-    cross,
-    dot,
-    matvec,
-    perp,
-    scale,
-    solve,
-    sub,
-    tmatvec,
-)
+from ..algebra import Dual, add, add_any, cross, dot, matvec, perp, scale, solve, sub, tmatvec
 from ..structure import Structure
 from .crba import batched, mass_matrix
 from .kinematics import kinematics
