@@ -102,3 +102,18 @@ def plain_condition(chain, base, ex):
     x = [torch.as_tensor(v) for v in (ex.q, ex.qd, ex.qdd)]
     s = torch.linalg.svdvals(base.columns(I.regressor(chain, *x, base.joints)).reshape(-1, base.rank) * scale)
     return float(s[0] / s[-1])
+
+
+def test_a_prismatic_joint_takes_its_stroke_from_its_position_limits():
+    """A linear axis has a stroke, not a turn: without position limits (or a ``q_range``) the design is refused,
+    naming the joint; with them the trajectory stays inside them."""
+    c = tda.testing.random_planar_chain(2, seed=1)
+    types = ["revolute", "prismatic"]
+    free = tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=types, gravity=[0.0, -9.81])
+    with pytest.raises(ValueError, match="joint 2 is prismatic without position limits"):
+        E.design_excitation(free, seconds=2.0, harmonics=2, iters=0)
+    limited = tda.PlanarChain(c.a, c.b, c.mass, c.inertia, joint_types=types, gravity=[0.0, -9.81],
+                              limits={"lower": [-math.inf, -0.2], "upper": [math.inf, 0.3]})
+    ex = E.design_excitation(limited, seconds=2.0, harmonics=3, qd_max=1.0, iters=100)
+    assert ex.q[:, 1].min() >= -0.2 - 0.005 and ex.q[:, 1].max() <= 0.3 + 0.005
+    assert np.ptp(ex.q[:, 1]) > 0.05  # the axis moves

@@ -59,13 +59,15 @@ def fourier_trajectory(t: torch.Tensor, a: torch.Tensor, b: torch.Tensor, q0: to
 
 
 def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int = 5, rate: float = 100.0,
-                      q_range=math.pi, qd_max=4.0, tau_max=None, iters: int = 300, seed: int = 0,
+                      q_range=None, qd_max=4.0, tau_max=None, iters: int = 300, seed: int = 0,
                       joints=(), log=None) -> Excitation:
     """Design a well-conditioned excitation trajectory for ``chain`` (its inertials are the nominal guess).
 
     Args:
         seconds: one period, s (base frequency ``1 / seconds``); harmonics: L; rate: sample rate of the result.
-        q_range: ``|q_j - q0_j|`` limit, rad (number or ``(n,)``); qd_max: ``|q̇_j|`` limit, rad/s;
+        q_range: ``|q_j - q0_j|`` limit, rad or m (number or ``(n,)``; default π for a revolute joint, and for
+            a prismatic one its position limits' stroke: a prismatic joint without position limits needs a
+            ``q_range``, or ``ValueError`` names it); qd_max: ``|q̇_j|`` limit, rad/s or m/s;
         tau_max: optional ``|τ_j|`` limit, N·m (nominal model); iters: Adam iterations; seed: initial guess.
             The chain's own :class:`~torchdyn_arm.JointLimits` bound the design as well: positions within
             ``[lower, upper]``, ``|q̇_j|`` within ``velocity``, ``|τ_j|`` within ``effort`` (where finite);
@@ -82,9 +84,15 @@ def design_excitation(chain: SerialChain, seconds: float = 10.0, harmonics: int 
     chain = chain.double()
     n, f = chain.num_dof, 1.0 / seconds
     lim = lambda x: torch.as_tensor(x, dtype=torch.float64).expand(n).clone() if x is not None else None
-    q_range, qd_max, tau_max = lim(q_range), lim(qd_max), lim(tau_max)
     limits = chain.limits
     lower, upper = limits.lower.double(), limits.upper.double()
+    if q_range is None:
+        prismatic = torch.tensor([t == "prismatic" for t in chain.joint_types])
+        for j in (prismatic & ~(torch.isfinite(lower) & torch.isfinite(upper))).nonzero().flatten().tolist():
+            raise ValueError(f"joint {j + 1} is prismatic without position limits: give the chain its limits "
+                             f"(limits.lower and limits.upper, m) or design_excitation a q_range (m)")
+        q_range = torch.where(prismatic, math.inf, math.pi).double()
+    q_range, qd_max, tau_max = lim(q_range), lim(qd_max), lim(tau_max)
     qd_max = torch.minimum(qd_max, limits.velocity.double())
     effort = limits.effort.double()
     if tau_max is not None or bool(torch.isfinite(effort).any()):
