@@ -25,12 +25,13 @@ LAYERS = [
 
 
 def test_the_chains_run_their_calls_on_the_kernels_only():
-    """One formulation of a chain's dynamics in the library: the chain's module holds no second one (the
-    Jacobian form lives in tests/oracles.py), and its calls go through calls.run."""
-    src = (PACKAGE / "chain.py").read_text()
-    for name in ("Kdot", "_bias", "_gyro", "_external", "_mass_from_jacobian"):
-        assert name not in src, f"chain.py computes dynamics itself ({name})"
-    assert src.count("calls.run(") == 1
+    """One formulation of a chain's dynamics in the library: the chains' modules hold no second one (the
+    Jacobian form lives in tests/oracles.py), and their calls go through the one calls.run of serial.py."""
+    for module in ("chain", "serial", "planar", "spatial"):
+        src = (PACKAGE / f"{module}.py").read_text()
+        for name in ("Kdot", "_bias", "_gyro", "_external", "_mass_from_jacobian"):
+            assert name not in src, f"{module}.py computes dynamics itself ({name})"
+        assert src.count("calls.run(") == (module == "serial"), module
 
 
 def test_each_algorithm_is_defined_once():
@@ -130,7 +131,7 @@ def test_every_system_validates_at_one_boundary():
     """The input checks of the chains and the floating systems live in boundary.py; no model defines its own
     ``_validate`` or borrows another class's."""
     from torchdyn_arm.boundary import Boundary
-    from torchdyn_arm.chain import SerialChain
+    from torchdyn_arm.serial import SerialChain
     from torchdyn_arm.floating import FloatingSystem
 
     assert issubclass(SerialChain, Boundary) and issubclass(FloatingSystem, Boundary)

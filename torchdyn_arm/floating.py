@@ -144,7 +144,7 @@ class FloatingSystem(Boundary, nn.Module):
         return self._damping
 
     def joint_force(self, qd: torch.Tensor) -> torch.Tensor:
-        """The joints' dissipative force (the arm's :meth:`~torchdyn_arm.chain.SerialChain.joint_force`), zero on the
+        """The joints' dissipative force (the arm's :meth:`~torchdyn_arm.serial.SerialChain.joint_force`), zero on the
         base: ``(..., 6 + n)``, N and N·m."""
         return torch.zeros_like(qd)
 

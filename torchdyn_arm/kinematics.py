@@ -16,7 +16,8 @@ import torch
 
 from . import quaternion as quat
 
-__all__ = ["Kinematics", "planar_kinematics", "spatial_kinematics", "joint_quaternions", "turning"]
+__all__ = ["Kinematics", "planar_kinematics", "spatial_kinematics", "joint_quaternions", "turning",
+           "point_jacobian"]
 
 
 class Kinematics(NamedTuple):
@@ -171,3 +172,26 @@ def spatial_kinematics(q, qd, axes, rotations, a, b, base, jacobian: bool = True
     kwd = torch.einsum("...iab,...ijb->...ija", rt, rel) * turns
     Kdot = torch.cat([kvd, kwd], dim=-1).transpose(-1, -2)
     return Kinematics(rot, com, joints, K, Kdot, V, V[..., 3:])
+
+
+def point_jacobian(K: torch.Tensor, orientation: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """The Jacobian ``[ẋ; ω]`` (world axes) of a point on one link: ``J_x = K_r + ω × (R p)``.
+
+    ``K (..., w, n)``: the link's rows of the kinematic Jacobian (planar ``[ṙ; θ̇]``, spatial ``[ṙ; ω (body)]``);
+    ``orientation``: the link's angle θ ``(...)`` (planar) or wxyz quaternion ``(..., 4)`` (spatial); ``p (..., d)``:
+    the point's offset from the link's COM in the link frame (m). Returns ``(..., 3, n)`` rows ``[ẋ, ẏ, θ̇]``
+    (planar) or ``(..., 6, n)`` rows ``[ẋ; ω]`` (spatial).
+    """
+    d, n = p.shape[-1], K.shape[-1]
+    Kr, Kw = K[..., :d, :], K[..., d:, :]
+    if d == 2:  # θ̇ e_z × (R p) = θ̇ (-y, x) with R p the world offset
+        c, s = torch.cos(orientation), torch.sin(orientation)
+        arm = torch.stack([c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1]], -1)
+        Jr = Kr + _perp(arm).unsqueeze(-1) * Kw
+        return torch.cat([Jr, Kw.expand(*Jr.shape[:-2], 1, n)], dim=-2)
+    R = quat.to_matrix(orientation)
+    arm = (R @ p.unsqueeze(-1)).squeeze(-1)  # world offset R p, (..., 3)
+    Ww = R @ Kw  # ω in world axes, (..., 3, n)
+    Kr, Ww = torch.broadcast_tensors(Kr, Ww)
+    cross = torch.linalg.cross(Ww, arm.unsqueeze(-1).expand_as(Ww), dim=-2)
+    return torch.cat([Kr + cross, Ww], dim=-2)

@@ -1,6 +1,6 @@
 """What a model's constructor checks and how its learnable parameters stay physical: the validation of
-parameter tensors, the parametrizations ``make_learnable`` uses, and the joints' :class:`JointLimits` and
-types."""
+parameter tensors, the parametrizations and the :class:`Learnable` mixin behind ``make_learnable``, and the
+joints' :class:`JointLimits` and types."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ from typing import NamedTuple
 
 import torch
 from torch import nn
+from torch.nn.utils import parametrize
 
 from ._batch import as_tensor
 
-__all__ = ["Positive", "NonNegative", "PositiveDefinite", "JointLimits", "JOINT_TYPES", "param", "check_positive",
-           "unit_axes", "check_inertia", "check_joint_types"]
+__all__ = ["Positive", "NonNegative", "PositiveDefinite", "Learnable", "JointLimits", "JOINT_TYPES", "param",
+           "check_positive", "unit_axes", "check_inertia", "check_joint_types"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -53,6 +54,45 @@ class PositiveDefinite(nn.Module):
         """``u`` from the Cholesky factor of ``x``, with ``log`` on its diagonal."""
         L = torch.linalg.cholesky(x)
         return torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1)))
+
+
+class Learnable:
+    """A model's tensors as ``nn.Module`` state, and :meth:`make_learnable` (a mixin of ``nn.Module`` models):
+    ``_LEARNABLE`` names the tensors that may become parameters, ``_CONSTRAINTS`` the parametrization of each
+    constrained one (a subclass extends it)."""
+
+    _LEARNABLE: tuple = ()
+    _CONSTRAINTS: dict = {}
+
+    def _store(self, name: str, t: torch.Tensor) -> None:
+        # nn.Parameters stay parameters; other tensors (with their autograd graph) become buffers so that
+        # model.to(...) moves them.
+        if isinstance(t, nn.Parameter):
+            self.register_parameter(name, t)
+        else:
+            self.register_buffer(name, t)
+
+    def make_learnable(self, *names: str):
+        """Turn physical parameters into ``nn.Parameter`` objects, constrained by a parametrization (not clamping).
+
+        ``mass`` stays positive (exp), ``inertia`` positive definite (Cholesky factor; planar: exp),
+        ``damping``, ``friction`` and ``armature`` non-negative (softplus); ``a``, ``b``, ``base`` are free. The
+        current values are kept.
+        The unconstrained tensors are at ``model.parametrizations.<name>.original``; ``model.parameters()``
+        yields them, so ``torch.optim.Adam(model.parameters())`` trains the physical model. Returns ``self``.
+        """
+        for name in names:
+            if name not in self._LEARNABLE:
+                raise ValueError(f"names must be among {sorted(self._LEARNABLE)}, got {name!r}")
+            value = getattr(self, name).detach().clone()
+            if parametrize.is_parametrized(self, name):
+                continue
+            delattr(self, name)
+            self.register_parameter(name, nn.Parameter(value))
+            constraint = self._CONSTRAINTS.get(name)
+            if constraint is not None:
+                parametrize.register_parametrization(self, name, constraint())
+        return self
 
 
 # --------------------------------------------------------------------------------------------------------------

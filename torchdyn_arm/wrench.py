@@ -24,7 +24,7 @@ class Wrench:
             Default: the COM itself.
 
     Its generalized force is ``Y(q)ᵀ F`` with ``Y`` the Jacobian of the point's position and of the link's
-    orientation (Lagrange–d'Alembert); see :meth:`torchdyn_arm.chain.SerialChain.generalized_force`.
+    orientation (Lagrange–d'Alembert); see :meth:`torchdyn_arm.serial.SerialChain.generalized_force`.
     Leading batch dims broadcast against the state's.
     """
 
