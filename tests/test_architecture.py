@@ -131,8 +131,8 @@ def test_every_system_validates_at_one_boundary():
     """The input checks of the chains and the floating systems live in boundary.py; no model defines its own
     ``_validate`` or borrows another class's."""
     from torchdyn_arm.boundary import Boundary
-    from torchdyn_arm.serial import SerialChain
     from torchdyn_arm.floating import FloatingSystem
+    from torchdyn_arm.serial import SerialChain
 
     assert issubclass(SerialChain, Boundary) and issubclass(FloatingSystem, Boundary)
     for p in PACKAGE.glob("*.py"):

@@ -1,8 +1,9 @@
 """The one dispatcher of the fused physics: per system kind the module of its kernels and its kernel
 parameters (cached per model), the entry points that get compiled (:func:`torchdyn_arm.aot.call`: non-tensor,
 non-float arguments are baked in), and the DEL step as it runs: one kernel, or for a
-:func:`~torchdyn_arm.structure.split` structure a few small kernels called in turn (the warm start, Newton
-iterations with the exact Jacobian, chord iterations with it; the same root to the tolerance).
+:func:`~torchdyn_arm.structure.split` structure a few small kernels called in turn by the solver
+(:func:`torchdyn_arm.solver.newton_chord`: the warm start, Newton iterations with the exact Jacobian, chord
+iterations with it; the same root to the tolerance).
 
 Everything that steps a system on the fused path (the integrators, the environments, the fitting) calls these
 functions, not a kernel module's internals.
@@ -17,7 +18,7 @@ import torch
 from . import fused, fused_floating, fused_rigid
 from .algorithms.model import chain_params
 from .aot import call
-from .solver import CHORD_FACTOR
+from .solver import chord_iterations, newton_chord
 from .structure import Structure, split, system_kind
 
 __all__ = ["SYSTEMS", "JOINT_MODELS", "kernel_params", "parameter_batch", "batched_entries", "physics", "step_kernel",
@@ -139,30 +140,11 @@ def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: 
 
 def split_step(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,
                batch: int = 2):
-    """The DEL step of a split structure as small kernels called in turn (those of :func:`physics`:
-    :mod:`torchdyn_arm.fused` for chains, :mod:`torchdyn_arm.fused_floating` for a floating base): the warm
-    start (a chain's: the mass matrix, the package ``mass_matrix`` uses, then ``warm_kernel``), ``NEWTON``
-    Newton iterations with the exact Jacobian (``newton_kernel``; 1 for chains, 2 after the floating base's
-    first-order warm start), then chord iterations with the last Jacobian (``chord_kernel``) until every sample
-    is within ``tol`` — checked (one host sync each) from the ``iters``-th iteration on, at most
-    ``CHORD_FACTOR · iters`` in all.
-    Returns ``(q1, p1, err, iterations)``; samples still above ``tol`` are the caller's to re-solve.
-
-    Why chord iterations: a Newton iteration costs n dual passes' worth of tangent work (the Jacobian), a chord
-    iteration one value pass; from the O(h³) warm start the first Newton iteration leaves an error whose chord
-    contraction per iteration is of the same order, so a few chord iterations reach the tolerance that three
-    Newton iterations reach."""
-    phys = physics(st)
+    """The DEL step of a split structure: :func:`torchdyn_arm.solver.newton_chord` on the kernels of
+    :func:`physics` (:mod:`torchdyn_arm.fused` for chains, :mod:`torchdyn_arm.fused_floating` for a floating
+    base), compiled (``compile``) or eager. Returns ``(q1, p1, err, iterations)``."""
     run = lambda fn, *a: call(fn, (fn.__name__, a[0], q0.dtype), *a, compile=compile, batch=batch)  # a[0]: its st
-    z = phys.warm_start(run, st, h, P, q0, p0, tau, wv)
-    for _ in range(phys.NEWTON):
-        z, J = run(phys.newton_kernel, st, h, P, q0, p0, z, tau, wv)
-    last = max(CHORD_FACTOR * iters, phys.NEWTON + 1)
-    for k in range(phys.NEWTON, last + 1):  # z is the k-th iterate
-        nxt, p1, err = run(phys.chord_kernel, st, h, P, q0, p0, z, J, tau, wv)
-        if k == last or (k >= iters and bool((err <= tol).all())):
-            return z, p1, err, k
-        z = nxt
+    return newton_chord(run, physics(st), st, h, iters, P, q0, p0, tau, wv, tol)
 
 
 def shared_split_step(st: Structure, h: float, iters: int, P, P0, q0, p0, tau, tol: float, models: int,
@@ -180,13 +162,9 @@ def shared_split_step(st: Structure, h: float, iters: int, P, P0, q0, p0, tau, t
     z = phys.warm_start(lambda fn, *a: run(fn, B, *a), st, h, P, q0, p0, tau, ())
     _, J = run(phys.newton_kernel, W, st, h, P0, q0[:, :W], p0[:, :W], z[:, :W].contiguous(),
                tau[:, :W].contiguous(), ())
-    J = J.repeat(1, 1, models)
-    for k in range(CHORD_FACTOR * iters + 1):  # z is the k-th iterate (the warm start: 0)
-        nxt, p1, err = run(phys.chord_kernel, B, st, h, P, q0, p0, z, J, tau, ())
-        if k >= iters and bool((err <= tol).all()):
-            return z, p1
-        z = nxt
-    return split_step(st, h, iters, P, q0, p0, tau, (), tol, compile, B)[:2]
+    z, p1, _, _, converged = chord_iterations(lambda fn, *a: run(fn, B, *a), phys, st, h, P, q0, p0, z,
+                                              J.repeat(1, 1, models), tau, (), tol, iters, 0)
+    return (z, p1) if converged else split_step(st, h, iters, P, q0, p0, tau, (), tol, compile, B)[:2]
 
 
 def del_jacobian_call(st: Structure, h: float, P, q0, p0, q1, tau, wv, compile: bool = True, batch: int = 2):

@@ -1,4 +1,4 @@
-"""Planar serial chains (:class:`~torchdyn_arm.planar.PlanarChain`, DESIGN.md §2) and the double pendulum preset."""
+"""Planar serial chains (:class:`PlanarChain`, DESIGN.md §2) and the double pendulum preset."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ class PlanarChain(SerialChain):
         mass: ``(n,)`` link masses (kg), positive.
         inertia: ``(n,)`` link inertias about their COM (kg·m²), positive.
         gravity: ``(2,)`` world gravity (m/s²). base: ``(2,)`` world position of joint 1 (m).
-        damping, friction, friction_velocity, armature, limits: the joint model (:class:`~torchdyn_arm.serial.SerialChain`).
+        damping, friction, friction_velocity, armature, limits: the joint model (:class:`SerialChain`).
         joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``.
         axes: optional ``(n, 2)`` directions a prismatic joint slides along, in link i's frame (normalized;
             default +x; unused by revolute joints).

@@ -1,5 +1,5 @@
 """The serial chains' common model: parameters, validation, and the calls of their dynamics
-(:class:`SerialChain`, the base of :class:`~torchdyn_arm.planar.PlanarChain` and :class:`~torchdyn_arm.spatial.SpatialChain`).
+(:class:`SerialChain`, the base of :class:`PlanarChain` and :class:`SpatialChain`).
 
 The model (constant parameters) is the module; the state ``(q, q̇)`` is passed to every call, Pinocchio-style.
 Every call validates its inputs (:mod:`torchdyn_arm.boundary`) and then runs the chain's kernels
@@ -36,7 +36,7 @@ def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
 
 
 class SerialChain(Boundary, Learnable, nn.Module):
-    """Common dynamics of :class:`~torchdyn_arm.planar.PlanarChain` and :class:`~torchdyn_arm.spatial.SpatialChain` (not instantiated directly); the calls
+    """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly); the calls
     validate their inputs by :class:`~torchdyn_arm.boundary.Boundary`.
 
     Subclasses set ``dim`` (2 or 3), ``width`` (velocity rows per link: 3 or 6) and implement

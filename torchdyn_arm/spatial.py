@@ -1,4 +1,4 @@
-"""Spatial serial chains (:class:`~torchdyn_arm.spatial.SpatialChain`, DESIGN.md §2), also built from URDF."""
+"""Spatial serial chains (:class:`SpatialChain`, DESIGN.md §2), also built from URDF."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ class SpatialChain(SerialChain):
         gravity: ``(3,)`` world gravity (m/s²). base: ``(3,)`` world position of joint 1 (m).
         rotations: optional ``(n, 4)`` fixed joint-frame rotations F_i (wxyz, link i-1 → joint i), default identity:
             ``R_i = R_{i-1} F_i S_i(q_i)``.
-        damping, friction, friction_velocity, armature, limits: the joint model (:class:`~torchdyn_arm.serial.SerialChain`).
+        damping, friction, friction_velocity, armature, limits: the joint model (:class:`SerialChain`).
         joint_types: optional ``n`` of ``"revolute"`` (default) and ``"prismatic"``: a prismatic joint i keeps
             ``R_i = R_{i-1} F_i`` and moves link i's frame by ``q_i R_i s_i`` (m) along its axis.
     """
