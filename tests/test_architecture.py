@@ -140,3 +140,17 @@ def test_every_system_validates_at_one_boundary():
         defines = any(isinstance(n, ast.FunctionDef) and n.name == "_validate" for n in ast.walk(ast.parse(src)))
         borrows = "_validate = " in src
         assert p.name == "boundary.py" or not (defines or borrows), f"{p.name} defines or borrows a _validate"
+
+
+def test_modules_and_classes_stay_small():
+    """A reader takes in one module or class at a time: no module of the library or its envs over 450 lines and
+    no class over 275 (docstrings included); a model that grows splits by what it holds (serial/planar/spatial,
+    floating_system/rigid_body/floating_base)."""
+    roots = (PACKAGE, PACKAGE.parent / "envs")
+    for path in (p for root in roots for p in root.rglob("*.py")):
+        src = path.read_text()
+        assert len(src.splitlines()) <= 450, f"{path.name}: {len(src.splitlines())} lines"
+        for node in ast.walk(ast.parse(src)):
+            if isinstance(node, ast.ClassDef):
+                size = node.end_lineno - node.lineno + 1
+                assert size <= 275, f"{path.name}: class {node.name} has {size} lines"

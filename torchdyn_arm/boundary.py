@@ -18,7 +18,7 @@ __all__ = ["Boundary"]
 
 class Boundary:
     """Input validation shared by :class:`~torchdyn_arm.serial.SerialChain` and
-    :class:`~torchdyn_arm.floating.FloatingSystem` (a mixin: no state of its own).
+    :class:`~torchdyn_arm.floating_system.FloatingSystem` (a mixin: no state of its own).
 
     A system provides ``nv`` (velocity size), ``dim`` (2: planar, 3: spatial) and ``_check_wrenches``; a system
     whose configuration or generalized force is not a plain ``(..., nv)`` vector (a floating base's unit

@@ -3,7 +3,7 @@ group step of :mod:`torchdyn_arm.floating` as straight-line elementwise code, sp
 spatial chains' step (:func:`torchdyn_arm.kernels.split_step`).
 
 The physics is the one of every other path (the general adaptive solve runs ``discrete.del_residual`` on
-the same Lagrangian gradient, :meth:`~torchdyn_arm.floating.FloatingBaseChain.lagrangian_gradient`, which is
+the same Lagrangian gradient, :meth:`~torchdyn_arm.floating_base.FloatingBaseChain.lagrangian_gradient`, which is
 this module's :func:`lagrangian_kernel` run eagerly). ``q = [r, Q, θ]``, ``ν = [v (world), ω (base), θ̇]``,
 ``p = [p_r (world), p_ω (base), p_θ]``; the midpoint rule on the group: ``r̄, θ̄`` the midpoints,
 ``Q̄ = Q_k ⊗ m`` the geodesic midpoint attitude (``Δ = Q_k† Q_{k+1} = [s; u]``, ``m = (1 + Δ)/|1 + Δ|``),

@@ -133,7 +133,7 @@ class SerialChain(Boundary, Learnable, nn.Module):
 
     @staticmethod
     def retract(q: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
-        """Move a configuration by a tangent increment: ``q + dq`` (the group version lives in floating.py)."""
+        """Move a configuration by a tangent increment: ``q + dq`` (the group version lives in floating_system.py)."""
         return q + dq
 
     @staticmethod
