@@ -7,7 +7,7 @@ import time
 import pytest
 import torch
 
-from torchdyn_arm import aot
+from torchdyn_arm import aot, workers
 
 
 def tiny_kernel(x, h):
@@ -26,7 +26,7 @@ def background(tmp_path, monkeypatch):
     monkeypatch.setenv("TORCHDYN_ARM_BACKGROUND_COMPILE", "1")
     monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(aot, "_BROKEN", [])  # a failure here must not switch the rest of the suite to eager
-    monkeypatch.setattr(aot, "_BUILDS", {})
+    monkeypatch.setattr(workers, "_BUILDS", {})
     return tmp_path
 
 
@@ -40,7 +40,7 @@ def test_a_missing_package_is_built_in_the_background_while_eager_code_serves(ba
     h = torch.tensor(0.5, dtype=torch.float64)
     torch.testing.assert_close(run([x, h]), expected, rtol=0, atol=0)
     aot.call(tiny_kernel, "tiny", x, 0.5)  # the same signature starts no second worker
-    assert len(aot.pending()) == 1 and len(aot._BUILDS) == 1
+    assert len(aot.pending()) == 1 and len(workers._BUILDS) == 1
     assert aot.wait_for_builds(timeout=300), "the background build did not finish in 300 s"
     assert aot.is_built(tiny_kernel, x, 0.5) and not aot.pending()
     assert not [f for f in os.listdir(background) if f.endswith((".lock", ".job", ".err"))]
@@ -53,7 +53,7 @@ def test_a_missing_package_is_built_in_the_background_while_eager_code_serves(ba
 
 def test_a_package_another_process_builds_is_not_built_twice(background, monkeypatch):
     started = []
-    monkeypatch.setattr(aot.subprocess, "Popen", lambda *a, **k: started.append(a) or pytest.fail("spawned"))
+    monkeypatch.setattr(workers.subprocess, "Popen", lambda *a, **k: started.append(a) or pytest.fail("spawned"))
     x = torch.randn(2, 4, dtype=torch.float64)
     tensors: list = []
     template = aot._flatten((x, 0.25), tensors)
@@ -61,7 +61,7 @@ def test_a_package_another_process_builds_is_not_built_twice(background, monkeyp
     with open(f"{path[:-4]}.lock", "w") as fh:
         fh.write(str(os.getpid()))  # a live process holds the lock
     torch.testing.assert_close(aot.call(tiny_kernel, "tiny", x, 0.25), tiny_kernel(x, 0.25))
-    assert aot.pending() == [path] and aot._BUILDS[path] is None and not started
+    assert aot.pending() == [path] and workers._BUILDS[path] is None and not started
 
 
 def test_a_failed_background_build_warns_and_stays_eager(background):

@@ -10,7 +10,7 @@ PACKAGE = Path(torchdyn_arm.__file__).parent
 
 # docs/architecture.md, bottom up; a module may import its own layer's modules and those below
 LAYERS = [
-    {"_batch", "aot", "algebra"},
+    {"_batch", "aot", "workers", "algebra"},
     {"structure", "solver", "attitude", "joints", "quaternion", "wrench"},
     {"algorithms.model"},
     {"algorithms.kinematics"},

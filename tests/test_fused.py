@@ -387,7 +387,7 @@ def test_compile_failure_warns_and_falls_back_to_eager(monkeypatch, tmp_path):
     def broken(*args):
         raise RuntimeError("no C++ compiler")
 
-    monkeypatch.setattr(aot, "_build", broken)
+    monkeypatch.setattr(aot, "build", broken)
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
         q1, _ = vi.step(q, p, tau, wrenches)
     assert not aot.compile_enabled()

@@ -19,34 +19,32 @@ not).
 Kernels take no gradients (the callers pass detached tensors and attach implicit gradients themselves).
 
 **No call waits on the compiler** (:func:`background_enabled`, on unless ``TORCHDYN_ARM_BACKGROUND_COMPILE=0``):
-the first call of a signature without a package starts a worker process that builds it (``python -m
-torchdyn_arm.aot JOB``) and is served by the kernel's eager code, the same code on tensors; every later call
-checks whether the package is on disk and switches to it when it is. A lock file next to the package keeps two
-processes from building the same one; a worker outlives its parent, so the next process finds the package
-built. Long jobs that would run much slower eagerly than they wait (a fit) pass ``wait=True``, and
-:func:`foreground` makes every build in its block synchronous (``python -m torchdyn_arm.precompile`` uses it).
+the first call of a signature without a package starts a worker process that builds it
+(:mod:`torchdyn_arm.workers`) and is served by the kernel's eager code, the same code on tensors; every later
+call checks whether the package is on disk and switches to it when it is. Long jobs that would run much slower
+eagerly than they wait (a fit) pass ``wait=True``, and :func:`foreground` makes every build in its block
+synchronous (``python -m torchdyn_arm.precompile`` uses it).
 """
 
 from __future__ import annotations
 
 import ast
-import contextlib
 import hashlib
-import importlib
 import inspect
 import os
-import subprocess
 import sys
 import time
 import warnings
 
 import torch
 
+from . import workers
+from .workers import background_enabled, foreground, pending, wait_for_builds
+
 __all__ = ["call", "compiled", "compile_enabled", "background_enabled", "foreground", "pending", "wait_for_builds",
-           "cache_dir", "is_built"]
+           "cache_dir", "is_built", "build"]
 
 _ENV_FLAG = "TORCHDYN_ARM_COMPILE"
-_BACKGROUND_FLAG = "TORCHDYN_ARM_BACKGROUND_COMPILE"
 # inductor's default caps a fused kernel at 64 nodes; the unrolled step is a few hundred pointwise nodes, and one
 # loop over the batch is faster than several that store their intermediates between them
 _OPTIONS = {"max_fusion_size": 100_000, "cpp.enable_loop_tail_vec": False}
@@ -63,8 +61,6 @@ def _options(batch: int) -> dict:
 _PACKAGES: dict = {}  # package path -> (run, unflatten)
 _RUNNERS: dict = {}  # the exact shapes of a call -> its package's (run, unflatten)
 _BROKEN: list = []  # exceptions of failed compiles: after one, the process stays eager
-_BUILDS: dict = {}  # package path -> the worker process building it (None: another process's worker)
-_FOREGROUND = [0]  # depth of foreground() blocks
 
 
 class _Slot:
@@ -85,24 +81,6 @@ def compile_enabled() -> bool:
     (then the library runs its general eager code, with the same answers), and not after a failed compile in
     this process."""
     return os.environ.get(_ENV_FLAG, "1").lower() not in ("0", "false", "no", "off") and not _BROKEN
-
-
-def background_enabled() -> bool:
-    """Whether a missing package is built by a worker process while eager code serves the calls (module
-    docstring): on unless ``TORCHDYN_ARM_BACKGROUND_COMPILE`` is ``0``, and never inside :func:`foreground`."""
-    return (os.environ.get(_BACKGROUND_FLAG, "1").lower() not in ("0", "false", "no", "off")
-            and not _FOREGROUND[0])
-
-
-@contextlib.contextmanager
-def foreground():
-    """Within this block every missing package is built before the call returns (machine images, CI, a job
-    that would rather wait than run eagerly)."""
-    _FOREGROUND[0] += 1
-    try:
-        yield
-    finally:
-        _FOREGROUND[0] -= 1
 
 
 def cache_dir() -> str:
@@ -217,7 +195,9 @@ def _package_path(fn, template, tsig, options) -> str:
     return os.path.join(cache_dir(), name)
 
 
-def _build(fn, template, tensors: list, path: str, label, options) -> None:
+def build(fn, template, tensors: list, path: str, label, options) -> None:
+    """Export ``fn`` on the example ``tensors`` (the argument ``template``'s tensors, each non-1 dim dynamic) and
+    compile it with inductor's ``options`` into the package ``path`` (here, or in a worker process)."""
     print(f"torchdyn_arm: compiling {fn.__name__} for {label} (once per structure, dtype, device and batch size "
           f"1 or more; the package is kept in {cache_dir()})", file=sys.stderr, flush=True)
     dims = [{i: torch.export.Dim.AUTO for i, s in enumerate(t.shape) if s > 1} or None for t in tensors]
@@ -263,106 +243,13 @@ def _runner(fn, template, tensors: list, label, batch: int, wait: bool = True):
     if path not in _PACKAGES:
         if not os.path.exists(path):
             if wait or not background_enabled():
-                _build(fn, template, [t.contiguous() for t in tensors], path, label, options)
+                build(fn, template, [t.contiguous() for t in tensors], path, label, options)
             else:
-                _start_build(fn, template, tensors, path, label, options)
+                workers.start(fn, template, tensors, path, label, options)
                 return None
-        _BUILDS.pop(path, None)
+        workers.forget(path)
         _PACKAGES[path] = _load(path, tensors[0].device)
     return _PACKAGES[path]
-
-
-def _lock_holder(lock: str) -> int | None:
-    """The pid of the live process that holds ``lock``, or None (no lock, or its process is gone)."""
-    try:
-        with open(lock) as fh:
-            text = fh.read().strip()
-    except OSError:
-        return None
-    if not text:  # being written by the process that just created it, unless that was long ago
-        with contextlib.suppress(OSError):
-            if time.time() - os.path.getmtime(lock) < 10.0:
-                return os.getpid()
-        return None
-    try:
-        os.kill(int(text), 0)
-        return int(text)
-    except (OSError, ValueError):
-        return None
-
-
-def _start_build(fn, template, tensors: list, path: str, label, options) -> None:
-    """Have a worker process build ``path`` (once per process and path; not while another process's worker
-    holds its lock). A worker that has ended without the package has failed: its error is raised here."""
-    if path in _BUILDS:
-        worker = _BUILDS[path]
-        if worker is not None and worker.poll() is not None and not os.path.exists(path):
-            del _BUILDS[path]
-            err = f"{path[:-4]}.err"
-            message = open(err).read().strip() if os.path.exists(err) else f"exit status {worker.returncode}"
-            raise RuntimeError(f"the background build of {fn.__name__} failed: {message[-600:]}")
-        if worker is None and _lock_holder(f"{path[:-4]}.lock") is None and not os.path.exists(path):
-            del _BUILDS[path]  # the other process's worker is gone without the package: build it here
-        return
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    lock = f"{path[:-4]}.lock"
-    try:  # created exclusively: of two processes starting at once, one builds
-        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-    except FileExistsError:
-        if _lock_holder(lock) is not None:
-            _BUILDS[path] = None
-            return
-        with contextlib.suppress(OSError):
-            os.remove(lock)  # its holder is gone: the next call takes the lock over
-        return
-    job = f"{path[:-4]}.{os.getpid()}.job"
-    torch.save({"module": fn.__module__, "qualname": fn.__qualname__, "template": template, "label": label,
-                "tensors": [t.detach().contiguous() for t in tensors], "path": path, "options": options}, job)
-    print(f"torchdyn_arm: compiling {fn.__name__} for {label} in the background (eager code serves the calls "
-          f"until the package is in {cache_dir()})", file=sys.stderr, flush=True)
-    env = {**os.environ, _BACKGROUND_FLAG: "0"}
-    env["PYTHONPATH"] = os.pathsep.join(p for p in [*sys.path, env.get("PYTHONPATH", "")] if p)
-    with open(f"{path[:-4]}.log", "w") as log:
-        worker = subprocess.Popen([sys.executable, "-m", "torchdyn_arm.aot", job], stdout=log, stderr=log,
-                                  stdin=subprocess.DEVNULL, start_new_session=True, env=env)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(str(worker.pid))
-    _BUILDS[path] = worker
-
-
-def pending() -> list:
-    """Package paths that a worker process (of this process or another) is building now."""
-    return [p for p, w in _BUILDS.items() if not os.path.exists(p) and (w is None or w.poll() is None)]
-
-
-def wait_for_builds(timeout: float | None = None) -> bool:
-    """Wait until this process's background builds have ended (at most ``timeout`` s); True if none is left."""
-    end = None if timeout is None else time.monotonic() + timeout
-    for worker in [w for w in _BUILDS.values() if w is not None]:
-        try:
-            worker.wait(None if end is None else max(0.0, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            return False
-    return True
-
-
-def _work(job_path: str) -> None:
-    """The worker process: build the package a job file describes (``python -m torchdyn_arm.aot JOB``)."""
-    job = torch.load(job_path, weights_only=False)
-    path = job["path"]
-    try:
-        fn = importlib.import_module(job["module"])
-        for part in job["qualname"].split("."):
-            fn = getattr(fn, part)
-        _build(fn, job["template"], job["tensors"], path, job["label"], job["options"])
-    except BaseException as exc:
-        with open(f"{path[:-4]}.err", "w") as fh:
-            fh.write(f"{type(exc).__name__}: {exc}")
-        raise
-    finally:
-        for f in (job_path, f"{path[:-4]}.lock"):
-            with contextlib.suppress(OSError):
-                os.remove(f)
 
 
 def compiled(fn, label, *args, batch: int = 2):
@@ -433,7 +320,3 @@ def call(fn, label, *args, compile: bool = True, batch: int = 2, wait: bool = Fa
         _RUNNERS[key] = hit
     run, unflatten = hit
     return unflatten(run([t if t.is_contiguous() else t.contiguous() for t in tensors]))
-
-
-if __name__ == "__main__":  # a worker: run through the imported module, whose placeholders the job's templates use
-    importlib.import_module("torchdyn_arm.aot")._work(sys.argv[1])
