@@ -7,18 +7,20 @@ API (spaces, seeding, autoreset, rendering). One home for the physics keeps sing
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 import torch
 
 import torchdyn_arm as tda
-from torchdyn_arm import aot, fused, kernels, structure
+from torchdyn_arm import aot, kernels, structure
 from torchdyn_arm._batch import check_number
 from torchdyn_arm.calls import eager_code
 from torchdyn_arm.solver import DEFAULT_ITERS, default_tolerance
 
-__all__ = ["PendulumCore", "EnvConfig", "EnvNumbers", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS"]
+from .step import MAX_SPEED, EnvConfig, EnvNumbers, compiled_env_step, env_step, joint_torques
+
+__all__ = ["PendulumCore", "EnvConfig", "EnvNumbers", "env_step", "ACTUATION", "TASKS", "MODE_DEFAULTS", "START",
+           "MAX_SPEED", "checked_limits"]
 
 ACTUATION = {"full": (0, 1), "acrobot": (1,), "pendubot": (0,)}
 # Each actuation mode's defaults for the arguments left None. The under-actuated modes have their own so that
@@ -33,144 +35,46 @@ MODE_DEFAULTS = {
     "pendubot": {"torque_limit": 10.0, "push_magnitude": 1.5, "inertia": None, "hold_bonus": 0.0},
 }
 TASKS = ("swingup", "balance")
-#: per task, the start state's centre angles (rad) and the half width of its uniform draw (rad, rad/s): q and q̇
+#: the start state of each task, its centre angles in rad and the half width of its uniform draw (rad for q,
+#: rad/s for q̇)
 START = {"swingup": ((0.0, 0.0), 0.1), "balance": ((math.pi, 0.0), 0.05)}
-MAX_SPEED = 8 * math.pi  # rad/s: observation bound; beyond 4x this the state is treated as blown up
 
 
-class EnvConfig(NamedTuple):
-    """The static settings the compiled env step is specialized on (hashable): what changes its code."""
-
-    substeps: int
-    iters: int
-    task: str
-    joints: tuple
-
-
-class EnvNumbers(NamedTuple):
-    """The numbers that configure an env's step, runtime inputs of the compiled step (one package serves every
-    torque limit, cost, bonus, time step and joint limit): :meth:`tensor` packs them, :meth:`of` unpacks them."""
-
-    dt: float  # control period, s
-    torque_limit: float  # N·m
-    ctrl_cost: float
-    energy_cost: float
-    energy_top: float  # J, the energy of resting upright
-    energy_gap: float  # J, from hanging at rest to upright (0 without gravity: no energy term)
-    hold_bonus: float
-    length: float  # m, l1 + l2
-    success_steps: float  # control steps near the top that make a success
-    lower: tuple  # rad, per joint: the position limits (the chain's, -inf: none)
-    upper: tuple  # rad, per joint (inf: none)
-    max_velocity: tuple  # rad/s, per joint: the velocity limits (inf: none)
-
-    def tensor(self, dtype: torch.dtype, device) -> torch.Tensor:
-        """``(15,)`` tensor of the fields, in order (a per-joint field: its two entries)."""
-        flat = [float(v) for x in self for v in (x if isinstance(x, tuple) else (x,))]
-        return torch.tensor(flat, dtype=dtype, device=device)
-
-    @classmethod
-    def of(cls, numbers: torch.Tensor) -> EnvNumbers:
-        """The fields of a :meth:`tensor` ``(15,)``: 0-d tensors, and ``(2, 1)`` columns for the per-joint ones
-        (they broadcast against column-layout ``(2, N)`` states)."""
-        x = numbers.unbind(0)
-        return cls(*x[:9], numbers[9:11, None], numbers[11:13, None], numbers[13:15, None])
-
-
-def joint_torques(a: torch.Tensor, joints: tuple, limit: float) -> torch.Tensor:
-    """Joint torques ``(2, N)`` (N·m, column layout) of actions ``a (k, N)`` (column layout) in [-1, 1] on the
-    actuated joints."""
-    zero = torch.zeros_like(a[0])
-    return torch.stack([a[joints.index(j)] * limit if j in joints else zero for j in range(2)])
-
-
-def env_step(cfg: EnvConfig, numbers, st, P, physics, q, p, a, t, on_target, push_start, push_end, push_force,
-             tip_point):
-    """One control step of N envs, all on the device, as one function of tensors (the compiled unit).
-
-    Everything is in column layout (the env index last), so that the compiled step is one vectorized loop
-    over the envs: ``numbers (9,)`` the :class:`EnvNumbers` as a tensor; ``q, p (2, N)``; ``a (k, N)``
-    actions (clipped to [-1, 1] here); ``t, on_target (N,)`` int64 counters; pushes ``(K, N)`` start and end
-    times and ``(K, 2, N)`` forces;
-    ``physics(q, p, tau, (force, point)) -> (q, p, ok)`` advances one substep, with q and p as lists of
-    ``(N,)`` rows. Returns ``(q, p, t, on_target, packed (17, N))`` with packed = [obs (6), reward, terminated,
-    failed, is_success, push force (2), tip (2), t, on_target, limit_exceeded] (float64): the one device→host
-    copy of a step. An env whose joints leave their position or velocity limits terminates (a robot's safety
-    stop).
-    """
-    n = EnvNumbers.of(numbers)
-    a = a.clamp(-1.0, 1.0)  # out-of-bound actions are clipped, as Gymnasium users expect
-    tau = joint_torques(a, cfg.joints, n.torque_limit)
-    time = (t * n.dt).to(q.dtype)[None, :]
-    active = (push_start <= time + 1e-9) & (time + 1e-9 < push_end)  # (K, N)
-    force = (push_force * active.unsqueeze(1)).sum(0)  # (2, N) world force on the tip
-    q1, p1 = list(q), list(p)  # rows: nothing is materialized between the substeps
-    ok = torch.ones_like(q[0], dtype=torch.bool)
-    for _ in range(cfg.substeps):
-        q1, p1, good = physics(q1, p1, tau, (force, tip_point))
-        ok = ok & good
-    qd = fused.velocity(st, P, q1, p1, stack=False)
-    for x in (*q1, *p1, *qd):
-        ok = ok & torch.isfinite(x)
-    for x in qd:
-        ok = ok & (x.abs() < 4 * MAX_SPEED)
-    q1 = torch.where(ok, torch.stack(q1), q)  # a failed env keeps its last good state
-    p1 = torch.where(ok, torch.stack(p1), p)
-    qd = torch.where(ok, torch.stack(qd), fused.velocity(st, P, q1, p1))
-    t = t + 1
-    energy, tip = fused.energy_and_tip(st, P, q1, qd)
-    height = tip[1] / n.length  # in [-1, 1], 1 = straight up
-    dist = torch.sqrt(tip[0] * tip[0] + (tip[1] - n.length) ** 2)
-    near = dist < 0.1 * n.length
-    on_target = torch.where(near, on_target + 1, torch.zeros_like(on_target))
-    ctrl = n.ctrl_cost * (a * a).sum(0)
-    if cfg.task == "swingup":
-        reward = 0.5 * (1.0 + height) + near.to(q.dtype) - ctrl
-        # pumping towards the upright energy pays (without gravity there is no gap and no term)
-        gap = (energy - n.energy_top).abs() / torch.clamp(n.energy_gap, min=1e-12)
-        reward = reward - torch.where(n.energy_gap > 0, n.energy_cost * torch.clamp(gap, max=2.0), 0.0)
-        # inside the target circle, closer to the top pays more (the indicator is flat)
-        reward = reward + n.hold_bonus * torch.clamp(1.0 - dist / (0.1 * n.length), min=0.0)
-        terminated = torch.zeros_like(near)
-        success = on_target >= n.success_steps
-    else:
-        terminated = height < 0.75
-        reward = 1.0 - ctrl
-        success = ~terminated
-    exceeded = ((q1 < n.lower) | (q1 > n.upper) | (qd.abs() > n.max_velocity)).any(0)
-    terminated = terminated | exceeded
-    success = success & ~exceeded
-    failed = ~ok
-    reward = torch.where(failed, torch.zeros_like(reward), reward)
-    v = qd.clamp(-MAX_SPEED, MAX_SPEED)
-    c, s = torch.cos(q1), torch.sin(q1)
-    f = lambda x: x.to(q.dtype)
-    packed = torch.stack([c[0], s[0], c[1], s[1], v[0], v[1], reward, f(terminated), f(failed), f(success),
-                          force[0], force[1], tip[0], tip[1], f(t), f(on_target), f(exceeded)], 0)
-    return q1, p1, t, on_target, packed
-
-
-def fused_physics(st, P, h: float, iters: int, tol: float):
-    """The substep of the compiled env: the fused DEL kernel, ``ok`` where the fixed iterations met ``tol``."""
-
-    def physics(q, p, tau, wv):
-        q1, p1, err = fused.del_step(st, P, q, p, tau, wv, h, iters, stack=False)
-        return q1, p1, err <= tol
-
-    return physics
-
-
-def _compiled_env_step(cfg, numbers, st, P, tol, q, p, a, t, on_target, push_start, push_end, push_force,
-                       tip_point):
-    h = numbers[0] / cfg.substeps
-    return env_step(cfg, numbers, st, P, fused_physics(st, P, h, cfg.iters, tol), q, p, a, t, on_target,
-                    push_start, push_end, push_force, tip_point)
+def checked_limits(limits, task: str, torque_limit: float, joints: tuple) -> dict:
+    """The chain's joint limits (as :class:`torchdyn_arm.JointLimits` fields): the position and velocity ones
+    given (``limits``, a mapping with any of ``lower``, ``upper``, ``velocity``: 2 numbers each, or one for both
+    joints), the effort ones ``torque_limit`` (N·m) on the actuated ``joints`` (none on a passive one). The
+    position and velocity limits must leave room for the task's start states; ``ValueError`` naming them
+    otherwise."""
+    given = {} if limits is None else limits
+    if not isinstance(given, dict):
+        raise ValueError(f"limits must be a mapping with any of 'lower', 'upper', 'velocity', got {limits!r}")
+    if "effort" in given:
+        raise ValueError("limits must not give 'effort': the env's effort limit is torque_limit (N·m on the "
+                         f"actuated joints), got limits['effort'] = {given['effort']!r}")
+    unknown = sorted(set(given) - {"lower", "upper", "velocity"})
+    if unknown:
+        raise ValueError(f"limits must have keys among ['lower', 'upper', 'velocity'], got {unknown}")
+    inf = math.inf
+    effort = [torque_limit if j in joints else inf for j in range(2)]
+    checked = tda.JointLimits.of({**given, "effort": effort}, 2)
+    # the start states of reset
+    centre, w = START[task]
+    centre = torch.tensor(centre, dtype=torch.float64)
+    if bool(((checked.lower > centre - w) | (checked.upper < centre + w)).any()):
+        raise ValueError(f"limits.lower and limits.upper must contain the {task} task's start angles "
+                         f"{(centre - w).tolist()} to {(centre + w).tolist()} rad, got {checked.lower.tolist()} "
+                         f"and {checked.upper.tolist()}")
+    if bool((checked.velocity <= w).any()):
+        raise ValueError(f"limits.velocity must exceed the {task} task's start speeds ({w} rad/s), got "
+                         f"{checked.velocity.tolist()}")
+    return checked._asdict()
 
 
 class PendulumCore:
     """N forced double pendulums; one control step (substeps, pushes, reward, bookkeeping, observation) is one
-    call of :func:`env_step`: compiled with the fused DEL kernel by default, or eager on the library's general
-    integrator (``compile=False``, or ``TORCHDYN_ARM_COMPILE=0``; same numbers to ~1e-12).
+    call of :func:`~torchdyn_arm.envs.step.env_step`: compiled with the DEL step's kernel by default, or eager on
+    the library's general integrator (``compile=False``, or ``TORCHDYN_ARM_COMPILE=0``; same numbers to ~1e-12).
 
     Units: SI. Joint angles q (rad) from hanging down, counter-clockwise; the tip is the end of link 2.
     """
@@ -206,8 +110,9 @@ class PendulumCore:
         self.dtype = torch.float64
         self.joints = ACTUATION[actuation]
         self.torque_limit = float(defaults["torque_limit"] if torque_limit is None else torque_limit)
+        limits = checked_limits(limits, task, self.torque_limit, self.joints)
         self.chain = tda.double_pendulum(masses, lengths, com=com, inertia=inertia, gravity=gravity,
-                                         damping=damping, limits=self._limits(limits, task)).to(device=self.device)
+                                         damping=damping, limits=limits).to(device=self.device)
         self.length = float(sum(lengths))
         self.dt, self.substeps = float(dt), substeps
         # the general integrator: the eager path, and the fallback for envs whose fixed iterations missed tol
@@ -250,35 +155,6 @@ class PendulumCore:
         # the fast path's tolerance (the integrator's default), a tensor so that changing it does not recompile
         self.fast_tol = torch.tensor(default_tolerance(self.dtype), dtype=self.dtype, device=self.device)
         self._kernel = None  # the compiled env step (a function of the flat tensor arguments), set at first step
-
-    def _limits(self, limits, task: str) -> dict:
-        """The chain's joint limits: the position and velocity ones given (``limits``, a mapping with any of
-        ``lower``, ``upper``, ``velocity``: 2 numbers each, or one for both joints), the effort ones the torque
-        limit on the actuated joints (none on a passive one). The position and velocity limits must leave room
-        for the task's start states; ``ValueError`` naming them otherwise."""
-        given = {} if limits is None else limits
-        if not isinstance(given, dict):
-            raise ValueError(f"limits must be a mapping with any of 'lower', 'upper', 'velocity', got {limits!r}")
-        if "effort" in given:
-            raise ValueError("limits must not give 'effort': the env's effort limit is torque_limit (N·m on the "
-                             f"actuated joints), got limits['effort'] = {given['effort']!r}")
-        unknown = sorted(set(given) - {"lower", "upper", "velocity"})
-        if unknown:
-            raise ValueError(f"limits must have keys among ['lower', 'upper', 'velocity'], got {unknown}")
-        inf = math.inf
-        effort = [self.torque_limit if j in self.joints else inf for j in range(2)]
-        checked = tda.JointLimits.of({**given, "effort": effort}, 2)
-        # the start states of reset
-        centre, w = START[task]
-        centre = torch.tensor(centre, dtype=torch.float64)
-        if bool(((checked.lower > centre - w) | (checked.upper < centre + w)).any()):
-            raise ValueError(f"limits.lower and limits.upper must contain the {task} task's start angles "
-                             f"{(centre - w).tolist()} to {(centre + w).tolist()} rad, got {checked.lower.tolist()} "
-                             f"and {checked.upper.tolist()}")
-        if bool((checked.velocity <= w).any()):
-            raise ValueError(f"limits.velocity must exceed the {task} task's start speeds ({w} rad/s), got "
-                             f"{checked.velocity.tolist()}")
-        return checked._asdict()
 
     @property
     def q(self) -> torch.Tensor:
@@ -395,7 +271,7 @@ class PendulumCore:
         state = (self.qc, self.pc, a, self._t, self._on_target, self.push_start, self.push_end, self.push_force,
                  self.tip_point)
         if self._kernel is None:  # decided at the first step: the compiled package, or False (eager)
-            self._kernel = self._compiled() and aot.compiled(_compiled_env_step, ("env_step", self.cfg), self.cfg,
+            self._kernel = self._compiled() and aot.compiled(compiled_env_step, ("env_step", self.cfg), self.cfg,
                                                              self.numbers, self.st, self.P, self.fast_tol, *state,
                                                              batch=self.n) or False
         if self._kernel:

@@ -143,14 +143,32 @@ def test_every_system_validates_at_one_boundary():
 
 
 def test_modules_and_classes_stay_small():
-    """A reader takes in one module or class at a time: no module of the library or its envs over 450 lines and
-    no class over 275 (docstrings included); a model that grows splits by what it holds (serial/planar/spatial,
-    floating_system/rigid_body/floating_base)."""
+    """A reader takes in one module or class at a time: no module of the library or its envs over 400 lines and
+    no class over 250 (docstrings included); a module that grows splits by what it holds (serial/planar/spatial,
+    floating_system/rigid_body/floating_base, regressor/identification, envs step/core)."""
     roots = (PACKAGE, PACKAGE.parent / "envs")
     for path in (p for root in roots for p in root.rglob("*.py")):
         src = path.read_text()
-        assert len(src.splitlines()) <= 450, f"{path.name}: {len(src.splitlines())} lines"
+        assert len(src.splitlines()) <= 400, f"{path.name}: {len(src.splitlines())} lines"
         for node in ast.walk(ast.parse(src)):
             if isinstance(node, ast.ClassDef):
                 size = node.end_lineno - node.lineno + 1
-                assert size <= 275, f"{path.name}: class {node.name} has {size} lines"
+                assert size <= 250, f"{path.name}: class {node.name} has {size} lines"
+
+
+def test_the_step_drivers_go_through_the_dispatcher():
+    """The integrators, the fits, the environments and the training scripts step a system through
+    torchdyn_arm.kernels only: none of them imports a DEL kernel module (fused, fused_rigid, fused_floating)."""
+    kernel_modules = {"fused", "fused_rigid", "fused_floating"}
+    drivers = [PACKAGE / f"{m}.py" for m in ("integrators", "kernel_steps", "stepping", "rk4", "adjoint", "fitting",
+                                              "shooting", "identification", "newton")]
+    drivers += sorted((PACKAGE.parent / "envs").glob("*.py")) + sorted((PACKAGE.parent / "train").glob("*.py"))
+    for path in drivers:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = {(node.module or "").rsplit(".", 1)[-1]} | {a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                names = {a.name.rsplit(".", 1)[-1] for a in node.names}
+            else:
+                continue
+            assert not names & kernel_modules, f"{path.name} imports {sorted(names & kernel_modules)}"

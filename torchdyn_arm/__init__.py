@@ -16,7 +16,7 @@ from . import (
     testing,
 )
 from .chain import PlanarChain, SerialChain, SpatialChain, double_pendulum
-from .fitting import load_chain  # noqa: E402
+from .chain_files import load_chain
 from .floating import FloatingBaseChain, RigidBody
 from .integrators import VariationalIntegrator
 from .kinematics import Kinematics

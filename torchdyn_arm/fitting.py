@@ -27,12 +27,10 @@ damping. The fit is judged on ``M(q)``, ``G(q)`` and the bias forces over the wh
 from __future__ import annotations
 
 import functools
-import json
 import math
 import time
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -41,7 +39,8 @@ from . import calls, structure
 from . import identification as ident
 from . import shooting as S
 from ._batch import check_number
-from .chain import PlanarChain, SerialChain, SpatialChain
+from .chain import PlanarChain, SerialChain
+from .chain_files import load_chain, save_chain
 from .integrators import VariationalIntegrator
 from .recordings import Motion, load_motion, load_motions  # noqa: F401  (fitting.load_motion stays importable)
 
@@ -323,67 +322,6 @@ def fit_planar_chain(motion, lengths, *, gravity: float = 9.81, **kwargs) -> Fit
     check_number(gravity, "gravity")
     motions = load_motions(motion if isinstance(motion, (list, tuple)) else [motion])
     return fit_chain(motions, planar_guess(lengths, motions[0].q.shape[1], gravity), **kwargs)
-
-
-def _tolist(t: torch.Tensor):
-    return t.detach().cpu().to(torch.float64).tolist()
-
-
-def save_chain(chain: SerialChain, path, **extra) -> None:
-    """Write a chain (and any JSON-serialisable ``extra`` entries) to a JSON file :func:`load_chain` reads."""
-    d = {"type": type(chain).__name__, "a": _tolist(chain.a), "b": _tolist(chain.b), "mass": _tolist(chain.mass),
-         "inertia": _tolist(chain.inertia), "gravity": _tolist(chain.gravity), "base": _tolist(chain.base),
-         "damping": _tolist(chain.damping), "friction": _tolist(chain.friction),
-         "friction_velocity": _tolist(chain.friction_velocity), "armature": _tolist(chain.armature),
-         "limits": {k: _tolist(t) for k, t in chain.limits._asdict().items()},
-         "joint_types": list(chain.joint_types), "axes": _tolist(chain.axes)}
-    if isinstance(chain, SpatialChain):
-        d.update(rotations=_tolist(chain.rotations))
-    d.update(extra)
-    Path(path).write_text(json.dumps(d, indent=2))
-
-
-def load_chain(path) -> SerialChain:
-    """The chain saved by :func:`save_chain` (or by ``train.fit_params``)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"{path}: no such file" if not p.exists() else f"{path}: not a file")
-    try:
-        d = json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a chain JSON file ({exc})") from None
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: must hold a JSON object, got {type(d).__name__}")
-    kind = d.get("type")
-    if kind not in ("PlanarChain", "SpatialChain"):
-        raise ValueError(f"{path}: 'type' must be 'PlanarChain' or 'SpatialChain', got {kind!r}")
-    keys = ["a", "b", "mass", "inertia", "gravity", "base", "damping"] + (["axes", "rotations"]
-                                                                          if kind == "SpatialChain" else [])
-    missing = [k for k in keys if k not in d]
-    if missing:
-        raise ValueError(f"{path}: missing {missing} (a {kind} file has {keys})")
-
-    def f(k):
-        try:
-            return torch.tensor(d[k], dtype=torch.float64)
-        except (TypeError, ValueError, RuntimeError):
-            raise ValueError(f"{path}: {k!r} must be an array of numbers, got {d[k]!r}") from None
-
-    try:
-        common = {k: f(k) for k in keys[:7]}
-        common.update({k: f(k) for k in ("friction", "friction_velocity", "armature") if k in d})  # optional
-        if "joint_types" in d:
-            common["joint_types"] = d["joint_types"]
-        if "limits" in d:
-            limits = d["limits"]
-            if not isinstance(limits, dict):
-                raise ValueError(f"'limits' must be an object of arrays, got {limits!r}")
-            common["limits"] = {k: torch.tensor(v, dtype=torch.float64) for k, v in limits.items()}
-        if kind == "PlanarChain":
-            return PlanarChain(**common, **({"axes": f("axes")} if "axes" in d else {}))
-        return SpatialChain(axes=f("axes"), rotations=f("rotations"), **common)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
 
 
 def simulate_motion(chain: SerialChain, seconds: float = 6.0, rate: float = 100.0, noise: float = 1e-3,

@@ -25,6 +25,31 @@ from .wrench import Wrench
 __all__ = ["VariationalIntegrator"]
 
 
+def _check_options(constraints, tol, max_iters, on_failure, newton_jacobian, fast_iters, compile) -> float:
+    """Validates :class:`VariationalIntegrator`'s options (``ValueError`` naming the argument); returns the
+    largest batch that Newton differentiates by central differences (they win below a few thousand samples,
+    reverse passes above)."""
+    if constraints is not None and not callable(constraints):
+        raise ValueError(f"constraints must be a callable c(q) -> (..., m), got {type(constraints).__name__}")
+    if tol is not None and not (isinstance(tol, (int, float)) and tol > 0):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
+    if not isinstance(max_iters, int) or max_iters < 1:
+        raise ValueError(f"max_iters must be a positive int, got {max_iters!r}")
+    if on_failure not in ("raise", "flag"):
+        raise ValueError(f"on_failure must be 'raise' or 'flag', got {on_failure!r}")
+    if newton_jacobian not in ("auto", "differences", "autograd"):
+        raise ValueError(f"newton_jacobian must be 'auto', 'differences' or 'autograd', got {newton_jacobian!r}")
+    fd_max_batch = {"auto": 2048, "differences": float("inf"), "autograd": -1}[newton_jacobian]
+    if fast_iters is not None and not (isinstance(fast_iters, int) and not isinstance(fast_iters, bool)
+                                       and fast_iters >= 1):
+        raise ValueError(f"fast_iters must be a positive int or None, got {fast_iters!r}")
+    if compile not in (None, True, False):
+        raise ValueError(f"compile must be None, True or False, got {compile!r}")
+    if fast_iters is not None and constraints is not None:
+        raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
+    return fd_max_batch
+
+
 class VariationalIntegrator(Stepper):
     """Batched variational integrator of a chain's midpoint discrete Lagrangian (DESIGN.md §2).
 
@@ -108,29 +133,12 @@ class VariationalIntegrator(Stepper):
                  max_iters: int = 20, on_failure: str = "raise", newton_jacobian: str = "auto",
                  fast_iters: int | None = None, compile: bool | None = None):
         super().__init__(chain, dt)
-        if constraints is not None and not callable(constraints):
-            raise ValueError(f"constraints must be a callable c(q) -> (..., m), got {type(constraints).__name__}")
-        if tol is not None and not (isinstance(tol, (int, float)) and tol > 0):
-            raise ValueError(f"tol must be a positive number, got {tol!r}")
-        if not isinstance(max_iters, int) or max_iters < 1:
-            raise ValueError(f"max_iters must be a positive int, got {max_iters!r}")
-        if on_failure not in ("raise", "flag"):
-            raise ValueError(f"on_failure must be 'raise' or 'flag', got {on_failure!r}")
+        self.fd_max_batch = _check_options(constraints, tol, max_iters, on_failure, newton_jacobian, fast_iters,
+                                           compile)
         self.constraints = constraints
         self.tol = tol
         self.max_iters = max_iters
         self.on_failure = on_failure
-        if newton_jacobian not in ("auto", "differences", "autograd"):
-            raise ValueError(f"newton_jacobian must be 'auto', 'differences' or 'autograd', got {newton_jacobian!r}")
-        # differences win below a few thousand samples, reverse passes above
-        self.fd_max_batch = {"auto": 2048, "differences": float("inf"), "autograd": -1}[newton_jacobian]
-        if fast_iters is not None and not (isinstance(fast_iters, int) and not isinstance(fast_iters, bool)
-                                           and fast_iters >= 1):
-            raise ValueError(f"fast_iters must be a positive int or None, got {fast_iters!r}")
-        if compile not in (None, True, False):
-            raise ValueError(f"compile must be None, True or False, got {compile!r}")
-        if fast_iters is not None and constraints is not None:
-            raise ValueError("fast_iters is for unconstrained systems; leave it None with constraints")
         self.compile = compile
         # fused kernels, unconstrained: fixed-base chains (fused.py), free rigid bodies (fused_rigid.py), floating
         # bases carrying a chain (fused_floating.py)

@@ -22,8 +22,8 @@ from .solver import chord_iterations, newton_chord
 from .structure import Structure, split, system_kind
 
 __all__ = ["SYSTEMS", "JOINT_MODELS", "kernel_params", "parameter_batch", "batched_entries", "physics", "step_kernel",
-           "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "del_step_call", "split_step",
-           "shared_split_step", "del_jacobian_call"]
+           "jacobian_kernel", "adjoint_kernel", "rk4_kernel", "velocity_kernel", "energy_kernel", "del_step_call",
+           "split_step", "shared_split_step", "del_jacobian_call"]
 
 
 #: a chain's joint-model tensors, the last entries of its kernel parameters
@@ -101,9 +101,9 @@ def physics(st: Structure):
     return SYSTEMS[st.kind][0]
 
 
-def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv):
-    """The system's ``del_step``: ``(q1, p1, err)``."""
-    return physics(st).del_step(st, P, q0, p0, tau, wv, h, iters)
+def step_kernel(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, stack: bool = True):
+    """The system's ``del_step``: ``(q1, p1, err)`` (``stack=False``: ``q1``, ``p1`` as lists of rows)."""
+    return physics(st).del_step(st, P, q0, p0, tau, wv, h, iters, stack)
 
 
 def jacobian_kernel(st: Structure, h: float, P, q0, p0, q1, tau, wv):
@@ -121,9 +121,15 @@ def rk4_kernel(st: Structure, h: float, P, q, v, tau, wv):
     return fused.rk4_step(st, P, q, v, tau, wv, h)
 
 
-def velocity_kernel(st: Structure, P, q, p):
-    """The system's ``velocity``: ``(n, B)``."""
-    return physics(st).velocity(st, P, q, p)
+def velocity_kernel(st: Structure, P, q, p, stack: bool = True):
+    """The system's ``velocity``: ``(n, B)`` (``stack=False``: a list of rows)."""
+    return physics(st).velocity(st, P, q, p, stack)
+
+
+def energy_kernel(st: Structure, P, q, v):
+    """A chain's mechanical energy ``(B,)`` and its tip point (world, ``d`` rows) at column-layout ``q, v``
+    (:func:`torchdyn_arm.fused.energy_and_tip`)."""
+    return fused.energy_and_tip(st, P, q, v)
 
 
 def del_step_call(st: Structure, h: float, iters: int, P, q0, p0, tau, wv, tol: float, compile: bool = True,

@@ -26,7 +26,7 @@ from .parameters import JointLimits, Learnable, NonNegative, Positive, check_joi
 from .residual import on_tensors, vector
 from .wrench import Wrench, check_wrenches
 
-__all__ = ["SerialChain", "mass_from_blocks"]
+__all__ = ["SerialChain", "VectorConfigurations", "mass_from_blocks"]
 
 
 def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
@@ -35,7 +35,40 @@ def mass_from_blocks(K: torch.Tensor, MK: torch.Tensor) -> torch.Tensor:
     return K.reshape(*batch, links * w, dofs).transpose(-1, -2) @ MK.reshape(*MK.shape[:-3], links * w, dofs)
 
 
-class SerialChain(Boundary, Learnable, nn.Module):
+class VectorConfigurations:
+    """The configuration-space hooks of a fixed-base chain, whose configurations form a vector space
+    (:class:`~torchdyn_arm.floating_system.FloatingSystem` has the group's): sizes, retraction, midpoint rule."""
+
+    @property
+    def nq(self) -> int:
+        """Configuration size (= n for a fixed-base chain)."""
+        return self.num_dof
+
+    @property
+    def nv(self) -> int:
+        """Velocity (tangent) size (= n for a fixed-base chain)."""
+        return self.num_dof
+
+    @staticmethod
+    def retract(q: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
+        """Move a configuration by a tangent increment: ``q + dq`` (the group version lives in floating_system.py)."""
+        return q + dq
+
+    @staticmethod
+    def tangent_magnitude(q: torch.Tensor) -> torch.Tensor:
+        """Sizes of the tangent coordinates at ``q`` (they scale finite-difference steps): ``|q|``."""
+        return q.abs()
+
+    @staticmethod
+    def midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
+        """Midpoint ``q̄ = (q0 + q1)/2``, discrete velocity ``v = (q1 - q0)/h`` (each ``(..., n)``) and the
+        pullback ``(A, B) -> ((h/2) A - B, (h/2) A + B)`` of the step ``q0 → q1``: the vector midpoint rule
+        :func:`torchdyn_arm.residual.vector` on tensors; :func:`torchdyn_arm.discrete.del_residual` is written
+        against this hook."""
+        return on_tensors(vector, q0, q1, h)
+
+
+class SerialChain(VectorConfigurations, Boundary, Learnable, nn.Module):
     """Common dynamics of :class:`PlanarChain` and :class:`SpatialChain` (not instantiated directly); the calls
     validate their inputs by :class:`~torchdyn_arm.boundary.Boundary`.
 
@@ -118,36 +151,6 @@ class SerialChain(Boundary, Learnable, nn.Module):
 
     def _like(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return t.to(dtype=x.dtype, device=x.device)
-
-    # -- configuration space (a vector space here; floating systems override these hooks) ----------------------
-
-    @property
-    def nq(self) -> int:
-        """Configuration size (= n for a fixed-base chain)."""
-        return self._n
-
-    @property
-    def nv(self) -> int:
-        """Velocity (tangent) size (= n for a fixed-base chain)."""
-        return self._n
-
-    @staticmethod
-    def retract(q: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
-        """Move a configuration by a tangent increment: ``q + dq`` (the group version lives in floating_system.py)."""
-        return q + dq
-
-    @staticmethod
-    def tangent_magnitude(q: torch.Tensor) -> torch.Tensor:
-        """Sizes of the tangent coordinates at ``q`` (they scale finite-difference steps): ``|q|``."""
-        return q.abs()
-
-    @staticmethod
-    def midpoint(q0: torch.Tensor, q1: torch.Tensor, h: float):
-        """Midpoint ``q̄ = (q0 + q1)/2``, discrete velocity ``v = (q1 - q0)/h`` (each ``(..., n)``) and the
-        pullback ``(A, B) -> ((h/2) A - B, (h/2) A + B)`` of the step ``q0 → q1``: the vector midpoint rule
-        :func:`torchdyn_arm.residual.vector` on tensors; :func:`torchdyn_arm.discrete.del_residual` is written
-        against this hook."""
-        return on_tensors(vector, q0, q1, h)
 
     def mbar(self, like: torch.Tensor) -> torch.Tensor:
         """Per-link blocks of ``M̄ = blockdiag(m_i I_d, J_i)``: ``(n, w, w)``, in ``like``'s dtype/device."""
