@@ -359,12 +359,14 @@ def test_prismatic_joints_match_mujoco_and_pinocchio(kind, types):
     assert_oracle_matches(chain, q, qd, tau, M, qacc)
 
 
-def test_floating_base_with_a_sliding_arm_matches_mujoco_and_steps_on_its_kernels():
-    """A free base carrying a revolute-prismatic-revolute arm: M and the accelerations against MuJoCo's free
-    joint with a slide, the Lagrangian gradient against autograd of the Jacobian-form Lagrangian, and the DEL
-    step on the floating-base kernels (run eagerly) equal to the general adaptive solve."""
-    fb, q, v, tau = floating_matches_mujoco(sliding_chain("spatial", ["revolute", "prismatic", "revolute"], seed=8), 8)
-    assert structure.structure_of(fb).prismatic == (False, True, False)
+@pytest.mark.parametrize("types", [["revolute", "prismatic", "revolute"], ["prismatic", "revolute", "revolute"]])
+def test_floating_base_with_a_sliding_arm_matches_mujoco_and_steps_on_its_kernels(types):
+    """A free base carrying a revolute-prismatic-revolute arm (and one that slides first: its momentum is taken
+    about the base point, not the moving joint): M and the accelerations against MuJoCo's free joint with a
+    slide, the Lagrangian gradient against autograd of the Jacobian-form Lagrangian, and the DEL step on the
+    floating-base kernels (run eagerly) equal to the general adaptive solve."""
+    fb, q, v, tau = floating_matches_mujoco(sliding_chain("spatial", types, seed=8), 8)
+    assert structure.structure_of(fb).prismatic == tuple(t == "prismatic" for t in types)
     for got, want in zip(fb.lagrangian_gradient(q, v), FloatingJacobianForm(fb).lagrangian_gradient(q, v),
                          strict=True):
         torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-12)

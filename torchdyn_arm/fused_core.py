@@ -64,17 +64,19 @@ def joints_kernel(st, P, X, wv):
     return _stack([base, *kin.p[1:], kin.tip])
 
 
-def _partial_sums(xs):
-    out = [xs[0]]
-    for x in xs[1:]:
-        out.append(out[-1] + x)
+def _partial_sums(st, xs):
+    """Per link, the sum of ``xs`` over the joints that support it (its parent's sum plus its own)."""
+    out = []
+    for i, x in enumerate(xs):
+        k = st.parent(i)
+        out.append(x if k < 0 else out[k] + x)
     return out
 
 
 def fk_kernel(st, P, X, wv):
     """COM positions ``(B, n, d)`` and orientations: planar absolute angles ``(B, n)``, spatial link quaternions
-    ``(B, n, 4)`` by the recursion ``Q_i = Q_{i-1} (cos(q_i/2) F_i + sin(q_i/2) F_i [0; s_i])`` as in the
-    general code. ``X = (q,)`` planar, ``(q, QF)`` spatial (``QF``: :func:`quaternion_factors`)."""
+    ``(B, n, 4)`` by the recursion ``Q_i = Q_k (cos(q_i/2) F_i + sin(q_i/2) F_i [0; s_i])`` (``k`` the parent) as
+    in the general code. ``X = (q,)`` planar, ``(q, QF)`` spatial (``QF``: :func:`quaternion_factors`)."""
     n, q = st.n, X[0]
     Q = entries(q, n)
     kin = kinematics(st, unpack(st, P), Q)
@@ -82,33 +84,34 @@ def fk_kernel(st, P, X, wv):
     if st.kind == "planar":  # θ_i: the revolute joints' partial sums
         zero = torch.zeros_like(q[0])
         turns = [Dual(zero) if st.slides(i) else Q[i] for i in range(n)]
-        return com, _stack([zero + x.v for x in _partial_sums(turns)])
+        return com, _stack([zero + x.v for x in _partial_sums(st, turns)])
     Fq = tree(X[1], 3)
-    Qi, out = None, []
+    out = []
     for i in range(n):
         if st.slides(i):  # no turn: the joint frame's fixed rotation F_i
             local = tuple(Fq[i][0][k] for k in range(4))
         else:
             c, s = cos(0.5 * Q[i]), sin(0.5 * Q[i])
             local = tuple(c * Fq[i][0][k] + s * Fq[i][1][k] for k in range(4))
-        Qi = local if Qi is None else qmul(Qi, local)
-        out.append(Qi)
+        parent = st.parent(i)
+        out.append(local if parent < 0 else qmul(out[parent], local))
     return com, _stack(out)
 
 
 def jacobian_kernel(st, P, X, wv):
     """All-link kinematic Jacobian ``(B, w n, n)``, rows per link ``[ṙ_i (world); θ̇_i]`` (planar) or
-    ``[ṙ_i (world); ω_i (body)]`` (spatial): column j of link i is joint j's screw at the COM (zero for
-    j > i). ``X = (q,)``."""
+    ``[ṙ_i (world); ω_i (body)]`` (spatial): column j of link i is joint j's screw at the COM (zero unless
+    joint j supports link i, :meth:`~torchdyn_arm.structure.Structure.supports`: ``j > i`` in a chain).
+    ``X = (q,)``."""
     n, (q,) = st.n, X
     kin = kinematics(st, unpack(st, P), entries(q, n))
     zero = torch.zeros_like(q[0])
     w = 3 if st.kind == "planar" else 6
     rows = []
     for i in range(n):
-        cols = []
+        cols, moved = [], st.supports(i)
         for j in range(n):
-            if j > i:
+            if j not in moved:
                 cols.append([zero] * w)
                 continue
             arm = sub(kin.r[i], kin.p[j])

@@ -56,7 +56,7 @@ def floating_params(system, like: torch.Tensor, detach: bool = True) -> tuple:
 
 
 def _arm(st: Structure, wrenches=()) -> Structure:
-    return Structure("spatial", st.n, wrenches, st.has_tau, st.prismatic)
+    return Structure("spatial", st.n, wrenches, st.has_tau, st.prismatic, st.parents)
 
 
 def _wrenches(st, wv, back):
@@ -85,7 +85,7 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, da
     kin = kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
     plus = lambda x, y: x if y is None else add(x, y)
     kin = kin._replace(
-        w=[add(w, x) for x in kin.w],
+        w=[plus(w, x) for x in kin.w],
         rd=[plus(add(vb, cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
         pd=[plus(add(vb, cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
         zd=[plus(cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])

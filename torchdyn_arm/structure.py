@@ -15,8 +15,8 @@ import torch
 from .algebra import Dual, entries
 from .aot import compile_enabled
 
-__all__ = ["Structure", "KINDS", "system_kind", "structure_of", "flat_wrench", "wrench_values", "wrench_entries",
-           "trace_size", "split", "step_size", "DEFAULT_TRACE_BUDGET", "worth_compiling"]
+__all__ = ["Structure", "KINDS", "system_kind", "structure_of", "tree_structure", "flat_wrench", "wrench_values",
+           "wrench_entries", "trace_size", "split", "step_size", "DEFAULT_TRACE_BUDGET", "worth_compiling"]
 
 
 class Structure(NamedTuple):
@@ -27,10 +27,31 @@ class Structure(NamedTuple):
     wrenches: tuple  # per wrench: (link, has_torque, has_point)
     has_tau: bool
     prismatic: tuple = ()  # per joint of a chain: whether it slides (empty: every joint revolute)
+    parents: tuple = ()  # per link of a chain: its parent link, -1 on the base (empty: a serial chain, i - 1)
 
     def slides(self, j: int) -> bool:
         """Whether joint ``j`` of the chain is prismatic."""
         return bool(self.prismatic) and self.prismatic[j]
+
+    def parent(self, i: int) -> int:
+        """The parent of link ``i`` (-1: the base): ``i - 1`` in a serial chain, any earlier link in a tree."""
+        return self.parents[i] if self.parents else i - 1
+
+    def children(self, j: int) -> tuple:
+        """The links whose parent is ``j`` (-1: the roots, on the base), in order."""
+        if not self.parents:
+            return (j + 1,) if j + 1 < self.n else ()
+        return tuple(i for i, k in enumerate(self.parents) if k == j)
+
+    def supports(self, i: int) -> tuple:
+        """The joints that move link ``i``: its ancestors and itself, in order (``0 … i`` in a serial chain)."""
+        if not self.parents:
+            return tuple(range(i + 1))
+        out = []
+        while i >= 0:
+            out.append(i)
+            i = self.parents[i]
+        return tuple(reversed(out))
 
 
 #: the kinds of system the kernels serve (a model class declares its ``kind``)
@@ -54,6 +75,21 @@ def structure_of(chain, wrenches=(), tau=None) -> Structure:
     prismatic = chain.arm.prismatic if kind == "floating" else chain.prismatic if kind != "rigid" else ()
     return Structure(kind, n, tuple((w.link, w.torque is not None, w.point is not None) for w in wrenches),
                      tau is not None, prismatic if any(prismatic) else ())
+
+
+def tree_structure(kind: str, parents, wrenches=(), has_tau: bool = False, prismatic=()) -> Structure:
+    """The :class:`Structure` of a kinematic tree of ``len(parents)`` links (kind "planar" or "spatial"):
+    ``parents[i]`` is link i's parent, an earlier link or -1 (the base). Link i's joint sits at its parent's
+    distal point ``p_k + R_k (a_k + b_k)`` (a root's at the base point). ``ValueError`` unless each parent is
+    -1 or an earlier link."""
+    parents = tuple(parents)
+    if kind not in ("planar", "spatial"):
+        raise ValueError(f"kind must be 'planar' or 'spatial', got {kind!r}")
+    bad = [i for i, k in enumerate(parents) if not (isinstance(k, int) and -1 <= k < i)]
+    if not parents or bad:
+        raise ValueError(f"parents must list, per link i, -1 or an earlier link (< i), got {list(parents)}")
+    serial = parents == tuple(range(-1, len(parents) - 1))
+    return Structure(kind, len(parents), tuple(wrenches), has_tau, tuple(prismatic), () if serial else parents)
 
 
 def trace_size(st: Structure) -> int:

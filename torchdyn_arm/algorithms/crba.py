@@ -1,4 +1,5 @@
-"""The joint-space mass matrix of a serial chain by the composite-rigid-body algorithm (world frame)."""
+"""The joint-space mass matrix of a chain or kinematic tree by the composite-rigid-body algorithm (world
+frame)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,9 @@ def mass_matrix(st: Structure, P, q):
     With the subtree of link i lumped into one body (mass ``m``, first moment ``h = Σ m_k (r_k - o)``,
     rotational inertia ``I = Σ R_k J_k R_kᵀ + m_k [r_k - o]×ᵀ[r_k - o]×`` about ``o``), the momentum it gets
     from joint i's unit twist (angular ``z_i``, velocity of the point ``o`` ``u_i = (p_i - o) × z_i``) is
-    ``P = m u_i + z_i × h`` and ``L = I z_i + h × u_i``; ``M_ij = z_j · L + u_j · P`` for ``j ≤ i``.
+    ``P = m u_i + z_i × h`` and ``L = I z_i + h × u_i``; ``M_ij = z_j · L + u_j · P`` for the joints ``j`` that
+    support link i (:meth:`~torchdyn_arm.structure.Structure.supports`: ``j ≤ i`` in a serial chain), zero
+    between the branches of a tree.
     Plus the rotor inertia on the diagonal. O(n²) dot products, with a smaller trace than n forward-mode
     tangents of ``B = M q̇``."""
     n, planar = st.n, st.kind == "planar"
@@ -47,8 +50,11 @@ def mass_matrix(st: Structure, P, q):
             z.append(kin.z[j])
             u.append(cross(pj, kin.z[j]))
     M = [[None] * n for _ in range(n)]
-    m = h = inertia = None
+    bodies = [None] * n  # per link, its subtree lumped into one body about o: (mass, first moment, inertia)
     for i in reversed(range(n)):
+        body = None
+        for c in st.children(i):
+            body = _lump(body, bodies[c])
         r, mi = rel(kin.r[i]), K.mass[i]
         if planar:
             Ii = K.inertia[i] + mi * dot(r, r)
@@ -59,13 +65,7 @@ def mass_matrix(st: Structure, P, q):
             rr = dot(r, r)
             Ii = [[Iw[a][b] + mi * ((rr if a == b else 0.0) - r[a] * r[b]) for b in range(3)]
                   for a in range(3)]
-        hi = scale(mi, r)
-        m = mi if m is None else m + mi
-        h = hi if h is None else add(h, hi)
-        if planar:
-            inertia = Ii if inertia is None else inertia + Ii
-        else:
-            inertia = Ii if inertia is None else [[inertia[a][b] + Ii[a][b] for b in range(3)] for a in range(3)]
+        bodies[i] = m, h, inertia = _lump(body, (mi, scale(mi, r), Ii))
         if st.slides(i):  # the subtree translating along z_i: P = m z_i, L = h × z_i
             Pm, L = scale(m, u[i]), cross(h, u[i])
         elif planar:
@@ -74,11 +74,14 @@ def mass_matrix(st: Structure, P, q):
         else:
             Pm = add(scale(m, u[i]), cross(z[i], h))
             L = add(tuple(dot(inertia[a], z[i]) for a in range(3)), cross(h, u[i]))
-        for j in range(i + 1):  # M_ij = ω_j · L + u_j · P (a prismatic joint's twist has no ω)
+        for j in st.supports(i):  # M_ij = ω_j · L + u_j · P (a prismatic joint's twist has no ω), j ≤ i
             Mij = dot(u[j], Pm) if st.slides(j) else (L if planar else dot(z[j], L)) + dot(u[j], Pm)
             if i == j:  # the rotor's inertia
                 Mij = Mij + K.armature[i]
             M[i][j] = M[j][i] = batched(Mij.v, q)
+    if st.parents:  # a tree: zero between joints on different branches
+        zero = torch.zeros_like(q[0].v)
+        M = [[zero if x is None else x for x in row] for row in M]
     return M
 
 
@@ -86,3 +89,12 @@ def batched(x: torch.Tensor, q) -> torch.Tensor:
     """``x`` broadcast to the batch of ``q`` (n Duals): an entry that only parameters fix (two sliding joints'
     coupling ``m z_i · z_j``) is a 0-d tensor otherwise."""
     return x if x.dim() > 0 else x + torch.zeros_like(q[0].v)
+
+
+def _lump(x, y):
+    """Two bodies ``(mass, first moment, inertia)`` about the same point as one (``x`` None: ``y``)."""
+    if x is None:
+        return y
+    (m, h, I), (mi, hi, Ii) = x, y
+    inertia = I + Ii if not isinstance(I, list) else [[I[a][b] + Ii[a][b] for b in range(3)] for a in range(3)]
+    return m + mi, add(h, hi), inertia

@@ -1,9 +1,11 @@
-"""The forward kinematic recursion of a serial chain in the world frame: joint points, COMs, rotations, joint
-axes and, with velocities, their rates (:func:`kinematics`); a link point's position (:func:`link_point`).
+"""The forward kinematic recursion in the world frame: joint points, COMs, rotations, joint axes and, with
+velocities, their rates (:func:`kinematics`); a link point's position (:func:`link_point`).
 
-``R_i = R_{i-1} F_i S_i(q_i)`` for a revolute joint (``R_{i-1} F_i`` for a prismatic one, whose frame moves by
-``q_i z_i``), ``p_{i+1} = p_i + R_i (a_i + b_i)``, ``r_i = p_i + R_i a_i``; velocities by ``ω_i = ω_{i-1} + q̇_i z_i``
-and ``ẋ = ṗ_i + ω_i × (x - p_i)``. Planar chains: angles add up, ``e_z ×`` is :func:`~torchdyn_arm.algebra.perp`."""
+Over the parent array of the structure (:meth:`~torchdyn_arm.structure.Structure.parent`: ``k = i - 1`` for a
+serial chain, any ``k < i`` for a kinematic tree, -1 for a link on the base): ``R_i = R_k F_i S_i(q_i)`` for a
+revolute joint (``R_k F_i`` for a prismatic one, whose frame moves by ``q_i z_i``), ``p_i = p_k + R_k (a_k + b_k)``
+(the base point for a root), ``r_i = p_i + R_i a_i``; velocities by ``ω_i = ω_k + q̇_i z_i`` and
+``ẋ = ṗ_i + ω_i × (x - p_i)``. Planar chains: angles add up, ``e_z ×`` is :func:`~torchdyn_arm.algebra.perp`."""
 
 from __future__ import annotations
 
@@ -45,33 +47,39 @@ class Kin(NamedTuple):
 
 
 def kinematics(st: Structure, K: Params, q, v=None) -> Kin:
-    """The forward recursion at ``q`` (n Duals); without ``v`` the velocity entries are None."""
+    """The forward recursion at ``q`` (n Duals) over the links in their order, each from its parent's frame
+    (:meth:`~torchdyn_arm.structure.Structure.parent`; a root from the base); without ``v`` the velocity
+    entries are None. ``tip``: the last link's distal point."""
     n = st.n
     out = Kin([], [], [], [], [], [], [], [], None)
-    p, pd = K.base, None
+    ends = []  # per link: its distal point p_i + R_i (a_i + b_i), where its children's joints are, and its rate
     moving = lambda w, x: None if w is None else (scale(w, perp(x)) if st.kind == "planar" else cross(w, x))
 
-    def slide(i, z, zd):  # a prismatic joint: its link's frame moves by q_i z_i, at q̇_i z_i + q_i ż_i
-        nonlocal p, pd
+    def slide(i, p, pd, z, zd):  # a prismatic joint: its link's frame moves by q_i z_i, at q̇_i z_i + q_i ż_i
         p = add(p, scale(q[i], z))
         if v is not None:
             rate = scale(v[i], z) if zd is None else add(scale(v[i], z), scale(q[i], zd))
             pd = add_any(pd, rate)
+        return p, pd
 
     if st.kind == "planar":
-        th = w = None
-        c, s = 1.0, 0.0
+        angles = []  # per link its angle θ_i (None: no revolute joint up to it)
         for i in range(n):
+            k = st.parent(i)
+            p, pd = (K.base, None) if k < 0 else ends[k]
+            th, w = (None, None) if k < 0 else (angles[k], out.w[k])
+            c, s = (1.0, 0.0) if k < 0 else out.rot[k]
             z = zd = None
             if st.slides(i):  # the link keeps its angle; slides along R s_i
                 z = (c * K.axes[i][0] - s * K.axes[i][1], s * K.axes[i][0] + c * K.axes[i][1])
                 zd = moving(w, z) if v is not None else None
-                slide(i, z, zd)
+                p, pd = slide(i, p, pd, z, zd)
             else:
                 th = q[i] if th is None else th + q[i]
                 c, s = cos(th), sin(th)
                 if v is not None:
                     w = v[i] if w is None else w + v[i]
+            angles.append(th)
             ab = add(K.a[i], K.b[i])
             ra = (c * K.a[i][0] - s * K.a[i][1], s * K.a[i][0] + c * K.a[i][1])
             rab = (c * ab[0] - s * ab[1], s * ab[0] + c * ab[1])
@@ -80,36 +88,34 @@ def kinematics(st: Structure, K: Params, q, v=None) -> Kin:
                 rd = add_any(pd, moving(w, ra))
             for lst, x in zip(out[:8], (p, pd, add(p, ra), rd, w, (c, s), z, zd), strict=True):
                 lst.append(x)
-            p = add(p, rab)
-            if v is not None:
-                pd = add_any(pd, moving(w, rab))
-        return out._replace(tip=p)
+            ends.append((add(p, rab), add_any(pd, moving(w, rab)) if v is not None else None))
+        return out._replace(tip=ends[-1][0])
     E0, E1, E2 = K.E
-    R = Om = None
     for i in range(n):
-        if st.slides(i):  # R_i = R_{i-1} F_i (= E0 + E2 at q = 0)
-            E = tuple(tuple(E0[i][r][k] + E2[i][r][k] for k in range(3)) for r in range(3))
+        k = st.parent(i)
+        p, pd = (K.base, None) if k < 0 else ends[k]
+        R, Om = (None, None) if k < 0 else (out.rot[k], out.w[k])
+        if st.slides(i):  # R_i = R_k F_i (= E0 + E2 at q = 0)
+            E = tuple(tuple(E0[i][r][j] + E2[i][r][j] for j in range(3)) for r in range(3))
         else:
             c, s = cos(q[i]), sin(q[i])
-            E = tuple(tuple(E0[i][r][k] + s * E1[i][r][k] + c * E2[i][r][k] for k in range(3)) for r in range(3))
-        R = E if R is None else matmul(R, E)  # R_i = R_{i-1} F_i S_i(q_i)
+            E = tuple(tuple(E0[i][r][j] + s * E1[i][r][j] + c * E2[i][r][j] for j in range(3)) for r in range(3))
+        R = E if R is None else matmul(R, E)  # R_i = R_k F_i S_i(q_i), k the parent
         z = matvec(R, K.axes[i])
         ra, rab = matvec(R, K.a[i]), matvec(R, add(K.a[i], K.b[i]))
         zd = rd = None
         if v is not None:
-            zd = moving(Om, z)  # z_i turns with link i-1
+            zd = moving(Om, z)  # z_i turns with the parent link
         if st.slides(i):
-            slide(i, z, zd)
+            p, pd = slide(i, p, pd, z, zd)
         elif v is not None:
             Om = scale(v[i], z) if Om is None else add(Om, scale(v[i], z))
         if v is not None:
             rd = add_any(pd, moving(Om, ra))
         for lst, x in zip(out[:8], (p, pd, add(p, ra), rd, Om, R, z, zd), strict=True):
             lst.append(x)
-        p = add(p, rab)
-        if v is not None:
-            pd = add_any(pd, moving(Om, rab))
-    return out._replace(tip=p)
+        ends.append((add(p, rab), add_any(pd, moving(Om, rab)) if v is not None else None))
+    return out._replace(tip=ends[-1][0])
 
 
 def link_point(st: Structure, kin: Kin, link: int, point):

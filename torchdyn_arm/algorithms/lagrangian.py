@@ -1,8 +1,9 @@
-"""The Lagrangian gradient of a serial chain by subtree sums, O(n), in the world frame.
+"""The Lagrangian gradient of a chain or kinematic tree by subtree sums, O(n), in the world frame.
 
 With ``ξ_j`` the screw of joint j (axis ``z_j`` through ``p_j``) and ``h_i`` the spatial momentum of link i
 (linear ``m_i ṙ_i``, angular ``R_i J_i ω_i`` about its COM), summed over the subtree ``i ≥ j`` into the linear
-momentum ``P_j`` and the angular momentum ``Λ_j`` about ``p_j``:
+momentum ``P_j`` and the angular momentum ``Λ_j`` about ``p_j`` (a link's subtree: itself and its children's
+subtrees, :meth:`~torchdyn_arm.structure.Structure.children`):
 
 - ``∂L/∂q̇_j = z_j · Λ_j`` (= (M q̇)_j; a prismatic joint: ``z_j · P_j``), plus the rotor's ``a_j q̇_j``;
 - ``∂T/∂q_j = ż_j · Λ_j + (ṗ_j × z_j) · P_j`` (from ``∂T/∂q_j = Σ_{i≥j} h_iᵀ [V_j, ξ_j]``; planar:
@@ -51,7 +52,7 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
     ``gravity=False`` / ``damping=False`` leave those terms (damping: the joints' forces) out of A; ``v`` None:
     a body at rest, A is the generalized force alone (no velocity terms; B is None). ``kin``: the kinematics to
     use instead of ``kinematics`` (a moving base's, :mod:`torchdyn_arm.fused_floating`); ``totals``: also return the
-    chain's whole linear momentum and its angular momentum about the first joint, ``(A, B, P, Λ)``."""
+    chain's whole linear momentum and its angular momentum about the base point, ``(A, B, P, Λ)``."""
     n, planar = st.n, st.kind == "planar"
     K = unpack(st, P)
     if kin is None:
@@ -73,15 +74,21 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
             ang.append(matvec(R, tuple(dot(K.inertia[i][r], wb) for r in range(3))))
     loads = None if momentum_only else link_loads(st, K, kin, wv, gravity)
     A, B = [None] * n, [None] * n
-    Psum = Lam = Fsum = N = None  # subtree sums: momentum, angular momentum about p_j, force, moment about p_j
+    sums = [None] * n  # per link, its subtree's momentum, angular momentum about p_j, force, moment about p_j
     for j in reversed(range(n)):
         pj = kin.p[j]
-        if j < n - 1:  # move the moments of the subtree beyond joint j+1 from p_{j+1} to p_j
-            arm = sub(kin.p[j + 1], pj)
+        Psum = Lam = Fsum = N = None
+        for c in st.children(j):  # the subtrees beyond joint j's children, their moments moved from p_c to p_j
+            Pc, Lc, Fc, Nc = sums[c]
+            arm = sub(kin.p[c], pj)
             if not still:
-                Lam = add_any(Lam, cross(arm, Psum))
-            if not momentum_only and Fsum is not None:
-                N = add_any(N, cross(arm, Fsum))
+                Lam = add_any(add_any(Lam, Lc), cross(arm, Pc))
+                Psum = Pc if Psum is None else add(Psum, Pc)
+            if not momentum_only:
+                N = add_any(N, Nc)
+                if Fc is not None:
+                    N = add_any(N, cross(arm, Fc))
+                    Fsum = Fc if Fsum is None else add(Fsum, Fc)
         slides = st.slides(j)
         if not still:
             Lam = add_any(Lam, add_any(cross(sub(kin.r[j], pj), mom[j]), ang[j]))
@@ -89,6 +96,7 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
             own = dot(kin.z[j], Psum) if slides else Lam if planar else dot(kin.z[j], Lam)  # z_j · P_j, z_j · Λ_j
             B[j] = add_any(own, rotor_momentum(K.armature[j], v[j]))
         if momentum_only:
+            sums[j] = (Psum, Lam, None, None)
             continue
         for x, f, t in loads[j]:
             N = add_any(N, add_any(cross(sub(x, pj), f), t))
@@ -112,5 +120,13 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
         if tau is not None:
             a = add_any(a, Dual(tau[j]))
         A[j] = Dual(torch.zeros_like(kin.r[j][0].v)) if a is None else a
+        sums[j] = (Psum, Lam, Fsum, N)
     out = (None if momentum_only else A), (None if still else B)
-    return (*out, Psum, Lam) if totals else out
+    if not totals:
+        return out
+    Psum = Lam = None  # the roots' subtrees, about the base point
+    for c in st.children(-1):
+        Pc, Lc = sums[c][:2]
+        Lam = add_any(Lam, Lc) if kin.p[c] is K.base else add_any(add_any(Lam, Lc), cross(sub(kin.p[c], K.base), Pc))
+        Psum = Pc if Psum is None else add(Psum, Pc)
+    return (*out, Psum, Lam)

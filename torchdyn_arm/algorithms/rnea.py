@@ -1,5 +1,5 @@
-"""Inverse dynamics of a serial chain by the recursive Newton–Euler algorithm (world frame), and forward
-dynamics on it with the composite-rigid-body mass matrix."""
+"""Inverse dynamics of a chain or kinematic tree by the recursive Newton–Euler algorithm (world frame), and
+forward dynamics on it with the composite-rigid-body mass matrix."""
 
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
     world frame (``M`` with the rotor inertia): ``q``, ``v``, ``a`` (None: zero) n tangent-free Duals / tensors;
     ``damping=False`` leaves the joints' forces out.
 
-    Forward: angular velocities ``ω_i`` (from ``kinematics``), accelerations ``α_i = α_{i-1} + z_i q̈_i +
-    ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)`` from the base's
-    ``a(p_1) = -g`` (gravity as a fictitious base acceleration); per link ``f_i = m_i a(r_i)`` and the moment
+    Forward, each link from its parent k: angular velocities ``ω_i`` (from ``kinematics``), accelerations
+    ``α_i = α_k + z_i q̈_i + ż_i q̇_i`` and point accelerations ``a(x) = a(p_i) + α_i × (x - p_i) + ω_i × (ẋ - ṗ_i)``
+    from the base's ``a = -g`` (gravity as a fictitious base acceleration); per link ``f_i = m_i a(r_i)`` and the moment
     about its COM ``n_i = I_i α_i + ω_i × I_i ω_i`` (``I_i = R_i J_i R_iᵀ``). Backward: the subtree's force and
     moment about ``p_j`` (the external wrenches subtracted), ``τ_j = z_j · N_j``. About half the trace of a
     dual pass ``d/dt (M q̇) - ∂L/∂q`` of :func:`dynamics_terms`, so it compiles much faster."""
@@ -30,11 +30,27 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
     v = [x if isinstance(x, Dual) else Dual(x) for x in v]
     a = None if a is None else [x if isinstance(x, Dual) else Dual(x) for x in a]
     kin = kinematics(st, K, q, v)
-    acc_p = scale(-1.0, K.gravity)
-    f, nm = [], []
-    alpha = None
+    gravity = scale(-1.0, K.gravity)
+    f, nm, acc, alphas = [], [], [], []  # per link: inertial force and moment, a(p_i), α_i
     for i in range(n):
         w = kin.w[i]
+        k = st.parent(i)
+        if k < 0:
+            acc_p, alpha = gravity, None
+        else:  # a(p_i) of the point of the parent link k where p_i is
+            acc_p, alpha, wk = acc[k], alphas[k], kin.w[k]
+            arm = sub(kin.p[i], kin.p[k])
+            if planar:
+                if wk is not None:
+                    acc_p = add(acc_p, scale(-(wk * wk), arm))
+                if alpha is not None:
+                    acc_p = add(acc_p, scale(alpha, perp(arm)))
+            else:
+                if wk is not None:
+                    rel_v = kin.pd[i] if kin.pd[k] is None else sub(kin.pd[i], kin.pd[k])
+                    acc_p = add(acc_p, cross(wk, rel_v))
+                if alpha is not None:
+                    acc_p = add(acc_p, cross(alpha, arm))
         if st.slides(i):  # the frame slides: a(p_i) gains q̈_i z_i and the Coriolis term 2 q̇_i ω × z_i (in the
             # spatial recursion one of the two came with the velocity difference of the step to p_i)
             if a is not None:
@@ -66,33 +82,25 @@ def inverse_dynamics(st: Structure, P, q, v, a=None, wv=(), damping: bool = True
             mom = None if w is None else cross(w, inertia(w))
             nm.append(mom if alpha is None else add_any(inertia(alpha), mom))
         f.append(scale(K.mass[i], acc_r))
-        if i < n - 1:  # a(p_{i+1}) of the point of link i where p_{i+1} is
-            nxt = kin.p[i + 1]
-            arm = sub(nxt, kin.p[i])
-            if planar:
-                if w is not None:
-                    acc_p = add(acc_p, scale(-(w * w), arm))
-                if alpha is not None:
-                    acc_p = add(acc_p, scale(alpha, perp(arm)))
-            else:
-                if w is not None:
-                    rel_v = kin.pd[i + 1] if kin.pd[i] is None else sub(kin.pd[i + 1], kin.pd[i])
-                    acc_p = add(acc_p, cross(w, rel_v))
-                if alpha is not None:
-                    acc_p = add(acc_p, cross(alpha, arm))
+        acc.append(acc_p)
+        alphas.append(alpha)
     loads = link_loads(st, K, kin, wv, gravity=False)
     tau = [None] * n
-    F = N = None
+    sums = [None] * n  # per link, its subtree's force and moment about p_j
     for j in reversed(range(n)):
         pj = kin.p[j]
-        if j < n - 1:
-            N = add_any(N, cross(sub(kin.p[j + 1], pj), F))
+        F = N = None
+        for c in st.children(j):
+            Fc, Nc = sums[c]
+            N = add_any(add_any(N, Nc), cross(sub(kin.p[c], pj), Fc))
+            F = Fc if F is None else add(F, Fc)
         N = add_any(N, add_any(cross(sub(kin.r[j], pj), f[j]), nm[j]))
         F = f[j] if F is None else add(F, f[j])
         for x, fe, te in loads[j]:  # external wrenches act against the inertial forces
             ext = add_any(cross(sub(x, pj), fe), te)
             N = add_any(N, -ext if planar else scale(-1.0, ext))
             F = sub(F, fe)
+        sums[j] = (F, N)
         if st.slides(j):  # the force along the sliding axis
             t = dot(kin.z[j], F)
         else:
