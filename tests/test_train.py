@@ -145,3 +145,34 @@ def test_controller_holds_its_output_for_the_control_period_and_checks_its_input
     np.testing.assert_array_equal(batch(0.05, -x), [[-6.0, 0.0], [6.0, 0.0], [-6.0, 0.0]])
     with pytest.raises(ValueError, match="config.json and model.zip"):
         load_controller(tmp_path)
+
+
+def test_a_zoo_sweep_runs_on_two_workers_that_share_one_storage(tmp_path):
+    """A hyperparameter sweep across processes (or machines) through Optuna: two ``rl_zoo3.train -optimize``
+    workers on one study in one storage (a journal file here; a database URL across machines) each run a
+    trial of the shipped SAC search, and the study holds both, each with its own sampled hyperparameters."""
+    optuna = pytest.importorskip("optuna")
+    pytest.importorskip("rl_zoo3")
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    storage = str(tmp_path / "sweep.log")
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "torchdyn_arm/ForcedDoublePendulum-v1",
+           "--gym-packages", "torchdyn_arm", "-conf", str(root / "train/zoo/sac.yml"), "-n", "200", "-optimize",
+           "--n-trials", "1", "--n-evaluations", "1", "--eval-episodes", "1", "--sampler", "random",
+           "--pruner", "none", "--no-optim-plots", "--storage", storage, "--study-name", "sweep", "--device", "cpu",
+           "--env-kwargs", "compile:False", "max_episode_steps:50", "-f", str(tmp_path / "logs")]
+    env = {**os.environ, "TORCHDYN_ARM_COMPILE": "0", "CUDA_VISIBLE_DEVICES": ""}
+    workers = [subprocess.Popen([*cmd, "--seed", str(k)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True) for k in range(2)]
+    for w in workers:
+        out, _ = w.communicate(timeout=600)
+        assert w.returncode == 0, out[-3000:]
+    backend = optuna.storages.journal.JournalFileBackend(storage)
+    study = optuna.load_study(study_name="sweep", storage=optuna.storages.JournalStorage(backend))
+    done = study.get_trials(states=[optuna.trial.TrialState.COMPLETE])
+    assert len(done) == 2, [t.state for t in study.trials]
+    assert done[0].params != done[1].params and all(np.isfinite(t.value) for t in done)
