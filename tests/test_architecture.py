@@ -60,11 +60,15 @@ def test_the_del_residual_is_assembled_once():
         assert "del_residual(" in (PACKAGE / f"{kernels}.py").read_text(), kernels
 
 
-def module_imports(path: Path, package: str = "") -> set[str]:
+def module_imports(path: Path, package: str = "", nested: bool = False) -> set[str]:
     """The package modules ``path`` imports at module level (``from . import x``, ``from .x import y``,
-    ``from ..x import y`` in a subpackage), named relative to ``torchdyn_arm`` (``algorithms.crba``)."""
+    ``from ..x import y`` in a subpackage), named relative to ``torchdyn_arm`` (``algorithms.crba``); with
+    ``nested`` also those imported inside functions (but a module ``__getattr__``'s: the forwarders of
+    deprecated names to their new homes)."""
     out = set()
-    for node in ast.parse(path.read_text()).body:
+    tree = ast.parse(path.read_text())
+    body = [n for n in tree.body if not (isinstance(n, ast.FunctionDef) and n.name == "__getattr__")]
+    for node in (x for n in body for x in ast.walk(n)) if nested else tree.body:
         if not isinstance(node, ast.ImportFrom) or node.level == 0:
             continue
         prefix = (package + ".") if node.level == 1 and package else ""
@@ -76,11 +80,11 @@ def module_imports(path: Path, package: str = "") -> set[str]:
     return out
 
 
-def graph() -> dict[str, set[str]]:
+def graph(nested: bool = False) -> dict[str, set[str]]:
     mods = {p.stem: (p, "") for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
     mods |= {f"algorithms.{p.stem}": (p, "algorithms") for p in (PACKAGE / "algorithms").glob("*.py")
              if p.stem != "__init__"}
-    return {m: module_imports(p, pkg) & set(mods) for m, (p, pkg) in mods.items()}
+    return {m: module_imports(p, pkg, nested) & set(mods) for m, (p, pkg) in mods.items()}
 
 
 def test_module_imports_have_no_cycle():
@@ -102,7 +106,8 @@ def test_module_imports_have_no_cycle():
 
 
 def test_kernel_layers_import_only_downwards():
-    g = graph()
+    """Also inside functions: a call-time import from a higher layer is the same dependency, hidden."""
+    g = graph(nested=True)
     level = {m: i for i, layer in enumerate(LAYERS) for m in layer}
     for m, i in level.items():
         assert m in g, f"{m}.py is named in the layering but does not exist"

@@ -13,7 +13,7 @@ import torch
 
 __all__ = ["Dual", "sin", "cos", "sqrt", "recip", "tanh", "add", "sub", "scale", "dot", "cross", "perp", "matvec",
            "tmatvec", "matmul", "qmul", "qconj", "qrotate", "qexp", "solve", "max_of", "sum_of", "add_any",
-           "entries", "tree", "seed"]
+           "entries", "tree", "seed", "stack_entries"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -277,3 +277,25 @@ def tree(t: torch.Tensor, dims: int, slots=None):
 def seed(x, k: int):
     """Duals of ``x`` (n tensors) with unit tangents ``e_i`` in ``k = n`` slots."""
     return [Dual(xi, tuple(1.0 if j == i else None for j in range(k))) for i, xi in enumerate(x)]
+
+
+def stack_entries(rows):
+    """Nested lists of ``(B,)`` tensors or Duals → one tensor ``(B, *shape)``, by one stack of all the
+    entries: inductor then writes each entry straight into the output from the fused loop (nested stacks
+    stored each inner stack and copied it, in a loop of its own: 16 loops instead of 1 for the 7-link FK)."""
+    leaves, shape = [], []
+
+    def walk(x, depth):
+        if isinstance(x, (list, tuple)):
+            if len(shape) == depth:
+                shape.append(len(x))
+            for y in x:
+                walk(y, depth + 1)
+        else:
+            leaves.append(x.v if isinstance(x, Dual) else x)
+
+    walk(rows, 0)
+    if len({x.dim() for x in leaves}) > 1:  # entries only parameters fix (behind sliding joints) are 0-d
+        leaves = torch.broadcast_tensors(*leaves)
+    out = torch.stack(leaves, -1)
+    return out.reshape(*out.shape[:-1], *shape)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 
 from .algebra import Dual, dot, entries, seed, solve, sum_of
-from .algorithms.crba import mass_matrix
+from .algorithms.crba import mass_kernel, mass_matrix
 from .algorithms.kinematics import kinematics
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import unpack
@@ -95,7 +95,7 @@ def _dense_residual(st, P, q0, p0, z, tau, wv, h):
 
 def warm_kernel(st: Structure, h: float, P, q0, p0, M, tau, wv):
     """The warm start ``q0 + h q̇ + h²/2 q̈`` ``(n, B)`` of :func:`del_step` from the mass matrix ``M (B, n, n)``
-    (:func:`torchdyn_arm.fused_core.mass_kernel`): ``q̇ = M⁻¹ p0``, ``q̈ = M⁻¹ (τ - b)`` with ``b`` the recursive
+    (:func:`torchdyn_arm.algorithms.crba.mass_kernel`): ``q̇ = M⁻¹ p0``, ``q̈ = M⁻¹ (τ - b)`` with ``b`` the recursive
     Newton–Euler bias (damping and wrenches included)."""
     n = st.n
     Mr = [[M[:, i, j] for j in range(n)] for i in range(n)]
@@ -137,8 +137,6 @@ NEWTON = 1
 def warm_start(run, st, h, P, q0, p0, tau, wv):
     """A chain's split-step warm start: the mass matrix (the package ``mass_matrix`` uses), then
     :func:`warm_kernel` (``run(kernel, *args)`` calls a kernel)."""
-    from .fused_core import mass_kernel
-
     M = run(mass_kernel, st._replace(wrenches=(), has_tau=False), P, (q0,), ())
     return run(warm_kernel, st, h, P, q0, p0, M, tau, wv)
 

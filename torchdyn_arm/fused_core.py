@@ -16,8 +16,8 @@ import warnings
 
 import torch
 
-from .algebra import Dual, cos, cross, entries, qmul, sin, solve, sub, tmatvec, tree
-from .algorithms.crba import mass_matrix
+from .algebra import Dual, cos, cross, entries, qmul, sin, solve, stack_entries, sub, tmatvec, tree
+from .algorithms.crba import mass_kernel
 from .algorithms.kinematics import kinematics
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import unpack
@@ -33,35 +33,13 @@ __all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "mass_kernel", "lagr
 # ``wv`` the wrench values and ``flags`` static bools; every static setting is baked into the package
 
 
-def _stack(rows):
-    """Nested lists of ``(B,)`` tensors or Duals → one tensor ``(B, *shape)``, by one stack of all the
-    entries: inductor then writes each entry straight into the output from the fused loop (nested stacks
-    stored each inner stack and copied it, in a loop of its own: 16 loops instead of 1 for the 7-link FK)."""
-    leaves, shape = [], []
-
-    def walk(x, depth):
-        if isinstance(x, (list, tuple)):
-            if len(shape) == depth:
-                shape.append(len(x))
-            for y in x:
-                walk(y, depth + 1)
-        else:
-            leaves.append(x.v if isinstance(x, Dual) else x)
-
-    walk(rows, 0)
-    if len({x.dim() for x in leaves}) > 1:  # entries only parameters fix (behind sliding joints) are 0-d
-        leaves = torch.broadcast_tensors(*leaves)
-    out = torch.stack(leaves, -1)
-    return out.reshape(*out.shape[:-1], *shape)
-
-
 def joints_kernel(st, P, X, wv):
     """Joint positions and the tip, ``(B, n + 1, d)``; ``X = (q,)``."""
     (q,) = X
     kin = kinematics(st, unpack(st, P), entries(q, st.n))
     zero = torch.zeros_like(q[0])
     base = [zero + x.v for x in kin.p[0]]  # the base joint, broadcast to the batch
-    return _stack([base, *kin.p[1:], kin.tip])
+    return stack_entries([base, *kin.p[1:], kin.tip])
 
 
 def _partial_sums(st, xs):
@@ -80,11 +58,11 @@ def fk_kernel(st, P, X, wv):
     n, q = st.n, X[0]
     Q = entries(q, n)
     kin = kinematics(st, unpack(st, P), Q)
-    com = _stack(kin.r)
+    com = stack_entries(kin.r)
     if st.kind == "planar":  # θ_i: the revolute joints' partial sums
         zero = torch.zeros_like(q[0])
         turns = [Dual(zero) if st.slides(i) else Q[i] for i in range(n)]
-        return com, _stack([zero + x.v for x in _partial_sums(st, turns)])
+        return com, stack_entries([zero + x.v for x in _partial_sums(st, turns)])
     Fq = tree(X[1], 3)
     out = []
     for i in range(n):
@@ -95,7 +73,7 @@ def fk_kernel(st, P, X, wv):
             local = tuple(c * Fq[i][0][k] + s * Fq[i][1][k] for k in range(4))
         parent = st.parent(i)
         out.append(local if parent < 0 else qmul(out[parent], local))
-    return com, _stack(out)
+    return com, stack_entries(out)
 
 
 def jacobian_kernel(st, P, X, wv):
@@ -123,12 +101,7 @@ def jacobian_kernel(st, P, X, wv):
                 z = kin.z[j]
                 cols.append([x.v for x in (*cross(z, arm), *tmatvec(kin.rot[i], z))])
         rows.extend([c[k] for c in cols] for k in range(w))
-    return _stack(rows)
-
-
-def mass_kernel(st, P, X, wv):
-    """``M(q)`` ``(B, n, n)``; ``X = (q,)``."""
-    return _stack(mass_matrix(st, P, entries(X[0], st.n)))
+    return stack_entries(rows)
 
 
 def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):
@@ -136,7 +109,7 @@ def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):
     forces): :func:`torchdyn_arm.algorithms.lagrangian.dynamics_terms`. ``X = (q, q̇)``."""
     q, v = X
     A, B = dynamics_terms(st, P, entries(q, st.n), entries(v, st.n), momentum_only=momentum_only, damping=False)
-    return _stack(B) if momentum_only else _stack([A, B])
+    return stack_entries(B) if momentum_only else stack_entries([A, B])
 
 
 def solve_kernel(st, P, X, wv):
@@ -148,7 +121,7 @@ def solve_kernel(st, P, X, wv):
     n = st.n
     F = [friction_force(K.damping[i].v, K.friction[i].v, K.friction_velocity[i].v, v[i]) for i in range(n)]
     rhs = [F[i] - b[i] + (0.0 if tau is None else tau[i]) for i in range(n)]
-    return _stack(solve([[M[:, i, j] for j in range(n)] for i in range(n)], rhs))
+    return stack_entries(solve([[M[:, i, j] for j in range(n)] for i in range(n)], rhs))
 
 
 def inverse_dynamics_kernel(st, P, X, wv, damping: bool = True):
@@ -157,7 +130,7 @@ def inverse_dynamics_kernel(st, P, X, wv, damping: bool = True):
     ``damping=False`` and no wrenches)."""
     q, v, a = X
     n = st.n
-    return _stack(inverse_dynamics(st, P, entries(q, n), list(v.unbind(0)),
+    return stack_entries(inverse_dynamics(st, P, entries(q, n), list(v.unbind(0)),
                                          None if a is None else list(a.unbind(0)), wv, damping))
 
 
@@ -165,7 +138,7 @@ def force_kernel(st, P, X, wv, gravity: bool = False):
     """Generalized forces of a chain at rest ``(B, n)``: of the wrenches (``gravity=False``), or ``-G(q)``
     (``gravity=True``, no wrenches). ``X = (q,)``."""
     A, _ = dynamics_terms(st, P, entries(X[0], st.n), None, None, wv, gravity=gravity, damping=False)
-    return _stack(A)
+    return stack_entries(A)
 
 
 def quaternion_factors(chain, like: torch.Tensor, detach: bool = True) -> torch.Tensor:

@@ -8,6 +8,7 @@ of its kernels, so nothing tests what a model looks like.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -41,17 +42,26 @@ class Structure(NamedTuple):
         """The links whose parent is ``j`` (-1: the roots, on the base), in order."""
         if not self.parents:
             return (j + 1,) if j + 1 < self.n else ()
-        return tuple(i for i, k in enumerate(self.parents) if k == j)
+        return _tree(self.parents)[0][j + 1]
 
     def supports(self, i: int) -> tuple:
         """The joints that move link ``i``: its ancestors and itself, in order (``0 … i`` in a serial chain)."""
         if not self.parents:
             return tuple(range(i + 1))
-        out = []
-        while i >= 0:
-            out.append(i)
-            i = self.parents[i]
-        return tuple(reversed(out))
+        return _tree(self.parents)[1][i]
+
+
+@functools.cache
+def _tree(parents: tuple) -> tuple:
+    """A parent array's children (index ``j + 1`` for parent ``j``, -1 first) and supports, per link: computed
+    once per tree, as the recursions ask for them at every node."""
+    n = len(parents)
+    children = tuple(tuple(i for i, k in enumerate(parents) if k == j) for j in range(-1, n))
+    supports = []
+    for i in range(n):
+        k = parents[i]
+        supports.append((*(supports[k] if k >= 0 else ()), i))
+    return children, tuple(supports)
 
 
 #: the kinds of system the kernels serve (a model class declares its ``kind``)

@@ -9,16 +9,18 @@ from ..algebra import (
     add,
     cross,
     dot,
+    entries,
     matmul,
     perp,
     scale,
+    stack_entries,
     sub,
 )
 from ..structure import Structure
 from .kinematics import kinematics
 from .model import unpack
 
-__all__ = ["mass_matrix", "batched"]
+__all__ = ["mass_matrix", "mass_kernel", "batched"]
 
 
 def mass_matrix(st: Structure, P, q):
@@ -83,6 +85,13 @@ def mass_matrix(st: Structure, P, q):
         zero = torch.zeros_like(q[0].v)
         M = [[zero if x is None else x for x in row] for row in M]
     return M
+
+
+def mass_kernel(st: Structure, P, X, wv):
+    """:func:`mass_matrix` as a kernel (:mod:`torchdyn_arm.fused_core`'s calling convention): ``M(q)``
+    ``(B, n, n)``; ``X = (q,)`` in column layout ``(n, B)``. The public ``mass_matrix`` call and the chain's DEL
+    warm start run it (one package)."""
+    return stack_entries(mass_matrix(st, P, entries(X[0], st.n)))
 
 
 def batched(x: torch.Tensor, q) -> torch.Tensor:

@@ -127,6 +127,8 @@ def dynamics_terms(st: Structure, P, q, v, tau=None, wv=(), momentum_only: bool 
     Psum = Lam = None  # the roots' subtrees, about the base point
     for c in st.children(-1):
         Pc, Lc = sums[c][:2]
-        Lam = add_any(Lam, Lc) if kin.p[c] is K.base else add_any(add_any(Lam, Lc), cross(sub(kin.p[c], K.base), Pc))
+        Lam = add_any(Lam, Lc)
+        if st.slides(c):  # a revolute root's joint is the base point; a sliding one has moved off it
+            Lam = add_any(Lam, cross(sub(kin.p[c], K.base), Pc))
         Psum = Pc if Psum is None else add(Psum, Pc)
     return (*out, Psum, Lam)
