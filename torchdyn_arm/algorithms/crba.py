@@ -88,9 +88,9 @@ def mass_matrix(st: Structure, P, q):
 
 
 def mass_kernel(st: Structure, P, X, wv):
-    """:func:`mass_matrix` as a kernel (:mod:`torchdyn_arm.fused_core`'s calling convention): ``M(q)``
-    ``(B, n, n)``; ``X = (q,)`` in column layout ``(n, B)``. The public ``mass_matrix`` call and the chain's DEL
-    warm start run it (one package)."""
+    """:func:`~torchdyn_arm.algorithms.crba.mass_matrix` as a kernel (:mod:`torchdyn_arm.fused_core`'s calling
+    convention): ``M(q)`` ``(B, n, n)``; ``X = (q,)`` in column layout ``(n, B)``. The public ``mass_matrix`` call
+    and the chain's DEL warm start run it (one package)."""
     return stack_entries(mass_matrix(st, P, entries(X[0], st.n)))
 
 
