@@ -48,10 +48,7 @@ def del_step(st: Structure, P, q0, p0, tau, wv, h: float, iters: int, stack: boo
     """
     n = st.n
     Q0, Pk = entries(q0, n), entries(p0, n)
-    M = mass_matrix(st, P, Q0)
-    v0 = solve(M, [x.v for x in Pk])
-    acc = forward_dynamics(st, P, Q0, v0, tau, wv, M)
-    z = [Q0[i].v + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(n)]
+    z = _taylor(st, P, Q0, [x.v for x in Pk], mass_matrix(st, P, Q0), tau, wv, h)
     z = newton(lambda Z: _residual(st, P, Q0, Pk, Z, tau, wv, h)[0], z, lambda x: seed(x, n),
                lambda x, d: [a + b for a, b in zip(x, d, strict=True)], iters)
     return _finish(st, P, Q0, Pk, z, tau, wv, h, stack)
@@ -99,9 +96,16 @@ def warm_kernel(st: Structure, h: float, P, q0, p0, M, tau, wv):
     Newton–Euler bias (damping and wrenches included)."""
     n = st.n
     Mr = [[M[:, i, j] for j in range(n)] for i in range(n)]
-    v0 = solve(Mr, list(p0.unbind(0)))
-    acc = forward_dynamics(st, P, entries(q0, n), v0, tau, wv, Mr)
-    return torch.stack([q0[i] + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(n)])
+    return torch.stack(_taylor(st, P, entries(q0, n), list(p0.unbind(0)), Mr, tau, wv, h))
+
+
+def _taylor(st, P, Q0, p0, M, tau, wv, h):
+    """The chain's warm start ``q0 + h q̇ + h²/2 q̈`` (n tensors ``(B,)``) at ``Q0`` (Duals) from the momenta
+    ``p0`` and the mass matrix ``M`` (rows of n): ``q̇ = M⁻¹ p0``, ``q̈`` from
+    :func:`~torchdyn_arm.algorithms.rnea.forward_dynamics` (damping and wrenches included)."""
+    v0 = solve(M, p0)
+    acc = forward_dynamics(st, P, Q0, v0, tau, wv, M)
+    return [Q0[i].v + h * v0[i] + (0.5 * h * h) * acc[i] for i in range(st.n)]
 
 
 def newton_kernel(st: Structure, h: float, P, q0, p0, z, tau, wv):
