@@ -45,6 +45,28 @@ def test_ilqr_lowers_its_cost_on_a_trajectory_of_the_model():
     assert np.abs(us).max() <= realaigym.TORQUE_LIMIT
 
 
+def test_ilqr_moves_a_knot_off_the_torque_limit_when_its_update_points_inwards():
+    # a saturated knot the cost does not want: the step back from the limit is smaller than the limit, so
+    # freezing every knot whose updated value keeps its sign would leave it at 6 N·m forever
+    init = np.zeros(20)
+    init[5] = realaigym.TORQUE_LIMIT
+    _, us, _ = tvlqr.ilqr("pendubot", horizon=0.2, iterations=3, Q=(0.0, 0.0, 0.0, 0.0), R=1.0,
+                          Qf=(0.0, 0.0, 0.0, 0.0), init=init)
+    assert abs(us[5]) < 0.5 * realaigym.TORQUE_LIMIT
+
+
+def test_ilqr_solves_a_torque_rate_cost_in_a_few_newton_steps():
+    # a cost of the torques alone (R u² + R_d (Δu)², from u_{-1} = 0) is quadratic: the backward pass on
+    # (x, u_{k-1}) is then exact, and iLQR from alternating torques reaches its minimum u = 0 at once
+    init = np.where(np.arange(20) % 2 == 0, 1.0, -1.0)
+    costs = []
+    _, us, J = tvlqr.ilqr("pendubot", horizon=0.2, iterations=3, Q=(0.0, 0.0, 0.0, 0.0), R=0.01,
+                          Qf=(0.0, 0.0, 0.0, 0.0), init=init, Rd=1.0, progress=lambda it, c: costs.append(c))
+    first = 0.01 * tvlqr.KNOT * 20 + 1.0 * (1 + 19 * 4)
+    assert costs[0] < 1e-3 * first and J < 1e-4 * first
+    assert np.abs(us).max() < 1e-2
+
+
 def test_controller_interpolates_between_knots_hands_over_to_lqr_and_clips():
     from torchdyn_arm.control import TVLQRController
 
@@ -83,4 +105,4 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
     out = realaigym.performance_score(t, x[0], u[0])
     # the scores python -m train.tvlqr measured for them (the same simulation, to rounding)
     assert out["success"] == 1.0
-    assert out["score"] == pytest.approx({"acrobot": 0.3254, "pendubot": 0.3910}[robot], abs=2e-3)
+    assert out["score"] == pytest.approx({"acrobot": 0.6875, "pendubot": 0.6856}[robot], abs=2e-3)

@@ -9,9 +9,10 @@ torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.
 
 - **iLQR** (Li & Todorov 2004; Tassa et al. 2012) optimizes the active joint's torque, held over knots of
   :data:`KNOT` = 10 ms, of the library's model stepped by :class:`torchdyn_arm.RK4` at 2 ms (the benchmark's
-  integration), for the cost ``Σ (eᵀ Q e + R u²) Δt + e_Tᵀ Q_f e_T`` with ``e = x - (π, 0, 0, 0)``. The
-  linearizations come from central differences of the step, all knots in one batch. Controls are clipped to the
-  limit; a clipped knot gets no feedback.
+  integration), for the cost ``Σ (eᵀ Q e + R u²) Δt + R_d Σ (Δu)² + e_Tᵀ Q_f e_T`` with
+  ``e = x - (π, 0, 0, 0)`` and ``Δu`` the torque's change between knots. The linearizations come from central
+  differences of the step, all knots in one batch. Controls are clipped to the limit; a knot at the limit whose
+  update pushes further into it gets no update and no feedback.
 - **TVLQR** along the optimized trajectory (the discrete Riccati recursion of its linearizations, ending in the
   top's LQR cost-to-go) gives the feedback ``u = u*(t) + K(t) (x - x*(t))``, with the knots' states, torques
   and gains interpolated linearly in time (:class:`~torchdyn_arm.control.TVLQRController`).
@@ -36,10 +37,12 @@ __all__ = ["KNOT", "RECIPES", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_
 
 KNOT = 0.01  # s: the torque is held over a knot
 #: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
-#: from a sinusoid, then a longer horizon (so the trajectory ends at rest on top) with a larger torque cost
+#: from a sinusoid, then a longer horizon (so the trajectory ends at rest on top) with a larger torque cost; the
+#: pendubot's third stage weighs the velocities more and smooths the torque (``Rd``)
 RECIPES = {
     "pendubot": ({"horizon": 1.5, "iterations": 100, "Q": (0.0, 0.0, 0.02, 0.02), "R": 1.0, "guess": (2.0, 0.6, 0.6)},
-                 {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5}),
+                 {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5},
+                 {"horizon": 2.0, "iterations": 100, "Q": (0.0, 0.0, 0.08, 0.08), "R": 2.5, "Rd": 3.0}),
     "acrobot": ({"horizon": 1.5, "iterations": 100, "Q": (0.0, 0.0, 0.02, 0.02), "R": 1.0, "guess": (2.0, 0.6, 0.6)},
                 {"horizon": 2.0, "iterations": 150, "Q": (0.0, 0.0, 0.05, 0.05), "R": 2.5}),
 }
@@ -86,7 +89,11 @@ def _rollout(f, us, limit, ref=None, k=None, K=None, alpha=1.0):
     xs, applied = [x[0].numpy()], np.zeros(len(us))
     with torch.no_grad():
         for t in range(len(us)):
-            u = us[t] if k is None else us[t] + alpha * k[t] + K[t] @ (xs[t] - ref[t])
+            if k is None:
+                u = us[t]
+            else:  # K acts on (x, u_{t-1}) against the reference's (x*, u*_{t-1})
+                dw = (applied[t - 1] - us[t - 1]) if t else 0.0
+                u = us[t] + alpha * k[t] + K[t] @ np.append(xs[t] - ref[t], dw)
             applied[t] = min(max(u, -limit), limit)
             x = f(x, torch.tensor([applied[t]], dtype=torch.float64))
             xs.append(x[0].numpy())
@@ -94,18 +101,22 @@ def _rollout(f, us, limit, ref=None, k=None, K=None, alpha=1.0):
 
 
 def ilqr(robot: str, horizon: float = 3.0, iterations: int = 150, Q=(1.0, 1.0, 0.05, 0.05), R: float = 0.05,
-         Qf=(2000.0, 2000.0, 100.0, 100.0), guess=(2.0, 0.9, 1.5), init=None, progress=None):
+         Qf=(2000.0, 2000.0, 100.0, 100.0), guess=(2.0, 0.9, 1.5), init=None, progress=None, Rd: float = 0.0):
     """The iLQR swing-up from rest (module docstring) over ``horizon`` seconds: ``(x (T + 1, 4), u (T,),
     cost)``. The first guess is a sinusoid ``guess = (amplitude N·m, period s, duration s)`` (rest is a
     stationary point: no gradient leaves it), or the torques ``init`` (N·m per knot; cut or padded with zeros to
-    the horizon). ``progress(iteration, cost)`` after each iteration."""
+    the horizon). ``Rd`` (per N²·m²) weighs the torque's change between knots, ``Rd Σ (u_k - u_{k-1})²`` from
+    ``u_{-1} = 0`` (the score's torque smoothness): the previous torque joins the state of the backward pass.
+    ``progress(iteration, cost)`` after each iteration."""
     f, T, limit = step_model(robot), round(horizon / KNOT), TORQUE_LIMIT
     Qm, Qfm = np.diag(Q), np.diag(Qf)
     t = np.arange(T) * KNOT
 
     def cost(xs, us):
         e = xs - GOAL
-        return float(KNOT * (np.einsum("ti,ij,tj->", e[:-1], Qm, e[:-1]) + R * (us**2).sum()) + e[-1] @ Qfm @ e[-1])
+        du = np.diff(us, prepend=0.0)
+        return float(KNOT * (np.einsum("ti,ij,tj->", e[:-1], Qm, e[:-1]) + R * (us**2).sum()) + Rd * (du**2).sum()
+                     + e[-1] @ Qfm @ e[-1])
 
     if init is None:
         amplitude, period, duration = guess
@@ -115,18 +126,26 @@ def ilqr(robot: str, horizon: float = 3.0, iterations: int = 150, Q=(1.0, 1.0, 0
         first[: min(T, len(init))] = np.asarray(init, dtype=np.float64)[:T]
     xs, us = _rollout(f, first, limit)
     J, mu = cost(xs, us), 1e-2
+    # the backward pass runs on s = (x, u_{k-1}): s' = (A x + B u, u); the torque-rate cost couples u and u_{k-1}
+    Qs = np.zeros((5, 5))
+    Qs[:4, :4], Qs[4, 4] = 2 * KNOT * Qm, 2 * Rd
     for it in range(iterations):
         A, B = linearize(f, xs[:-1], us)
-        Vx, Vxx = 2 * Qfm @ (xs[-1] - GOAL), 2 * Qfm
-        k, K = np.zeros(T), np.zeros((T, 4))
+        As = np.zeros((T, 5, 5))
+        As[:, :4, :4] = A
+        Bs = np.concatenate([B[:, :, 0], np.ones((T, 1))], -1)
+        prev = np.concatenate([[0.0], us[:-1]])
+        Vx, Vxx = np.append(2 * Qfm @ (xs[-1] - GOAL), 0.0), np.pad(2 * Qfm, ((0, 1), (0, 1)))
+        k, K = np.zeros(T), np.zeros((T, 5))
         for n in reversed(range(T)):
-            Qx = 2 * KNOT * Qm @ (xs[n] - GOAL) + A[n].T @ Vx
-            Qu = 2 * KNOT * R * us[n] + B[n, :, 0] @ Vx
-            Qxx = 2 * KNOT * Qm + A[n].T @ Vxx @ A[n]
-            Quu = 2 * KNOT * R + B[n, :, 0] @ Vxx @ B[n, :, 0] + mu  # Levenberg–Marquardt on the control
-            Qux = B[n, :, 0] @ Vxx @ A[n]
+            ls = np.append(2 * KNOT * Qm @ (xs[n] - GOAL), -2 * Rd * (us[n] - prev[n]))
+            Qx = ls + As[n].T @ Vx
+            Qu = 2 * KNOT * R * us[n] + 2 * Rd * (us[n] - prev[n]) + Bs[n] @ Vx
+            Qxx = Qs + As[n].T @ Vxx @ As[n]
+            Quu = 2 * KNOT * R + 2 * Rd + Bs[n] @ Vxx @ Bs[n] + mu  # Levenberg–Marquardt on the control
+            Qux = Bs[n] @ Vxx @ As[n] - 2 * Rd * np.eye(5)[4]
             k[n], K[n] = -Qu / Quu, -Qux / Quu
-            if abs(us[n]) >= limit - 1e-9 and np.sign(us[n] + k[n]) == np.sign(us[n]):  # pushing into the clip
+            if abs(us[n]) >= limit - 1e-9 and np.sign(k[n]) == np.sign(us[n]):  # pushing into the clip
                 k[n], K[n] = 0.0, 0.0
             Vx = Qx + K[n] * Quu * k[n] + K[n] * Qu + Qux * k[n]
             Vxx = Qxx + Quu * np.outer(K[n], K[n]) + np.outer(K[n], Qux) + np.outer(Qux, K[n])
