@@ -105,4 +105,4 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
     out = realaigym.performance_score(t, x[0], u[0])
     # the scores python -m train.tvlqr measured for them (the same simulation, to rounding)
     assert out["success"] == 1.0
-    assert out["score"] == pytest.approx({"acrobot": 0.6875, "pendubot": 0.6856}[robot], abs=2e-3)
+    assert out["score"] == pytest.approx({"acrobot": 0.7024, "pendubot": 0.6905}[robot], abs=2e-3)

@@ -15,7 +15,8 @@ torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.
   update pushes further into it gets no update and no feedback.
 - **TVLQR** along the optimized trajectory (the discrete Riccati recursion of its linearizations, ending in the
   top's LQR cost-to-go) gives the feedback ``u = u*(t) + K(t) (x - x*(t))``, with the knots' states, torques
-  and gains interpolated linearly in time (:class:`~torchdyn_arm.control.TVLQRController`).
+  and gains interpolated linearly in time (:class:`~torchdyn_arm.control.TVLQRController`); its weights are
+  :data:`FEEDBACK`.
 - **LQR** at the top (the 2 ms discretization) takes over at the end of the trajectory.
 """
 
@@ -33,7 +34,8 @@ from torchdyn_arm.control import TVLQRController
 
 from .realaigym import DT, TORQUE_LIMIT, active_joint, chain, performance_score
 
-__all__ = ["KNOT", "RECIPES", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains", "lqr_top", "controller", "main"]
+__all__ = ["KNOT", "RECIPES", "FEEDBACK", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains", "lqr_top",
+           "controller", "main"]
 
 KNOT = 0.01  # s: the torque is held over a knot
 #: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
@@ -187,14 +189,19 @@ def lqr_top(robot: str, dt: float, Q=(10.0, 10.0, 0.5, 0.5), R: float = 0.1):
     return -((b.T @ P @ A) / (R + b.T @ P @ b))[0], P
 
 
-def controller(robot: str, xs: np.ndarray, us: np.ndarray) -> TVLQRController:
+#: the feedback's weights ``(Q, R)`` of the TVLQR and the top's LQR: a torque weight well above the state's
+#: keeps the gains soft enough for the robustness protocol's measurement delays and velocity noise
+FEEDBACK = ((10.0, 10.0, 0.5, 0.5), 3.0)
+
+
+def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: float = FEEDBACK[1]) -> TVLQRController:
     """The :class:`~torchdyn_arm.control.TVLQRController` of a swing-up ``xs (T + 1, 4)``, ``us (T,)`` on knots
     of :data:`KNOT`: TVLQR gains along it (ending in the top's LQR cost-to-go at the knot's hold) and the top's
-    LQR at 2 ms."""
+    LQR at 2 ms, both with the weights ``Q``, ``R``."""
     A, B = linearize(step_model(robot), xs[:-1], us)
-    K_top, _ = lqr_top(robot, DT)
-    _, P_knot = lqr_top(robot, KNOT)
-    return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot), K_top, KNOT, TORQUE_LIMIT)
+    K_top, _ = lqr_top(robot, DT, Q, R)
+    _, P_knot = lqr_top(robot, KNOT, Q, R)
+    return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot, Q, R), K_top, KNOT, TORQUE_LIMIT)
 
 
 def _plot(path, t, x, u, robot):
