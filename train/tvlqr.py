@@ -129,23 +129,23 @@ def ilqr(robot: str, horizon: float = 3.0, iterations: int = 150, Q=(1.0, 1.0, 0
     xs, us = _rollout(f, first, limit)
     J, mu = cost(xs, us), 1e-2
     # the backward pass runs on s = (x, u_{k-1}): s' = (A x + B u, u); the torque-rate cost couples u and u_{k-1}
-    Qs = np.zeros((5, 5))
-    Qs[:4, :4], Qs[4, 4] = 2 * KNOT * Qm, 2 * Rd
+    Qs, coupling = np.zeros((5, 5)), np.zeros(5)  # the stage cost's ∂²/∂s² and ∂²/∂u∂s
+    Qs[:4, :4], Qs[4, 4], coupling[4] = 2 * KNOT * Qm, 2 * Rd, -2 * Rd
     for it in range(iterations):
         A, B = linearize(f, xs[:-1], us)
         As = np.zeros((T, 5, 5))
         As[:, :4, :4] = A
         Bs = np.concatenate([B[:, :, 0], np.ones((T, 1))], -1)
-        prev = np.concatenate([[0.0], us[:-1]])
+        du = np.diff(us, prepend=0.0)
         Vx, Vxx = np.append(2 * Qfm @ (xs[-1] - GOAL), 0.0), np.pad(2 * Qfm, ((0, 1), (0, 1)))
         k, K = np.zeros(T), np.zeros((T, 5))
         for n in reversed(range(T)):
-            ls = np.append(2 * KNOT * Qm @ (xs[n] - GOAL), -2 * Rd * (us[n] - prev[n]))
+            ls = np.append(2 * KNOT * Qm @ (xs[n] - GOAL), -2 * Rd * du[n])
             Qx = ls + As[n].T @ Vx
-            Qu = 2 * KNOT * R * us[n] + 2 * Rd * (us[n] - prev[n]) + Bs[n] @ Vx
+            Qu = 2 * KNOT * R * us[n] + 2 * Rd * du[n] + Bs[n] @ Vx
             Qxx = Qs + As[n].T @ Vxx @ As[n]
             Quu = 2 * KNOT * R + 2 * Rd + Bs[n] @ Vxx @ Bs[n] + mu  # Levenberg–Marquardt on the control
-            Qux = Bs[n] @ Vxx @ As[n] - 2 * Rd * np.eye(5)[4]
+            Qux = Bs[n] @ Vxx @ As[n] + coupling
             k[n], K[n] = -Qu / Quu, -Qux / Quu
             if abs(us[n]) >= limit - 1e-9 and np.sign(k[n]) == np.sign(us[n]):  # pushing into the clip
                 k[n], K[n] = 0.0, 0.0
