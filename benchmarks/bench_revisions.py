@@ -3,13 +3,12 @@
 Each revision is checked out (``git worktree``) into a temporary folder and measured in its own process with that
 folder first on ``PYTHONPATH``: DEL steps of the double pendulum (batch 1 and 4096), the ``gym.make`` env step,
 the vector env at 1024 envs, and (``--arm``) the DEL steps of a 3-link spatial chain, a rigid body and a
-floating base with a 2-link arm at batch 4096; or (``--eager``)
-the chains' eager calls (compiling off) that autograd differentiates: the mass matrix, forward dynamics and the
-Lagrangian gradient with its backward, of a 2-link planar and a 7-link spatial chain at batch 1 and 1024. Every
-case is
-warmed up (its kernels compiled or loaded) before it is timed; rounds alternate the revisions so that drift of
-the machine hits both alike. Prints per case the median over rounds of each revision and the ratio ``after / before``
-(below 1: faster).
+floating base with a 2-link arm at batch 4096; or (``--eager``) the chains' eager calls (compiling off): the
+mass matrix, forward dynamics, the Lagrangian gradient with its backward and the kinematics with ``K̇`` of a
+2-link planar and a 7-link spatial chain, and the 7-link chain's inertial-parameter regressor, at batch 1 and
+1024. Every case is warmed up (its kernels compiled or loaded) before it is timed; rounds alternate the
+revisions so that drift of the machine hits both alike. Prints per case the median over rounds of each revision
+and the ratio ``after / before`` (below 1: faster).
 
 Run: ``python benchmarks/bench_revisions.py BEFORE [AFTER] [--rounds 3]`` (AFTER defaults to the working
 tree). Each revision compiles its own kernels on first use (minutes, once per machine).
@@ -70,6 +69,10 @@ if sys.argv[2] == "eager":
             res[f"{name} mass_matrix, batch {B}"] = median(lambda: chain.mass_matrix(q), k)
             res[f"{name} forward_dynamics, batch {B}"] = median(lambda: chain.forward_dynamics(q, v), k)
             res[f"{name} lagrangian_gradient + backward, batch {B}"] = median(backward, k)
+            res[f"{name} kinematics(q, qd), batch {B}"] = median(lambda: chain.kinematics(q, v), k)
+            if name.startswith("7"):
+                from torchdyn_arm.regressor import regressor
+                res[f"{name} regressor, batch {B}"] = median(lambda: regressor(chain, q, v, v), k)
     print("RESULT " + json.dumps(res))
     sys.exit(0)
 chain = tda.double_pendulum()

@@ -2,8 +2,8 @@
 as the library's recursions (the composite-rigid-body mass matrix, recursive Newton–Euler, the Lagrangian
 gradient by subtree sums).
 
-From the kinematic Jacobian ``K(q)`` and its rate ``K̇`` (``chain.kinematics``, the batched cumulative-sum
-formulation of ``torchdyn_arm.kinematics``), with per-link rows ``V_i = K_i q̇``:
+From the kinematic Jacobian ``K(q)`` and its rate ``K̇`` (the batched cumulative-sum formulation of
+``oracle_kinematics.py``), with per-link rows ``V_i = K_i q̇``:
 
 - ``M = Kᵀ M̄ K + diag(a)`` (the rotors' inertia ``a``);
 - ``∂T/∂q = K̇ᵀ M̄ V - Kᵀ [0; ω × J ω]`` (the body-frame angular rows), ``∂L/∂q̇ = Kᵀ M̄ V + a q̇``;
@@ -15,6 +15,7 @@ written against a system (``discrete.del_residual``, ``newton.solve``) can run o
 """
 
 import torch
+from oracle_kinematics import joint_quaternions, kinematics, turning
 
 from torchdyn_arm._batch import as_tensor, spd_solve
 from torchdyn_arm.chain import mass_from_blocks
@@ -82,64 +83,66 @@ class JacobianForm:
 
     # -- the chain's calls --------------------------------------------------------------------------------------
 
+    def kinematics(self, q, qd=None, jacobian=True):
+        return kinematics(self.chain, q, qd, jacobian)
+
     def mass_matrix(self, q):
-        return self._mass(self.chain.kinematics(q).K)
+        return self._mass(kinematics(self.chain, q).K)
 
     def kinematic_jacobian(self, q):
-        K = self.chain.kinematics(q).K
+        K = kinematics(self.chain, q).K
         return K.reshape(*K.shape[:-3], -1, K.shape[-1])
 
     def joint_positions(self, q):
-        return self.chain.kinematics(q, jacobian=False).joints
+        return kinematics(self.chain, q, jacobian=False).joints
 
     def lagrangian_gradient(self, q, qd):
-        kin = self.chain.kinematics(q, qd)
+        kin = kinematics(self.chain, q, qd)
         mv = self.chain.apply_mbar(kin.V.unsqueeze(-1)).squeeze(-1)  # M̄ V
         dT = _project(kin.Kdot, mv) - _project(kin.K, self._gyro(kin, q))
         rotors = self._c(qd, self.chain.armature) * qd
         return dT + _project(kin.K, self._gravity_wrench(q)), _project(kin.K, mv) + rotors
 
     def kinetic_energy(self, q, qd):
-        V = self.chain.kinematics(q, qd).V
+        V = kinematics(self.chain, q, qd).V
         rotors = 0.5 * (self._c(qd, self.chain.armature) * qd * qd).sum(-1)
         return 0.5 * (V * self.chain.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
 
     def potential_energy(self, q):
-        com = self.chain.kinematics(q, jacobian=False).com
+        com = kinematics(self.chain, q, jacobian=False).com
         return -(self._c(q, self.chain.mass) * (com @ self._c(q, self.chain.gravity))).sum(-1)
 
     def energy(self, q, qd):
         return self.kinetic_energy(q, qd) + self.potential_energy(q)
 
     def gravity_forces(self, q):
-        return -_project(self.chain.kinematics(q).K, self._gravity_wrench(q))
+        return -_project(kinematics(self.chain, q).K, self._gravity_wrench(q))
 
     def bias_forces(self, q, qd):
-        return self._bias(self.chain.kinematics(q, qd), qd, q)
+        return self._bias(kinematics(self.chain, q, qd), qd, q)
 
     def generalized_force(self, q, wrenches):
-        out = self._external(self.chain.kinematics(q), wrenches, q)
+        out = self._external(kinematics(self.chain, q), wrenches, q)
         return torch.zeros_like(q) if out is None else out.expand(*torch.broadcast_shapes(out.shape, q.shape))
 
     def forward_dynamics(self, q, qd, tau=None, wrenches=()):
-        kin = self.chain.kinematics(q, qd)
+        kin = kinematics(self.chain, q, qd)
         rhs = (0.0 if tau is None else tau) - self._bias(kin, qd, q) + self.chain.joint_force(qd)
         ext = self._external(kin, wrenches, q)
         return spd_solve(self._mass(kin.K), rhs if ext is None else rhs + ext)
 
     def inverse_dynamics(self, q, qd, qdd, wrenches=()):
-        kin = self.chain.kinematics(q, qd)
+        kin = kinematics(self.chain, q, qd)
         tau = (self._mass(kin.K) @ qdd.unsqueeze(-1)).squeeze(-1) + self._bias(kin, qd, q) - self.chain.joint_force(qd)
         ext = self._external(kin, wrenches, q)
         return tau if ext is None else tau - ext
 
     def forward_kinematics(self, q):
-        kin = self.chain.kinematics(q, jacobian=False)
+        kin = kinematics(self.chain, q, jacobian=False)
+        turns = turning(q, self.chain._slides(q))
         if self.chain.dim == 3:
-            return kin.com, self.chain.link_quaternions(q)
-        from torchdyn_arm.kinematics import turning
-
-        return kin.com, torch.cumsum(turning(q, self.chain._slides(q)), dim=-1)
+            return kin.com, joint_quaternions(turns, self._c(q, self.chain.axes), self._c(q, self.chain.rotations))
+        return kin.com, torch.cumsum(turns, dim=-1)
 
 
 class FloatingJacobianForm:

@@ -39,6 +39,7 @@ def general(chain, name, *args, **kw):
 def core_calls(q, v, a, tau, wrenches):
     """(name, args, kwargs) of every public core call a chain serves from its kernels."""
     return [("forward_kinematics", (q,), {}), ("joint_positions", (q,), {}), ("kinematic_jacobian", (q,), {}),
+            ("kinematics", (q, v), {}), ("kinematics", (q,), {}), ("kinematics", (q, v), {"jacobian": False}),
             ("mass_matrix", (q,), {}), ("gravity_forces", (q,), {}), ("bias_forces", (q, v), {}),
             ("generalized_force", (q, wrenches), {}), ("lagrangian_gradient", (q, v), {}),
             ("kinetic_energy", (q, v), {}), ("potential_energy", (q,), {}), ("energy", (q, v), {}),
@@ -168,3 +169,31 @@ def test_a_signature_runs_fused_once_hot_or_at_once_when_built(monkeypatch):
     monkeypatch.setattr(calls, "is_built", lambda *a, **k: True)  # a package on disk is used at once
     chain.forward_dynamics(q, v, tau)
     assert made == ["mass_kernel", "mass_kernel", "inverse_dynamics_kernel", "solve_kernel"]
+
+
+def test_the_former_kinematics_functions_forward_to_the_chains_with_a_warning():
+    """``torchdyn_arm.kinematics.planar_kinematics`` / ``spatial_kinematics`` / ``joint_quaternions`` (the batched
+    formulation, now the oracle in tests/oracle_kinematics.py) still answer, from the chains' kernels."""
+    import oracle_kinematics
+
+    from torchdyn_arm import kinematics as kin_module
+
+    for kind in ("planar", "spatial-sliding"):
+        chain, q, v, _, _ = make_case(kind, 3)
+        c = lambda t: t.to(q)
+        name = "planar_kinematics" if kind == "planar" else "spatial_kinematics"
+        with pytest.warns(DeprecationWarning, match=name):
+            fn = getattr(kin_module, name)
+        slides = chain._slides(q)
+        if kind == "planar":
+            got = fn(q, v, c(chain.a), c(chain.b), c(chain.base), True, slides, c(chain.axes))
+        else:
+            got = fn(q, v, c(chain.axes), c(chain.rotations), c(chain.a), c(chain.b), c(chain.base), slides=slides)
+        torch.testing.assert_close(got, oracle_kinematics.kinematics(chain, q, v), **TOL)
+    chain, q, _, _, _ = make_case("spatial", 4)
+    with pytest.warns(DeprecationWarning, match="joint_quaternions"):
+        old = kin_module.joint_quaternions(q, chain.axes.to(q), chain.rotations.to(q))
+    torch.testing.assert_close(old, oracle_kinematics.joint_quaternions(q, chain.axes.to(q), chain.rotations.to(q)),
+                               **TOL)
+    with pytest.raises(AttributeError):
+        _ = kin_module.no_such_function

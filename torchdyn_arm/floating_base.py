@@ -60,10 +60,12 @@ class FloatingBaseChain(FloatingSystem):
         """``(3,)`` world gravity (m/s²): the base's, used for every link."""
         return self.base.gravity
 
-    def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> Kinematics:
-        """Link poses and ``K (..., n + 1, 6, 6 + n)`` (link 0 = base), ``V = K ν`` if ``qd`` is given."""
+    def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None, jacobian: bool = True) -> Kinematics:
+        """Link poses and ``K (..., n + 1, 6, 6 + n)`` (link 0 = base; ``jacobian=False``: the poses alone),
+        ``V = K ν`` if ``qd`` is given."""
         n = self.num_joints
-        kb = self.arm.kinematics(q[..., 7:])  # in the base frame
+        with calls.eager_code():  # the system's calls run eagerly (``fused``), the arm's inside them too
+            kb = self.arm.kinematics(q[..., 7:], jacobian=jacobian)  # in the base frame
         R = quat.to_matrix(q[..., 3:7])
         r = q[..., :3]
         Rl = R.unsqueeze(-3)
@@ -71,6 +73,8 @@ class FloatingBaseChain(FloatingSystem):
         world = lambda x: r.unsqueeze(-2) + (Rl @ x.unsqueeze(-1)).squeeze(-1)
         com = torch.cat([r.unsqueeze(-2), world(kb.com)], dim=-2)
         joints = world(kb.joints)
+        if not jacobian:
+            return Kinematics(rot, com, joints, None, None, None, None)
         batch = rot.shape[:-3]
         eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(*batch, n, 3, 3)
         zeros = torch.zeros(*batch, n, 3, 3, dtype=q.dtype, device=q.device)
@@ -136,7 +140,7 @@ class FloatingBaseChain(FloatingSystem):
 
     def potential_energy(self, q):
         """``-Σ m_i gᵀ r_i`` over the base and the links: ``(...)``, J."""
-        com = self.kinematics(q).com
+        com = self.kinematics(q, jacobian=False).com
         m, _ = self._mass_blocks(q)
         return -(m * (com @ self.gravity.to(q))).sum(-1)
 
@@ -154,9 +158,10 @@ class FloatingBaseChain(FloatingSystem):
         """``(COM positions (..., n + 1, 3), link quaternions (..., n + 1, 4))`` in the world frame, base first."""
         q = self._check_config(q, "q")
         Q = q[..., 3:7]
-        quats = torch.cat([Q.unsqueeze(-2), quat.multiply(Q.unsqueeze(-2), self.arm.link_quaternions(q[..., 7:]))],
-                          dim=-2)
-        return self.kinematics(q).com, quats
+        with calls.eager_code():
+            arm = self.arm.link_quaternions(q[..., 7:])
+        quats = torch.cat([Q.unsqueeze(-2), quat.multiply(Q.unsqueeze(-2), arm)], dim=-2)
+        return self.kinematics(q, jacobian=False).com, quats
 
     def extra_repr(self) -> str:
         return f"num_joints={self.num_joints}"

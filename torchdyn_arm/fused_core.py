@@ -24,8 +24,9 @@ from .algorithms.model import unpack
 from .algorithms.rnea import inverse_dynamics
 from .joints import friction_force
 
-__all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "mass_kernel", "lagrangian_kernel", "solve_kernel",
-           "forward_dynamics_plan", "inverse_dynamics_kernel", "force_kernel", "quaternion_factors"]
+__all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "kinematics_kernel", "mass_kernel",
+           "lagrangian_kernel", "solve_kernel", "forward_dynamics_plan", "inverse_dynamics_kernel", "force_kernel",
+           "quaternion_factors"]
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -33,13 +34,20 @@ __all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "mass_kernel", "lagr
 # ``wv`` the wrench values and ``flags`` static bools; every static setting is baked into the package
 
 
+def _batched(zero, rows):
+    """Nested lists of entries as batch tensors: a Dual's value, a 0-d parameter or a Python number (what a
+    sliding root's rotation or a constant screw entry is) broadcast onto ``zero``."""
+    if isinstance(rows, (list, tuple)):
+        return [_batched(zero, x) for x in rows]
+    x = rows.v if isinstance(rows, Dual) else rows
+    return x if isinstance(x, torch.Tensor) and x.dim() > 0 else zero + x
+
+
 def joints_kernel(st, P, X, wv):
     """Joint positions and the tip, ``(B, n + 1, d)``; ``X = (q,)``."""
     (q,) = X
     kin = kinematics(st, unpack(st, P), entries(q, st.n))
-    zero = torch.zeros_like(q[0])
-    base = [zero + x.v for x in kin.p[0]]  # the base joint, broadcast to the batch
-    return stack_entries([base, *kin.p[1:], kin.tip])
+    return stack_entries(_batched(torch.zeros_like(q[0]), [*kin.p, kin.tip]))
 
 
 def _partial_sums(st, xs):
@@ -76,32 +84,59 @@ def fk_kernel(st, P, X, wv):
     return com, stack_entries(out)
 
 
-def jacobian_kernel(st, P, X, wv):
-    """All-link kinematic Jacobian ``(B, w n, n)``, rows per link ``[ṙ_i (world); θ̇_i]`` (planar) or
-    ``[ṙ_i (world); ω_i (body)]`` (spatial): column j of link i is joint j's screw at the COM (zero unless
-    joint j supports link i, :meth:`~torchdyn_arm.structure.Structure.supports`: ``j > i`` in a chain).
-    ``X = (q,)``."""
-    n, (q,) = st.n, X
-    kin = kinematics(st, unpack(st, P), entries(q, n))
-    zero = torch.zeros_like(q[0])
+def _screws(st, kin):
+    """The kinematic Jacobian as rows of entries (Duals or numbers): per link i its ``w`` rows ``[ṙ_i (world);
+    θ̇_i]`` (planar) or ``[ṙ_i (world); ω_i (body)]`` (spatial), column j joint j's screw at the COM — zero
+    unless joint j supports link i (:meth:`~torchdyn_arm.structure.Structure.supports`: ``j <= i`` in a chain)."""
+    n = st.n
     w = 3 if st.kind == "planar" else 6
     rows = []
     for i in range(n):
         cols, moved = [], st.supports(i)
         for j in range(n):
             if j not in moved:
-                cols.append([zero] * w)
+                cols.append([0.0] * w)
                 continue
             arm = sub(kin.r[i], kin.p[j])
             if st.slides(j):  # z_j, no turn
-                cols.append([zero + x.v for x in kin.z[j]] + [zero] * (w - len(kin.z[j])))
+                cols.append([*kin.z[j]] + [0.0] * (w - len(kin.z[j])))
             elif st.kind == "planar":  # e_z × (r_i - p_j), 1
-                cols.append([(-arm[1]).v, arm[0].v, zero + 1.0])
+                cols.append([-arm[1], arm[0], 1.0])
             else:  # z_j × (r_i - p_j), R_iᵀ z_j
                 z = kin.z[j]
-                cols.append([x.v for x in (*cross(z, arm), *tmatvec(kin.rot[i], z))])
+                cols.append([*cross(z, arm), *tmatvec(kin.rot[i], z)])
         rows.extend([c[k] for c in cols] for k in range(w))
-    return stack_entries(rows)
+    return rows
+
+
+def jacobian_kernel(st, P, X, wv):
+    """All-link kinematic Jacobian ``(B, w n, n)``, rows per link ``[ṙ_i (world); θ̇_i]`` (planar) or
+    ``[ṙ_i (world); ω_i (body)]`` (spatial), column j joint j's screw at the COM (zero unless joint j supports
+    link i). ``X = (q,)``."""
+    (q,) = X
+    kin = kinematics(st, unpack(st, P), entries(q, st.n))
+    return stack_entries(_batched(torch.zeros_like(q[0]), _screws(st, kin)))
+
+
+def kinematics_kernel(st, P, X, wv, jacobian: bool = True, rates: bool = False):
+    """The links' poses from the forward recursion — rotations link → world ``(B, n, d, d)``, COM positions
+    ``(B, n, d)``, the joint positions with the tip ``(B, n + 1, d)`` — then (``jacobian``) ``K`` ``(B, w n, n)``
+    (as :func:`jacobian_kernel`) and (``rates``) its time derivative ``K̇`` along ``q̇``: the recursion runs at
+    ``q + ε q̇`` in dual numbers and the ε parts of the Jacobian's entries are ``K̇``. ``X = (q, q̇ or None)``."""
+    q, v = X
+    Q = tuple(Dual(q[i], (v[i],)) for i in range(st.n)) if rates else entries(q, st.n)
+    kin = kinematics(st, unpack(st, P), Q)
+    zero = torch.zeros_like(q[0])
+    rot = [[[c, -s], [s, c]] for c, s in kin.rot] if st.kind == "planar" else kin.rot
+    out = tuple(stack_entries(_batched(zero, x)) for x in (rot, kin.r, [*kin.p, kin.tip]))
+    if not jacobian:
+        return out
+    rows = _screws(st, kin)
+    out = (*out, stack_entries(_batched(zero, rows)))
+    if not rates:
+        return out
+    return (*out, stack_entries(_batched(zero, [[x.tangent(0) if isinstance(x, Dual) else 0.0 for x in row]
+                                                for row in rows])))
 
 
 def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):

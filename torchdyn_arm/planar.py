@@ -6,7 +6,6 @@ import torch
 
 from . import fused_core
 from ._batch import as_tensor, check_number
-from .kinematics import Kinematics, planar_kinematics
 from .parameters import Positive, check_positive, param, unit_axes
 from .serial import SerialChain
 
@@ -50,11 +49,6 @@ class PlanarChain(SerialChain):
 
     def _inertia_blocks(self, like):
         return self._like(like, self.inertia)[:, None, None]
-
-    def kinematics(self, q, qd=None, jacobian: bool = True) -> Kinematics:
-        """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
-        return planar_kinematics(q, qd, self._like(q, self.a), self._like(q, self.b), self._like(q, self.base),
-                                 jacobian, self._slides(q), self._like(q, self.axes))
 
     def forward_kinematics(self, q):
         return self._run(fused_core.fk_kernel, (self._check_state(q, "q"),))

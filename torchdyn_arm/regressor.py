@@ -22,7 +22,6 @@ from __future__ import annotations
 import torch
 
 from .chain import PlanarChain, SerialChain, SpatialChain
-from .kinematics import planar_kinematics, spatial_kinematics
 
 __all__ = ["JOINT_COLUMNS", "parameter_names", "inertial_parameters", "chain_from_parameters", "regressor",
            "chain_inertia_about_joint"]
@@ -130,6 +129,18 @@ def _kept(template: SerialChain, joints: dict) -> dict:
     return {**kept, **joints}
 
 
+def _joint_frames(chain: SerialChain, like) -> SerialChain:
+    """``chain``'s kinematics with every link's COM moved onto its joint (``a = 0``, ``b = a + b``): the frames the
+    regressor's inertial parameters are expressed in. ``like`` moves (and detaches) a tensor."""
+    offset = like(chain.a + chain.b)
+    zero = torch.zeros_like(offset)
+    kept = {"base": like(chain.base), "joint_types": chain.joint_types}
+    if isinstance(chain, SpatialChain):
+        return SpatialChain(like(chain.axes), zero, offset, like(chain.mass), like(chain.inertia),
+                            rotations=like(chain.rotations), **kept)
+    return PlanarChain(zero, offset, like(chain.mass), like(chain.inertia), axes=like(chain.axes), **kept)
+
+
 def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, joints=()) -> torch.Tensor:
     """The joint-torque regressor ``Y (..., n, n p + n)`` with ``τ = Y π`` (module docstring), plus ``n`` columns
     per joint model ``joints`` names (``armature``: ``q̈_j``; ``friction``: ``tanh(q̇_j / v_j)``).
@@ -140,14 +151,7 @@ def regressor(chain: SerialChain, q: torch.Tensor, qd: torch.Tensor, qdd: torch.
     (q, qd, qdd), _ = chain._validate([("q", q, "state"), ("qd", qd, "state"), ("qdd", qdd, "state")])
     q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
     like = lambda t: chain._like(q, t.detach())
-    offset = like(chain.a + chain.b)
-    zero = torch.zeros_like(offset)
-    slides = chain._slides(q)
-    if isinstance(chain, SpatialChain):
-        kin = spatial_kinematics(q, qd, like(chain.axes), like(chain.rotations), zero, offset, like(chain.base),
-                                 slides=slides)
-    else:
-        kin = planar_kinematics(q, qd, zero, offset, like(chain.base), slides=slides, axes=like(chain.axes))
+    kin = _joint_frames(chain, like).kinematics(q, qd)
     acc = (kin.K @ qdd[..., None, :, None] + kin.Kdot @ qd[..., None, :, None]).squeeze(-1)  # (..., n, w)
     g = like(chain.gravity)
     rt = kin.rot.transpose(-1, -2)

@@ -21,7 +21,7 @@ from torch import nn
 from . import calls, fused_core, joints
 from ._batch import as_tensor, check_last_dim
 from .boundary import Boundary
-from .kinematics import point_jacobian
+from .kinematics import Kinematics, point_jacobian
 from .parameters import JointLimits, Learnable, NonNegative, Positive, check_joint_types, check_positive, param
 from .residual import on_tensors, vector
 from .wrench import Wrench, check_wrenches
@@ -73,7 +73,7 @@ class SerialChain(VectorConfigurations, Boundary, Learnable, nn.Module):
     validate their inputs by :class:`~torchdyn_arm.boundary.Boundary`.
 
     Subclasses set ``dim`` (2 or 3), ``width`` (velocity rows per link: 3 or 6) and implement
-    ``kinematics(q, qd=None) -> Kinematics`` and ``_inertia_blocks(like)``.
+    ``forward_kinematics(q)`` and ``_inertia_blocks(like)``.
 
     The joint model, keywords of both chains:
 
@@ -183,6 +183,25 @@ class SerialChain(VectorConfigurations, Boundary, Learnable, nn.Module):
         link → world (spatial).
         """
         raise NotImplementedError
+
+    def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None, jacobian: bool = True) -> Kinematics:
+        """All kinematic quantities at ``(q, qd)`` (:class:`~torchdyn_arm.kinematics.Kinematics`): the poses, ``K``
+        (``jacobian=False``: the poses alone) and, with ``qd``, ``K̇``, ``V = K q̇`` and the body-frame angular
+        velocities. From the forward recursion (:func:`torchdyn_arm.fused_core.kinematics_kernel`).
+
+        Args: q, qd ``(..., n)`` rad (m for a prismatic joint), rad/s (qd may be None; batch dims broadcast).
+        """
+        (q, qd), _ = self._validate([("q", q, "state"), ("qd", qd, "state")])
+        rates = jacobian and qd is not None
+        out = self._run(fused_core.kinematics_kernel, (q, qd if rates else None), static=(jacobian, rates))
+        if not jacobian:
+            return Kinematics(*out, None, None, None, None)
+        n, w = self._n, self.width
+        K, *rate = (x.reshape(*x.shape[:-2], n, w, n) for x in out[3:])  # blocks (..., n, w, n)
+        if not rates:
+            return Kinematics(*out[:3], K, None, None, None)
+        V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
+        return Kinematics(*out[:3], K, rate[0], V, V[..., 3:] if self.dim == 3 else None)
 
     def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
         """World positions of joints 1..n and of the tip ``r_n + R_n b_n``: ``(..., n + 1, d)``, m."""

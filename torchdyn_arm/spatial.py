@@ -6,7 +6,6 @@ import torch
 
 from . import fused_core
 from . import quaternion as quat
-from .kinematics import Kinematics, joint_quaternions, spatial_kinematics, turning
 from .parameters import PositiveDefinite, check_inertia, param, unit_axes
 from .serial import SerialChain
 
@@ -56,19 +55,13 @@ class SpatialChain(SerialChain):
     def _inertia_blocks(self, like):
         return self._like(like, self.inertia)
 
-    def kinematics(self, q, qd=None, jacobian: bool = True, quats=None) -> Kinematics:
-        """All kinematic quantities at ``(q, qd)``; see :class:`~torchdyn_arm.kinematics.Kinematics`."""
-        c = lambda t: self._like(q, t)
-        return spatial_kinematics(q, qd, c(self.axes), c(self.rotations), c(self.a), c(self.b), c(self.base),
-                                  jacobian, quats, self._slides(q))
-
     def forward_kinematics(self, q):
         return self._run(fused_core.fk_kernel, (self._check_state(q, "q"),), extra=(fused_core.quaternion_factors,))
 
     def link_quaternions(self, q):
-        """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)``."""
-        q = self._check_state(q, "q")
-        return joint_quaternions(turning(q, self._slides(q)), self._like(q, self.axes), self._like(q, self.rotations))
+        """Link orientations as wxyz quaternions (link → world) by the quaternion recursion: ``(..., n, 4)`` (the
+        orientations of :meth:`~torchdyn_arm.serial.SerialChain.forward_kinematics`)."""
+        return self.forward_kinematics(q)[1]
 
     @classmethod
     def from_urdf(cls, urdf, end_link: str | None = None, root_link: str | None = None, **kwargs) -> SpatialChain:
