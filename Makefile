@@ -17,7 +17,7 @@ demo: $(STAMP)          ## the main job
 	$(BIN)/python -m torchdyn_arm.demo
 
 test: $(STAMP)          ## the whole test suite (float64)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15  # the slowest tests, for the CI log
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -173,6 +173,15 @@ class FloatingJacobianForm:
     def lagrangian(self, q, qd):
         return self.kinetic_energy(q, qd) - self.system.potential_energy(q)
 
+    def generalized_force(self, q, wrenches):
+        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` from the system's ``K`` and each link's rotation."""
+        kin = self.system.kinematics(q)
+        out = torch.zeros(*q.shape[:-1], self.system.nv, dtype=q.dtype, device=q.device)
+        for w in wrenches:
+            row = spatial_wrench_row(kin.rot[..., w.link, :, :], w, q)
+            out = out + (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
+        return out
+
     def lagrangian_gradient(self, q, qd):
         from torchdyn_arm.floating import FloatingSystem
 

@@ -138,6 +138,28 @@ def test_floating_base_lagrangian_gradient_mass_and_energy_equal_the_jacobian_fo
     torch.testing.assert_close(da, db, atol=1e-11, rtol=1e-11)
 
 
+def test_floating_base_generalized_force_equals_the_jacobian_transpose():
+    """``Σ K_lᵀ Y_l`` of wrenches on the base and on arm links (torques, points off the COM, batched and shared
+    forces) from the kernels' recursion against the Jacobian-transpose oracle; a prismatic arm joint too."""
+    g = torch.Generator().manual_seed(7)
+    for joint_types in (None, ["revolute", "prismatic"]):
+        fb = floating_arm(g)
+        if joint_types:
+            a = fb.arm
+            fb = tda.FloatingBaseChain(fb.base, tda.SpatialChain(a.axes, a.a, a.b, a.mass, a.inertia, base=a.base,
+                                                                 rotations=a.rotations, joint_types=joint_types))
+        q, _ = random_state(fb, g, (4,))
+        r = lambda *s: torch.randn(*s, generator=g)
+        wrenches = [tda.Wrench(0, r(4, 3), torque=r(3), point=r(3)), tda.Wrench(1, r(3), point=r(4, 3)),
+                    tda.Wrench(2, r(4, 3), torque=r(4, 3))]
+        want = FloatingJacobianForm(fb).generalized_force(q, wrenches)
+        torch.testing.assert_close(fb.generalized_force(q, wrenches), want, atol=1e-12, rtol=1e-12)
+        one = [tda.Wrench(2, r(3), torque=r(3), point=r(3))]  # unbatched
+        torch.testing.assert_close(fb.generalized_force(q[0], one), FloatingJacobianForm(fb).generalized_force(
+            q[0], one), atol=1e-12, rtol=1e-12)
+    assert fb.generalized_force(q, []).shape == (4, fb.nv) and not fb.generalized_force(q, []).any()
+
+
 def test_floating_base_bias_terms_equal_the_generic_double_vjp():
     """FloatingBaseChain's Hamel bias terms (the kernels' gradient and momentum, Ṁν by a double vjp of that
     momentum) against the Jacobian-form oracle's generic autograd version, broadcasting batch dims, and the

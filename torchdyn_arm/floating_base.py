@@ -13,7 +13,7 @@ from .floating_system import FloatingSystem
 from .kinematics import Kinematics
 from .rigid_body import RigidBody
 from .spatial import SpatialChain
-from .wrench import Wrench, spatial_wrench_row
+from .wrench import Wrench
 
 __all__ = ["FloatingBaseChain"]
 
@@ -145,14 +145,12 @@ class FloatingBaseChain(FloatingSystem):
         return -(m * (com @ self.gravity.to(q))).sum(-1)
 
     def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
-        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` (Lagrange–d'Alembert): ``(..., 6 + n)``."""
+        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` (Lagrange–d'Alembert): ``(..., 6 + n)``, from the recursion of
+        the DEL step's kernels (:func:`torchdyn_arm.fused_floating.force_kernel`)."""
         (q,), wrenches = self._validate([("q", q, "config")], wrenches)
-        kin = self.kinematics(q)
-        out = torch.zeros(*q.shape[:-1], self.nv, dtype=q.dtype, device=q.device)
-        for w in wrenches:
-            row = spatial_wrench_row(kin.rot[..., w.link, :, :], w, q)
-            out = out + (kin.K[..., w.link, :, :] * row.unsqueeze(-1)).sum(-2)
-        return out
+        if not wrenches:
+            return torch.zeros(*q.shape[:-1], self.nv, dtype=q.dtype, device=q.device)
+        return calls.run(self, fused_floating.force_kernel, (q,), wrenches)
 
     def forward_kinematics(self, q):
         """``(COM positions (..., n + 1, 3), link quaternions (..., n + 1, 4))`` in the world frame, base first."""

@@ -22,8 +22,9 @@ from one dual pass whose tangent is seeded along all ``6 + n`` increments at onc
 ``torchdyn_arm.fused._dense_residual``). The warm start is first order, ``retract(q_k, h ν_k)`` with
 ``ν_k = M(q_k)⁻¹ p_k`` (``M``'s columns are the tangents of the momentum seeded along ν: no Hamel
 accelerations, which would need ``Ṁ ν``); two Newton iterations then recover the O(h³) start's accuracy
-before the chord iterations. Joint torques and base forces (``τ``, 6 + n) are supported; wrenches take the
-general code.
+before the chord iterations. Joint torques and base forces (``τ``, 6 + n) and wrenches on the base and the links
+are supported; the system's public generalized force of wrenches is this recursion at rest
+(:func:`force_kernel`).
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ from .residual import del_residual, floating, relative
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
-__all__ = ["floating_params", "lagrangian_kernel", "mass_kernel", "warm_start", "warm_kernel", "newton_kernel",
-           "chord_kernel", "dense_jacobian_kernel", "velocity", "NEWTON"]
+__all__ = ["floating_params", "lagrangian_kernel", "force_kernel", "mass_kernel", "warm_start", "warm_kernel",
+           "newton_kernel", "chord_kernel", "dense_jacobian_kernel", "velocity", "NEWTON"]
 
 #: Newton iterations (exact Jacobian) of a step before its chord iterations (the warm start is first order)
 NEWTON = 2
@@ -179,6 +180,19 @@ def lagrangian_kernel(st: Structure, P, X, wv, momentum_only: bool = False):
     A, B = _terms(st, P, tuple(Dual(x) for x in q[3:7].unbind(0)), entries(q[7:], n), V[:3], V[3:6], V[6:],
                   None, momentum_only=momentum_only, damping=False)
     return _rows(B) if momentum_only else torch.stack([_rows(A), _rows(B)], -2)
+
+
+def force_kernel(st: Structure, P, X, wv):
+    """``Σ Yᵀ F`` ``(B, 6 + n)``: the generalized force of the wrenches at ``X = (q,)`` — the DEL step's
+    Lagrangian gradient with its loads (``_terms``) of the system at rest (ν = 0) with gravity off, so only the
+    loads remain (the base's rows in its tangent coordinates: the world force, the moment about the base COM in
+    the base frame)."""
+    (q,) = X
+    n = st.n
+    rest = [Dual(torch.zeros_like(q[0]))] * (n + 6)
+    A, _ = _terms(st, (P[0], P[1], torch.zeros_like(P[2]), *P[3:]), tuple(Dual(x) for x in q[3:7].unbind(0)),
+                  entries(q[7:], n), rest[:3], rest[3:6], rest[6:], None, wv, damping=False)
+    return _rows(A)
 
 
 def mass_kernel(st: Structure, P, X, wv):
