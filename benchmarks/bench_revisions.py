@@ -5,10 +5,12 @@ folder first on ``PYTHONPATH``: DEL steps of the double pendulum (batch 1 and 40
 the vector env at 1024 envs, and (``--arm``) the DEL steps of a 3-link spatial chain, a rigid body and a
 floating base with a 2-link arm at batch 4096; or (``--eager``) the chains' eager calls (compiling off): the
 mass matrix, forward dynamics, the Lagrangian gradient with its backward and the kinematics with ``K̇`` of a
-2-link planar and a 7-link spatial chain, and the 7-link chain's inertial-parameter regressor, at batch 1 and
-1024. Every case is warmed up (its kernels compiled or loaded) before it is timed; rounds alternate the
-revisions so that drift of the machine hits both alike. Prints per case the median over rounds of each revision
-and the ratio ``after / before`` (below 1: faster).
+2-link planar and a 7-link spatial chain, and the 7-link chain's inertial-parameter regressor (alone, and with
+a backward pass to ``q`` as in ``design_excitation``), at batch 1 and 1024. Every case is warmed up (its kernels
+compiled or loaded) before it is timed; rounds alternate the revisions so that drift of the machine hits both
+alike; or (``--rollout``) a batch-1 DEL rollout of the chaotic double pendulum (6000 steps from (2, 1) rad at
+rest, dt = 0.05 s). Prints per case the median over rounds of each revision and the ratio ``after / before`` (below 1:
+faster).
 
 Run: ``python benchmarks/bench_revisions.py BEFORE [AFTER] [--rounds 3]`` (AFTER defaults to the working
 tree). Each revision compiles its own kernels on first use (minutes, once per machine).
@@ -73,6 +75,18 @@ if sys.argv[2] == "eager":
             if name.startswith("7"):
                 from torchdyn_arm.regressor import regressor
                 res[f"{name} regressor, batch {B}"] = median(lambda: regressor(chain, q, v, v), k)
+                def through():  # what design_excitation's objective does: the regressor along a differentiated path
+                    regressor(chain, qg, v, v).square().sum().backward()
+                res[f"{name} regressor + backward, batch {B}"] = median(through, k)
+    print("RESULT " + json.dumps(res))
+    sys.exit(0)
+if sys.argv[2] == "rollout":
+    # a batch-1 rollout of the chaotic double pendulum: a few of its fast steps miss the kernel's tolerance
+    acro = tda.double_pendulum(com=(0.5, 0.5), inertia=(1.0, 1.0), gravity=9.8)
+    va = tda.VariationalIntegrator(acro, 0.05)
+    q0, qd0 = torch.tensor([2.0, 1.0], dtype=torch.float64), torch.zeros(2, dtype=torch.float64)
+    res["chaotic pendulum DEL rollout, batch 1, per step"] = median(lambda: va.rollout(q0, qd0, steps=6000), 1,
+                                                                     repeats=3) / 6000
     print("RESULT " + json.dumps(res))
     sys.exit(0)
 chain = tda.double_pendulum()
@@ -142,8 +156,10 @@ def main(argv=None) -> None:
                     help="also the DEL steps of a 3-link spatial chain, a rigid body and a floating base with a "
                     "2-link arm at batch 4096")
     ap.add_argument("--eager", action="store_true", help="the chains' eager calls instead (compiling off)")
+    ap.add_argument("--rollout", action="store_true",
+                    help="a batch-1 DEL rollout of the chaotic double pendulum instead (6000 steps)")
     args = ap.parse_args(argv)
-    mode = "eager" if args.eager else "arm" if args.arm else "-"
+    mode = "eager" if args.eager else "rollout" if args.rollout else "arm" if args.arm else "-"
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"before": checkout(args.before, Path(tmp) / "before"),
                  "after": ROOT if args.after is None else checkout(args.after, Path(tmp) / "after")}

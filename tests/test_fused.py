@@ -154,6 +154,11 @@ def test_integrator_fused_path_equals_general_code(kind, n):
     assert c[2].iterations > 1 and bool(c[2].converged.all())
     torch.testing.assert_close(c[0], tda.VariationalIntegrator(chain, 0.2, compile=False).step(q, p, tau, wrenches)[0],
                                atol=1e-12, rtol=0)
+    # a batch-1 rollout that misses at its steps: each is re-solved, the later ones from the kernel route again
+    one, want = (integ.rollout(q[0], v[0], tau[0], steps=4, wrenches=[]) for integ in
+                 (coarse, tda.VariationalIntegrator(chain, 0.2, compile=False)))
+    assert bool(one.converged.all())
+    torch.testing.assert_close(one.q, want.q, atol=1e-12, rtol=0)
 
 
 def adjoint_case(integ, q, p, tau, wrenches, steps=3):

@@ -50,11 +50,19 @@ def acrobot_chain():
 
 
 @pytest.mark.slow
-def test_energy_bounded_chaotic_double_pendulum_20k_steps():
+def test_energy_bounded_chaotic_double_pendulum_20k_steps(monkeypatch):
+    monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")  # the default path: eagerly, 40k steps would take minutes
     chain = acrobot_chain()
     dt, steps = 0.05, 20_000
     q0, qd0 = torch.tensor([2.0, 1.0]), torch.zeros(2)
-    vi = tda.VariationalIntegrator(chain, dt).rollout(q0, qd0, steps=steps)
+    integrator = tda.VariationalIntegrator(chain, dt)
+    general = integrator._general_solve
+    solved = []
+    monkeypatch.setattr(integrator, "_general_solve", lambda *a, **k: solved.append(1) or general(*a, **k))
+    vi = integrator.rollout(q0, qd0, steps=steps)
+    # the kernel's fixed iterations miss the tolerance at a few fast steps (~1 in 170 here); only those go to the
+    # general adaptive solve, the rest of the rollout stays on the batch-1 kernel
+    assert 0 < len(solved) < steps // 50, len(solved)
     rk = tda.RK4(chain, dt).rollout(q0, qd0, steps=steps)
     assert vi.converged.all()
     scale = chain.energy(q0, qd0) - chain.potential_energy(torch.zeros(2))  # energy above the rest state

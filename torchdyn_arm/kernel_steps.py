@@ -163,8 +163,10 @@ class KernelSteps(NamedTuple):
                 for k in range(first, len(controls)):
                     tau = controls[k]
                     tb = None if tau is None else tau.expand(*batch, nv).reshape(-1, nv)[bad]
-                    # one sample alone would need a batch-1 kernel of its own (a compile): the general solver
-                    qb, pb, info = self.resolve(qb, pb, tb, wb, return_info=True, general=len(bad) == 1)
+                    # one sample of a larger batch would need a batch-1 kernel of its own (a compile): the
+                    # general solver; a batch-1 rollout's own kernel serves its sample
+                    alone = len(bad) == 1 and Q.shape[-1] > 1
+                    qb, pb, info = self.resolve(qb, pb, tb, wb, return_info=True, general=alone)
                     Q[:, k + 1, bad], Pm[:, k + 1, bad], C[k, bad] = qb.t(), pb.t(), info.converged
             T1 = Q.shape[1]
             sv = st._replace(wrenches=(), has_tau=False)
