@@ -195,5 +195,7 @@ def test_the_former_kinematics_functions_forward_to_the_chains_with_a_warning():
         old = kin_module.joint_quaternions(q, chain.axes.to(q), chain.rotations.to(q))
     torch.testing.assert_close(old, oracle_kinematics.joint_quaternions(q, chain.axes.to(q), chain.rotations.to(q)),
                                **TOL)
+    with pytest.warns(DeprecationWarning, match="quats"):  # the spatial chain's former shortcut, now unused
+        torch.testing.assert_close(chain.kinematics(q, quats=old), chain.kinematics(q), **TOL)
     with pytest.raises(AttributeError):
         _ = kin_module.no_such_function

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from . import fused_core
@@ -54,6 +56,14 @@ class SpatialChain(SerialChain):
 
     def _inertia_blocks(self, like):
         return self._like(like, self.inertia)
+
+    def kinematics(self, q, qd=None, jacobian: bool = True, quats=None):
+        """:meth:`SerialChain.kinematics <torchdyn_arm.serial.SerialChain.kinematics>`; ``quats`` (deprecated,
+        unused: the recursion computes the orientations itself) warns."""
+        if quats is not None:
+            warnings.warn("SpatialChain.kinematics(quats=...) is deprecated and unused: the forward recursion "
+                          "computes the link orientations itself", DeprecationWarning, stacklevel=2)
+        return super().kinematics(q, qd, jacobian)
 
     def forward_kinematics(self, q):
         return self._run(fused_core.fk_kernel, (self._check_state(q, "q"),), extra=(fused_core.quaternion_factors,))
