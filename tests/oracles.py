@@ -17,9 +17,25 @@ written against a system (``discrete.del_residual``, ``newton.solve``) can run o
 import torch
 from oracle_kinematics import joint_quaternions, kinematics, turning
 
+from torchdyn_arm import quaternion as quat
 from torchdyn_arm._batch import as_tensor, spd_solve
 from torchdyn_arm.chain import mass_from_blocks
-from torchdyn_arm.wrench import spatial_wrench_row
+from torchdyn_arm.kinematics import Kinematics
+
+
+def spatial_wrench_row(rot, w, like):
+    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]``: the K-row form of a 3D wrench on a link with
+    rotation ``rot`` (link → world), ``(..., 6)``."""
+    f = as_tensor(w.force, like=like)
+    rt = rot.transpose(-1, -2)
+    tb = torch.zeros_like(f)
+    if w.torque is not None:
+        tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
+    if w.point is not None:
+        fb = (rt @ f.unsqueeze(-1)).squeeze(-1)
+        tb = tb + torch.linalg.cross(*torch.broadcast_tensors(as_tensor(w.point, like=like), fb))
+    f, tb = torch.broadcast_tensors(f, tb)
+    return torch.cat([f, tb], dim=-1)
 
 
 def _project(K, W):
@@ -147,7 +163,8 @@ class JacobianForm:
 
 class FloatingJacobianForm:
     """The Jacobian-form dynamics of a :class:`~torchdyn_arm.FloatingBaseChain`: ``M = Kᵀ M̄ K + diag(0, a)``
-    from the system's ``kinematics`` (``K (..., n + 1, 6, 6 + n)``, the base first), ``T = ½ Σ V_iᵀ M̄_i V_i +
+    from its own ``kinematics`` (``K (..., n + 1, 6, 6 + n)``, the base first, composed in tensors from the arm's
+    cumulative-sum kinematics), ``T = ½ Σ V_iᵀ M̄_i V_i +
     ½ Σ a_j θ̇_j²``, and the Lagrangian gradient and Hamel bias terms by autograd of that ``L`` along the
     tangent increments (``FloatingSystem``'s generic code); every other attribute is the system's."""
 
@@ -157,16 +174,37 @@ class FloatingJacobianForm:
     def __getattr__(self, name):
         return getattr(self.system, name)
 
+    def kinematics(self, q, qd=None):
+        """Link poses, ``K`` and ``V = K ν`` composed in tensors from the arm's cumulative-sum kinematics (base
+        frame): ``ṙ_i = v - R [c_i]× ω + R K_v,i θ̇``, ``ω_i = R_iᵀ ω + K_ω,i θ̇``."""
+        n = self.system.num_joints
+        kb = kinematics(self.system.arm, q[..., 7:])  # in the base frame
+        R = quat.to_matrix(q[..., 3:7])
+        r = q[..., :3]
+        Rl = R.unsqueeze(-3)
+        rot = torch.cat([R.unsqueeze(-3), Rl @ kb.rot], dim=-3)
+        world = lambda x: r.unsqueeze(-2) + (Rl @ x.unsqueeze(-1)).squeeze(-1)
+        com = torch.cat([r.unsqueeze(-2), world(kb.com)], dim=-2)
+        batch = rot.shape[:-3]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(*batch, n, 3, 3)
+        zeros = torch.zeros(*batch, n, 3, 3, dtype=q.dtype, device=q.device)
+        Kv = torch.cat([eye, -Rl @ quat.hat(kb.com), Rl @ kb.K[..., :3, :]], dim=-1)
+        Kw = torch.cat([zeros, kb.rot.transpose(-1, -2), kb.K[..., 3:, :]], dim=-1)
+        Kb = torch.eye(6, 6 + n, dtype=q.dtype, device=q.device).expand(*batch, 1, 6, 6 + n)
+        K = torch.cat([Kb, torch.cat([Kv, Kw], dim=-2)], dim=-3)
+        V = None if qd is None else (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
+        return Kinematics(rot, com, world(kb.joints), K, None, V, None if V is None else V[..., 3:])
+
     def _rotors(self, like):
         a = self.system.arm.armature.to(like)
         return torch.cat([torch.zeros(6, dtype=like.dtype, device=like.device), a])
 
     def mass_matrix(self, q):
-        K = self.system.kinematics(q).K
+        K = self.kinematics(q).K
         return mass_from_blocks(K, self.system.apply_mbar(K)) + torch.diag(self._rotors(q))
 
     def kinetic_energy(self, q, qd):
-        V = self.system.kinematics(q, qd).V
+        V = self.kinematics(q, qd).V
         rotors = 0.5 * (self._rotors(qd) * qd * qd).sum(-1)
         return 0.5 * (V * self.system.apply_mbar(V.unsqueeze(-1)).squeeze(-1)).sum((-1, -2)) + rotors
 
@@ -174,8 +212,8 @@ class FloatingJacobianForm:
         return self.kinetic_energy(q, qd) - self.system.potential_energy(q)
 
     def generalized_force(self, q, wrenches):
-        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` from the system's ``K`` and each link's rotation."""
-        kin = self.system.kinematics(q)
+        """``Σ K_lᵀ [f; R_lᵀ τ + point × R_lᵀ f]`` from the oracle's ``K`` and each link's rotation."""
+        kin = self.kinematics(q)
         out = torch.zeros(*q.shape[:-1], self.system.nv, dtype=q.dtype, device=q.device)
         for w in wrenches:
             row = spatial_wrench_row(kin.rot[..., w.link, :, :], w, q)

@@ -112,6 +112,34 @@ def test_floating_arm_matches_mujoco_free_joint():
                                    * np.sign(fb.forward_kinematics(q)[1][:, :1].numpy()), atol=1e-12)
 
 
+def test_floating_base_kinematics_equal_the_tensor_composition():
+    """Poses, ``K`` and ``V = K ν`` of the step's recursion with the base's motion (the link velocities'
+    tangents along ν) against the oracle's composition of the arm's cumulative-sum kinematics with the base pose
+    and twist; a prismatic arm joint, a shared velocity over a batch of configurations, unbatched, poses only."""
+    g = torch.Generator().manual_seed(11)
+    for joint_types in (None, ["prismatic", "revolute"]):
+        fb = floating_arm(g)
+        if joint_types:
+            a = fb.arm
+            fb = tda.FloatingBaseChain(fb.base, tda.SpatialChain(a.axes, a.a, a.b, a.mass, a.inertia, base=a.base,
+                                                                 rotations=a.rotations, joint_types=joint_types))
+        q, v = random_state(fb, g, (4,))
+        for qq, vv in ((q, v), (q, v[0]), (q[1], v[1])):
+            got, want = fb.kinematics(qq, vv), FloatingJacobianForm(fb).kinematics(qq, vv)
+            for name in ("rot", "com", "joints", "K", "V", "omega"):
+                torch.testing.assert_close(getattr(got, name), getattr(want, name), atol=1e-12, rtol=1e-12)
+        def along_tangents(kinematics):  # gradients through the eager code, along the retraction
+            d = torch.zeros(4, fb.nv, requires_grad=True)
+            kin = kinematics(fb.retract(q, d), v)
+            return torch.autograd.grad((kin.K ** 2).sum() + kin.com.sum() + (kin.V ** 3).sum(), d)[0]
+
+        torch.testing.assert_close(along_tangents(fb.kinematics), along_tangents(FloatingJacobianForm(fb).kinematics),
+                                   atol=1e-10, rtol=1e-10)
+        poses = fb.kinematics(q, jacobian=False)
+        assert poses.K is None and poses.V is None
+        torch.testing.assert_close(poses.com, FloatingJacobianForm(fb).kinematics(q).com, atol=1e-12, rtol=1e-12)
+
+
 def assert_equal_over_broadcasts(f, ref, q, v):
     """``f(q, v)`` = ``ref(q, v)`` (tuples of tensors) for equal, broadcast and unbatched-against-batched inputs."""
     for qq, vv in ((q, v), (q[:1], v), (q[0], v[1])):
@@ -136,6 +164,41 @@ def test_floating_base_lagrangian_gradient_mass_and_energy_equal_the_jacobian_fo
     da = torch.autograd.grad((fb.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
     db = torch.autograd.grad((oracle.lagrangian_gradient(q, vg)[0] * w).sum(), vg)[0]
     torch.testing.assert_close(da, db, atol=1e-11, rtol=1e-11)
+
+
+def test_rigid_body_generalized_force_is_the_world_moment_in_the_body_frame():
+    """A rigid body's ``[f; body torque]`` of wrenches from the step's decoding against the moment about the COM
+    formed in the world frame, ``Rᵀ (τ + (R c) × f)``, rotated to the body; batched, shared and unbatched
+    wrenches. The deprecated ``wrench.spatial_wrench_row`` answers through it."""
+    g = torch.Generator().manual_seed(3)
+    body = tda.RigidBody(2.0, J_BODY)
+    q = torch.cat([torch.randn(5, 3, generator=g), unit(g, 5)], -1)
+    r = lambda *s: torch.randn(*s, generator=g)
+    wrenches = [tda.Wrench(0, r(5, 3), torque=r(3), point=r(5, 3)), tda.Wrench(0, r(3), point=r(3)),
+                tda.Wrench(0, r(5, 3), torque=r(5, 3))]
+
+    def world_moments(q, wrenches):
+        R = quat.to_matrix(q[..., 3:])
+        out = torch.zeros(*q.shape[:-1], 6)
+        for w in wrenches:
+            f = w.force.expand(*q.shape[:-1], 3)
+            moment = torch.zeros_like(f) if w.torque is None else w.torque.expand_as(f)
+            if w.point is not None:
+                moment = moment + torch.linalg.cross((R @ w.point.expand_as(f).unsqueeze(-1)).squeeze(-1), f)
+            out = out + torch.cat([f, (R.transpose(-1, -2) @ moment.unsqueeze(-1)).squeeze(-1)], -1)
+        return out
+
+    torch.testing.assert_close(body.generalized_force(q, wrenches), world_moments(q, wrenches), atol=1e-12,
+                               rtol=1e-12)
+    torch.testing.assert_close(body.generalized_force(q[1], wrenches[1:2]), world_moments(q[1], wrenches[1:2]),
+                               atol=1e-12, rtol=1e-12)
+    assert body.generalized_force(q, []).shape == (5, 6) and not body.generalized_force(q, []).any()
+    f, c = r(3).requires_grad_(), r(3).requires_grad_()  # the eager code keeps the wrenches' graph
+    assert torch.autograd.gradcheck(lambda f, c: body.generalized_force(q, [tda.Wrench(0, f, point=c)]), (f, c))
+    with pytest.warns(DeprecationWarning, match="spatial_wrench_row"):
+        from torchdyn_arm.wrench import spatial_wrench_row
+    row = spatial_wrench_row(quat.to_matrix(q[:, 3:]), wrenches[0], q)
+    torch.testing.assert_close(row, world_moments(q, wrenches[:1]), atol=1e-12, rtol=1e-12)
 
 
 def test_floating_base_generalized_force_equals_the_jacobian_transpose():

@@ -279,10 +279,12 @@ def seed(x, k: int):
     return [Dual(xi, tuple(1.0 if j == i else None for j in range(k))) for i, xi in enumerate(x)]
 
 
-def stack_entries(rows):
+def stack_entries(rows, zero=None):
     """Nested lists of ``(B,)`` tensors or Duals → one tensor ``(B, *shape)``, by one stack of all the
     entries: inductor then writes each entry straight into the output from the fused loop (nested stacks
-    stored each inner stack and copied it, in a loop of its own: 16 loops instead of 1 for the 7-link FK)."""
+    stored each inner stack and copied it, in a loop of its own: 16 loops instead of 1 for the 7-link FK).
+    With ``zero`` (a ``(B,)`` tensor), entries of another shape — Python numbers, 0-d parameters (a constant
+    screw entry, a sliding root's rotation), a tangent that only a seed fixes — are broadcast onto it."""
     leaves, shape = [], []
 
     def walk(x, depth):
@@ -292,7 +294,10 @@ def stack_entries(rows):
             for y in x:
                 walk(y, depth + 1)
         else:
-            leaves.append(x.v if isinstance(x, Dual) else x)
+            x = x.v if isinstance(x, Dual) else x
+            if zero is not None and not (isinstance(x, torch.Tensor) and x.shape == zero.shape):
+                x = zero + x
+            leaves.append(x)
 
     walk(rows, 0)
     if len({x.dim() for x in leaves}) > 1:  # entries only parameters fix (behind sliding joints) are 0-d

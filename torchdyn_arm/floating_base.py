@@ -62,30 +62,17 @@ class FloatingBaseChain(FloatingSystem):
 
     def kinematics(self, q: torch.Tensor, qd: torch.Tensor | None = None, jacobian: bool = True) -> Kinematics:
         """Link poses and ``K (..., n + 1, 6, 6 + n)`` (link 0 = base; ``jacobian=False``: the poses alone),
-        ``V = K ν`` if ``qd`` is given."""
-        n = self.num_joints
-        with calls.eager_code():  # the system's calls run eagerly (``fused``), the arm's inside them too
-            kb = self.arm.kinematics(q[..., 7:], jacobian=jacobian)  # in the base frame
-        R = quat.to_matrix(q[..., 3:7])
-        r = q[..., :3]
-        Rl = R.unsqueeze(-3)
-        rot = torch.cat([R.unsqueeze(-3), Rl @ kb.rot], dim=-3)
-        world = lambda x: r.unsqueeze(-2) + (Rl @ x.unsqueeze(-1)).squeeze(-1)
-        com = torch.cat([r.unsqueeze(-2), world(kb.com)], dim=-2)
-        joints = world(kb.joints)
+        ``V = K ν`` if ``qd`` is given: the step's forward recursion with the base's motion
+        (:func:`torchdyn_arm.fused_floating.kinematics_kernel`)."""
+        (q, qd), _ = self._validate([("q", q, "config"), ("qd", qd, "state")])
+        out = calls.run(self, fused_floating.kinematics_kernel, (q,), static=(jacobian,))
         if not jacobian:
-            return Kinematics(rot, com, joints, None, None, None, None)
-        batch = rot.shape[:-3]
-        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(*batch, n, 3, 3)
-        zeros = torch.zeros(*batch, n, 3, 3, dtype=q.dtype, device=q.device)
-        Kv = torch.cat([eye, -Rl @ quat.hat(kb.com), Rl @ kb.K[..., :3, :]], dim=-1)
-        Kw = torch.cat([zeros, kb.rot.transpose(-1, -2), kb.K[..., 3:, :]], dim=-1)
-        Kb = torch.eye(6, 6 + n, dtype=q.dtype, device=q.device).expand(*batch, 1, 6, 6 + n)
-        K = torch.cat([Kb, torch.cat([Kv, Kw], dim=-2)], dim=-3)
+            return Kinematics(*out, None, None, None, None)
+        K = out[3]
         if qd is None:
-            return Kinematics(rot, com, joints, K, None, None, None)
+            return Kinematics(*out, None, None, None)
         V = (K @ qd.unsqueeze(-2).unsqueeze(-1)).squeeze(-1)
-        return Kinematics(rot, com, joints, K, None, V, V[..., 3:])
+        return Kinematics(*out, None, V, V[..., 3:])
 
     #: the core calls run their kernels eagerly (:mod:`torchdyn_arm.calls`); the DEL step has compiled ones
     fused = False

@@ -34,20 +34,11 @@ __all__ = ["joints_kernel", "fk_kernel", "jacobian_kernel", "kinematics_kernel",
 # ``wv`` the wrench values and ``flags`` static bools; every static setting is baked into the package
 
 
-def _batched(zero, rows):
-    """Nested lists of entries as batch tensors: a Dual's value, a 0-d parameter or a Python number (what a
-    sliding root's rotation or a constant screw entry is) broadcast onto ``zero``."""
-    if isinstance(rows, (list, tuple)):
-        return [_batched(zero, x) for x in rows]
-    x = rows.v if isinstance(rows, Dual) else rows
-    return x if isinstance(x, torch.Tensor) and x.dim() > 0 else zero + x
-
-
 def joints_kernel(st, P, X, wv):
     """Joint positions and the tip, ``(B, n + 1, d)``; ``X = (q,)``."""
     (q,) = X
     kin = kinematics(st, unpack(st, P), entries(q, st.n))
-    return stack_entries(_batched(torch.zeros_like(q[0]), [*kin.p, kin.tip]))
+    return stack_entries([*kin.p, kin.tip], torch.zeros_like(q[0]))
 
 
 def _partial_sums(st, xs):
@@ -115,7 +106,7 @@ def jacobian_kernel(st, P, X, wv):
     link i). ``X = (q,)``."""
     (q,) = X
     kin = kinematics(st, unpack(st, P), entries(q, st.n))
-    return stack_entries(_batched(torch.zeros_like(q[0]), _screws(st, kin)))
+    return stack_entries(_screws(st, kin), torch.zeros_like(q[0]))
 
 
 def kinematics_kernel(st, P, X, wv, jacobian: bool = True, rates: bool = False):
@@ -128,15 +119,15 @@ def kinematics_kernel(st, P, X, wv, jacobian: bool = True, rates: bool = False):
     kin = kinematics(st, unpack(st, P), Q)
     zero = torch.zeros_like(q[0])
     rot = [[[c, -s], [s, c]] for c, s in kin.rot] if st.kind == "planar" else kin.rot
-    out = tuple(stack_entries(_batched(zero, x)) for x in (rot, kin.r, [*kin.p, kin.tip]))
+    out = tuple(stack_entries(x, zero) for x in (rot, kin.r, [*kin.p, kin.tip]))
     if not jacobian:
         return out
     rows = _screws(st, kin)
-    out = (*out, stack_entries(_batched(zero, rows)))
+    out = (*out, stack_entries(rows, zero))
     if not rates:
         return out
-    return (*out, stack_entries(_batched(zero, [[x.tangent(0) if isinstance(x, Dual) else 0.0 for x in row]
-                                                for row in rows])))
+    return (*out, stack_entries([[x.tangent(0) if isinstance(x, Dual) else 0.0 for x in row]
+                                                for row in rows], zero))
 
 
 def lagrangian_kernel(st, P, X, wv, momentum_only: bool = False):

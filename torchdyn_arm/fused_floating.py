@@ -32,7 +32,22 @@ from __future__ import annotations
 import torch
 
 from . import attitude
-from .algebra import Dual, add, cross, entries, matvec, qconj, qexp, qmul, qrotate, scale, solve, tree
+from .algebra import (
+    Dual,
+    add,
+    cross,
+    entries,
+    matvec,
+    qconj,
+    qexp,
+    qmul,
+    qrotate,
+    scale,
+    solve,
+    stack_entries,
+    tmatvec,
+    tree,
+)
 from .algorithms.kinematics import kinematics, link_point
 from .algorithms.lagrangian import dynamics_terms
 from .algorithms.model import chain_params, unpack
@@ -40,8 +55,8 @@ from .residual import del_residual, floating, relative
 from .solver import scaled_error
 from .structure import Structure, wrench_entries
 
-__all__ = ["floating_params", "lagrangian_kernel", "force_kernel", "mass_kernel", "warm_start", "warm_kernel",
-           "newton_kernel", "chord_kernel", "dense_jacobian_kernel", "velocity", "NEWTON"]
+__all__ = ["floating_params", "lagrangian_kernel", "force_kernel", "kinematics_kernel", "mass_kernel", "warm_start",
+           "warm_kernel", "newton_kernel", "chord_kernel", "dense_jacobian_kernel", "velocity", "NEWTON"]
 
 #: Newton iterations (exact Jacobian) of a step before its chord iterations (the warm start is first order)
 NEWTON = 2
@@ -70,6 +85,19 @@ def _wrenches(st, wv, back):
     return total, out
 
 
+def _moving(arm: Structure, K, th, vb, w, thd):
+    """The arm's forward recursion in the base frame with the base's motion added to every link (the module
+    docstring's ``Ω_i = ω + Ω_i⁰``, ``ṙ_i = v_b + ω × c_i + ṙ_i⁰``, ...): ``vb`` the base velocity in the base
+    frame, ``w`` its angular velocity, ``thd`` the joint rates."""
+    kin = kinematics(arm, K, th, thd)  # the chain's own rates, base held
+    plus = lambda x, y: x if y is None else add(x, y)
+    return kin._replace(
+        w=[plus(w, x) for x in kin.w],
+        rd=[plus(add(vb, cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
+        pd=[plus(add(vb, cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
+        zd=[plus(cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
+
+
 def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, damping: bool = True):
     """``(A, B)`` (6 + n Duals each; A None with ``momentum_only``): ``A = ∂̃L/∂q + τ + Σ Yᵀ F + F_joint``
     (``damping=False``: without the joints' forces ``F_joint``),
@@ -82,14 +110,8 @@ def _terms(st, P, Qm, th, v, w, thd, tau, wv=(), momentum_only: bool = False, da
     arm = _arm(st, tuple((link - 1, t is not None, pt is not None) for link, _, t, pt in on_arm))
     arm_wv = [x for _, f, t, pt in on_arm for x in (f, t, pt) if x is not None]
     K = unpack(arm, P[3:])
-    gb, vb = qrotate(back, g), qrotate(back, v)
-    kin = kinematics(arm, K, th, thd)  # the chain's own rates, base held (base frame)
-    plus = lambda x, y: x if y is None else add(x, y)
-    kin = kin._replace(
-        w=[plus(w, x) for x in kin.w],
-        rd=[plus(add(vb, cross(w, c)), x) for c, x in zip(kin.r, kin.rd, strict=True)],
-        pd=[plus(add(vb, cross(w, p)), x) for p, x in zip(kin.p, kin.pd, strict=True)],
-        zd=[plus(cross(w, z), x) for z, x in zip(kin.z, kin.zd, strict=True)])
+    gb = qrotate(back, g)
+    kin = _moving(arm, K, th, qrotate(back, v), w, thd)
     tau_th = None if tau is None else tau[6:]
     A_th, B_th, P0, L1 = dynamics_terms(arm, K._replace(gravity=gb), th, thd, tau_th, arm_wv, momentum_only,
                                         damping=damping, kin=kin, totals=True)
@@ -193,6 +215,38 @@ def force_kernel(st: Structure, P, X, wv):
     A, _ = _terms(st, (P[0], P[1], torch.zeros_like(P[2]), *P[3:]), tuple(Dual(x) for x in q[3:7].unbind(0)),
                   entries(q[7:], n), rest[:3], rest[3:6], rest[6:], None, wv, damping=False)
     return _rows(A)
+
+
+def kinematics_kernel(st: Structure, P, X, wv, jacobian: bool = True):
+    """The links' poses, base first — rotations link → world ``(B, n + 1, 3, 3)``, COM positions
+    ``(B, n + 1, 3)``, the arm's joint positions with its tip ``(B, n + 1, 3)`` — then (``jacobian``)
+    ``K (B, n + 1, 6, 6 + n)``, per link ``[ṙ_i (world); ω_i (link frame)] = K ν``: the tangents of the step's
+    link velocities (:func:`_moving`) seeded along ν. ``X = (q,)``."""
+    (q,) = X
+    n, N = st.n, st.n + 6
+    arm, K = _arm(st), unpack(_arm(st), P[3:])
+    Qb = tuple(Dual(x) for x in q[3:7].unbind(0))
+    th, zero = entries(q[7:], n), torch.zeros_like(q[0])
+    if jacobian:
+        E = torch.eye(N, dtype=q.dtype, device=q.device)
+        nu = [Dual(zero, (E[k].unsqueeze(-1),)) for k in range(N)]
+        kin = _moving(arm, K, th, qrotate(qconj(Qb), nu[:3]), nu[3:6], nu[6:])  # v in world, ω in the base
+    else:
+        kin = kinematics(arm, K, th)
+    r = entries(q[:3], 3)
+    world = lambda x: add(r, qrotate(Qb, x))
+    columns = lambda R: zip(*R, strict=True)
+    turn = lambda R: [list(row) for row in zip(*(qrotate(Qb, c) for c in columns(R)), strict=True)]  # R(Q) R
+    eye = tuple(tuple(1.0 if i == j else 0.0 for j in range(3)) for i in range(3))
+    rot = [turn(R) for R in (eye, *kin.rot)]
+    out = tuple(stack_entries(x, zero) for x in (rot, [r, *map(world, kin.r)],
+                                                           [*map(world, kin.p), world(kin.tip)]))
+    if not jacobian:
+        return out
+    rows = lambda xs: [[x.tangent(0)[j] for j in range(N)] for x in xs]
+    K0 = [[1.0 if j == i else 0.0 for j in range(N)] for i in range(6)]
+    Ks = [K0] + [rows(qrotate(Qb, rd)) + rows(tmatvec(R, w)) for rd, R, w in zip(kin.rd, kin.rot, kin.w, strict=True)]
+    return (*out, stack_entries(Ks, zero))
 
 
 def mass_kernel(st: Structure, P, X, wv):

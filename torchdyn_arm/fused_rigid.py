@@ -26,12 +26,13 @@ from .residual import del_residual, relative, rotation
 from .solver import newton, scaled_error
 from .structure import wrench_entries
 
-__all__ = ["rigid_params", "del_step", "del_jacobian", "velocity"]
+__all__ = ["rigid_params", "del_step", "del_jacobian", "velocity", "force_kernel"]
 
 
-def rigid_params(body, like: torch.Tensor) -> tuple:
-    """``(mass (), inertia (3, 3), inverse inertia (3, 3), gravity (3,))`` in ``like``'s dtype/device."""
-    c = lambda t: t.detach().to(dtype=like.dtype, device=like.device)
+def rigid_params(body, like: torch.Tensor, detach: bool = True) -> tuple:
+    """``(mass (), inertia (3, 3), inverse inertia (3, 3), gravity (3,))`` in ``like``'s dtype/device
+    (``detach=False``: with the autograd graph of the body's tensors)."""
+    c = lambda t: (t.detach() if detach else t).to(dtype=like.dtype, device=like.device)
     J = c(body.inertia)
     return c(body.mass), J, torch.linalg.inv(J), c(body.gravity)
 
@@ -81,6 +82,16 @@ def _world_forces(st, wv):
     for _link, fw, _torque, _point in wrench_entries(st, wv):
         f = fw if f is None else add(f, fw)
     return f
+
+
+def force_kernel(st, P, X, wv):
+    """``Σ [f; Rᵀ τ + point × Rᵀ f]`` ``(B, 6)``: the generalized force of the wrenches at ``X = (q,)``, decoded
+    as the step decodes them (the world force of the translation, the body torque of the attitude's residual)."""
+    (q,) = X
+    zero = torch.zeros_like(q[0])
+    f, tb = _world_forces(st, wv), _body_torque(st, wv, entries(q, 7)[3:])
+    rows = [*(f or (None,) * 3), *(tb or (None,) * 3)]
+    return torch.stack([zero if x is None else x.v + zero for x in rows], -1)
 
 
 def _seed(D):

@@ -7,13 +7,14 @@ from collections.abc import Sequence
 
 import torch
 
+from . import calls, fused_rigid
 from . import quaternion as quat
 from ._batch import as_tensor
 from .floating_system import FloatingSystem, _cross
 from .parameters import check_inertia, check_positive, param
-from .wrench import Wrench, spatial_wrench_row
+from .wrench import Wrench
 
-__all__ = ["RigidBody"]
+__all__ = ["RigidBody", "wrench_row"]
 
 
 class RigidBody(FloatingSystem):
@@ -83,13 +84,12 @@ class RigidBody(FloatingSystem):
         return gq + torch.cat([torch.zeros_like(p[..., :3]), _cross(p[..., 3:], qd[..., 3:])], dim=-1)
 
     def generalized_force(self, q, wrenches: Sequence[Wrench]) -> torch.Tensor:
-        """``Σ [f; Rᵀ τ + point × Rᵀ f]`` of the wrenches (all on link 0): ``(..., 6)``."""
+        """``Σ [f (world); Rᵀ τ + point × Rᵀ f (body)]`` of the wrenches (all on link 0): ``(..., 6)``, decoded as
+        the DEL step's kernel decodes them (:func:`torchdyn_arm.fused_rigid.force_kernel`)."""
         (q,), wrenches = self._validate([("q", q, "config")], wrenches)
-        R = quat.to_matrix(q[..., 3:7])
-        out = torch.zeros(*q.shape[:-1], 6, dtype=q.dtype, device=q.device)
-        for w in wrenches:
-            out = out + spatial_wrench_row(R, w, q)
-        return out
+        if not wrenches:
+            return torch.zeros(*q.shape[:-1], 6, dtype=q.dtype, device=q.device)
+        return calls.run(self, fused_rigid.force_kernel, (q,), wrenches)
 
     def forward_kinematics(self, q):
         """``(r (..., 1, 3), Q (..., 1, 4))``: COM position (world) and attitude, as a one-link chain."""
@@ -98,3 +98,14 @@ class RigidBody(FloatingSystem):
 
     def extra_repr(self) -> str:
         return f"mass={float(self.mass):.4g}"
+
+
+def wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:
+    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]``, the K-row form of a 3D wrench on a link with rotation
+    ``rot`` (link → world), ``(..., 6)``: a unit rigid body's :meth:`RigidBody.generalized_force` at the attitude
+    of ``rot`` (what the deprecated ``torchdyn_arm.wrench.spatial_wrench_row`` returns)."""
+    rot = as_tensor(rot, like=like)
+    Q = quat.from_matrix(rot)
+    q = torch.cat([torch.zeros_like(Q[..., :3]), Q], dim=-1)
+    body = RigidBody(torch.ones((), dtype=like.dtype), torch.ones(3, dtype=like.dtype)).to(like.device)
+    return body.generalized_force(q, [Wrench(0, w.force, w.torque, w.point)])

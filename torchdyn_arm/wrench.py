@@ -9,7 +9,7 @@ import torch
 
 from ._batch import as_tensor, check_finite, check_float_dtype, check_last_dim
 
-__all__ = ["Wrench", "check_wrenches", "wrench_fields", "spatial_wrench_row"]
+__all__ = ["Wrench", "check_wrenches", "wrench_fields"]
 
 
 @dataclass(frozen=True)
@@ -91,16 +91,15 @@ def wrench_fields(wrenches: Sequence[Wrench], dim: int) -> list:
     return out
 
 
-def spatial_wrench_row(rot: torch.Tensor, w: Wrench, like: torch.Tensor) -> torch.Tensor:
-    """``[f (world); R_lᵀ τ + point × R_lᵀ f (link frame)]``: the K-row form of a 3D wrench on a link with
-    rotation ``rot`` (link → world), ``(..., 6)``."""
-    f = as_tensor(w.force, like=like)
-    rt = rot.transpose(-1, -2)
-    tb = torch.zeros_like(f)
-    if w.torque is not None:
-        tb = tb + (rt @ as_tensor(w.torque, like=like).unsqueeze(-1)).squeeze(-1)
-    if w.point is not None:
-        fb = (rt @ f.unsqueeze(-1)).squeeze(-1)
-        tb = tb + torch.linalg.cross(*torch.broadcast_tensors(as_tensor(w.point, like=like), fb))
-    f, tb = torch.broadcast_tensors(f, tb)
-    return torch.cat([f, tb], dim=-1)
+def __getattr__(name: str):
+    """The former ``spatial_wrench_row`` (the K-row form of a 3D wrench), with a deprecation warning: the systems
+    decode their wrenches in their kernels."""
+    if name != "spatial_wrench_row":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import warnings
+
+    from .rigid_body import wrench_row
+
+    warnings.warn("torchdyn_arm.wrench.spatial_wrench_row is deprecated: use a system's generalized_force",
+                  DeprecationWarning, stacklevel=2)
+    return wrench_row
