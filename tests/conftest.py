@@ -1,10 +1,12 @@
 """Shared test setup: float64 everywhere; random chains come from torchdyn_arm.testing."""
 
 import os
+import time
 
 import pytest
 import torch
 
+from torchdyn_arm import aot
 from torchdyn_arm.testing import random_planar_chain, random_spatial_chain  # noqa: F401  (re-exported)
 
 torch.set_default_dtype(torch.float64)
@@ -23,3 +25,32 @@ def float32_default():
     torch.set_default_dtype(torch.float32)
     yield
     torch.set_default_dtype(torch.float64)
+
+
+# -- the compile report: which test built which package, and how long it took (CI's time is mostly compiling) --
+
+_BUILDS: list = []  # (seconds, package file, test)
+
+
+def _timed_build(build):
+    def timed(fn, template, tensors, path, label, options):
+        t0 = time.perf_counter()
+        try:
+            return build(fn, template, tensors, path, label, options)
+        finally:
+            test = os.environ.get("PYTEST_CURRENT_TEST", "?").split(" ")[0]
+            _BUILDS.append((time.perf_counter() - t0, os.path.basename(path), test))
+
+    return timed
+
+
+aot.build = _timed_build(aot.build)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _BUILDS:
+        return
+    total = sum(s for s, _, _ in _BUILDS)
+    terminalreporter.section(f"compiled packages: {len(_BUILDS)}, {total:.0f} s in this process")
+    for s, name, test in sorted(_BUILDS, reverse=True):
+        terminalreporter.write_line(f"{s:7.1f} s  {name.split('-')[0]:24s} {test}")

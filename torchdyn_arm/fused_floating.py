@@ -221,7 +221,7 @@ def kinematics_kernel(st: Structure, P, X, wv, jacobian: bool = True):
     """The links' poses, base first — rotations link → world ``(B, n + 1, 3, 3)``, COM positions
     ``(B, n + 1, 3)``, the arm's joint positions with its tip ``(B, n + 1, 3)`` — then (``jacobian``)
     ``K (B, n + 1, 6, 6 + n)``, per link ``[ṙ_i (world); ω_i (link frame)] = K ν``: the tangents of the step's
-    link velocities (:func:`_moving`) seeded along ν. ``X = (q,)``."""
+    link velocities (``_moving``) seeded along ν. ``X = (q,)``."""
     (q,) = X
     n, N = st.n, st.n + 6
     arm, K = _arm(st), unpack(_arm(st), P[3:])
