@@ -6,7 +6,7 @@ import time
 import pytest
 import torch
 
-from torchdyn_arm import aot
+from torchdyn_arm import aot, calls
 from torchdyn_arm.testing import random_planar_chain, random_spatial_chain  # noqa: F401  (re-exported)
 
 torch.set_default_dtype(torch.float64)
@@ -17,6 +17,10 @@ os.environ.setdefault("TORCHDYN_ARM_COMPILE", "0")
 # Where a test compiles, it checks the compiled package: built before the call returns, not by a background worker
 # while eager code serves the call (tests/test_aot.py tests that).
 os.environ.setdefault("TORCHDYN_ARM_BACKGROUND_COMPILE", "0")
+# A core call's signature moves to its compiled package after COMPILE_AFTER_S seconds of eager calls: in the suite
+# only where a test sets the threshold, so that the machine's speed never decides what a run compiles (a slow or
+# busy machine crossed it in fits' analysis loops and compiled three packages more, minutes each).
+calls.COMPILE_AFTER_S = float("inf")
 
 
 @pytest.fixture

@@ -4,6 +4,8 @@ energies, bias, gravity and generalized forces, forward and inverse dynamics, on
 chains of 1-7 links with joint models, torques and wrenches, eagerly and through the compiled route; the
 dispatch rules (gradients, empty batches, broadcasting); one compiled package end to end."""
 
+import os
+
 import pytest
 import torch
 from oracles import JacobianForm
@@ -127,18 +129,20 @@ def test_float32_follows_the_input(fused_eager):
 
 
 @pytest.mark.slow
-def test_compiled_core_calls_match_the_general_code(monkeypatch, tmp_path):
-    """The real AOT packages of a 2-link planar chain's forward dynamics (compiled here: ~1-2 min on 2 cores):
-    three packages (mass matrix, bias with the wrenches, solve), the first shared with ``mass_matrix``."""
+def test_compiled_core_calls_match_the_general_code(monkeypatch):
+    """The real AOT packages of a 2-link planar chain's forward dynamics (compiled on a fresh cache: ~1-2 min on
+    2 cores; loaded from the shared cache afterwards): three packages (mass matrix, bias with the wrenches,
+    solve), the first shared with ``mass_matrix``."""
     monkeypatch.setenv("TORCHDYN_ARM_COMPILE", "1")
-    monkeypatch.setenv("TORCHDYN_ARM_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(calls, "COMPILE_AFTER_S", 0.0)
     monkeypatch.setattr(calls, "_SPENT", {})
+    monkeypatch.setattr(aot, "_PACKAGES", {})
+    monkeypatch.setattr(aot, "_RUNNERS", {})
     chain, q, v, tau, wrenches = make_case("planar", 2, B=7)
     torch.testing.assert_close(chain.forward_dynamics(q, v, tau, wrenches),
                                general(chain, "forward_dynamics", q, v, tau, wrenches), **TOL)
     torch.testing.assert_close(chain.mass_matrix(q[:3]), general(chain, "mass_matrix", q[:3]), **TOL)  # new B
-    assert sorted(p.name.split("-")[0] for p in tmp_path.glob("*.pt2")) == [
+    assert sorted(os.path.basename(p).split("-")[0] for p in aot._PACKAGES) == [
         "inverse_dynamics_kernel", "mass_kernel", "solve_kernel"]
     assert not aot._BROKEN, aot._BROKEN
 
