@@ -31,17 +31,22 @@ def background(tmp_path, monkeypatch):
 
 
 def test_a_missing_package_is_built_in_the_background_while_eager_code_serves(background):
+    """The eager code serves while a worker builds; meanwhile the caller's intra-op threads leave the worker a
+    core (as many busy-waiting threads as cores beside a compiler slowed a training loop ~40x) and come back."""
     x = torch.randn(3, 5, dtype=torch.float64)
     expected = tiny_kernel(x, 0.5)
+    threads, cores = torch.get_num_threads(), os.cpu_count() or 1
     out = aot.call(tiny_kernel, "tiny", x, 0.5)  # returns at once: served by the eager code
     torch.testing.assert_close(out, expected, rtol=0, atol=0)
     assert not aot.is_built(tiny_kernel, x, 0.5) and len(aot.pending()) == 1
+    assert torch.get_num_threads() == (max(1, cores - 1) if threads >= max(2, cores) else threads)
     run = aot.compiled(tiny_kernel, "tiny", x, 0.5)  # a hot loop's runner: eager until the package is there
     h = torch.tensor(0.5, dtype=torch.float64)
     torch.testing.assert_close(run([x, h]), expected, rtol=0, atol=0)
     aot.call(tiny_kernel, "tiny", x, 0.5)  # the same signature starts no second worker
     assert len(aot.pending()) == 1 and len(workers._BUILDS) == 1
     assert aot.wait_for_builds(timeout=300), "the background build did not finish in 300 s"
+    assert torch.get_num_threads() == threads
     assert aot.is_built(tiny_kernel, x, 0.5) and not aot.pending()
     assert not [f for f in os.listdir(background) if f.endswith((".lock", ".job", ".err"))]
     torch.testing.assert_close(aot.call(tiny_kernel, "tiny", x, 0.5), expected)

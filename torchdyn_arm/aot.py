@@ -21,7 +21,9 @@ Kernels take no gradients (the callers pass detached tensors and attach implicit
 **No call waits on the compiler** (:func:`background_enabled`, on unless ``TORCHDYN_ARM_BACKGROUND_COMPILE=0``):
 the first call of a signature without a package starts a worker process that builds it
 (:mod:`torchdyn_arm.workers`) and is served by the kernel's eager code, the same code on tensors; every later
-call checks whether the package is on disk and switches to it when it is. Long jobs that would run much slower
+call checks whether the package is on disk and switches to it when it is. While its workers build, the process
+runs on one intra-op thread fewer than the machine's cores (restored afterwards), leaving the compiler a core.
+Long jobs that would run much slower
 eagerly than they wait (a fit) pass ``wait=True``, and :func:`foreground` makes every build in its block
 synchronous (``python -m torchdyn_arm.precompile`` uses it).
 """

@@ -28,6 +28,7 @@ BACKGROUND_FLAG = "TORCHDYN_ARM_BACKGROUND_COMPILE"
 
 _BUILDS: dict = {}  # package path -> the worker process building it (None: another process's worker)
 _FOREGROUND = [0]  # depth of foreground() blocks
+_YIELDED: list = []  # [the caller's intra-op threads, the count set] while this process's workers build
 
 
 def background_enabled() -> bool:
@@ -74,6 +75,7 @@ def start(fn, template, tensors: list, path: str, label, options) -> None:
         worker = _BUILDS[path]
         if worker is not None and worker.poll() is not None and not os.path.exists(path):
             del _BUILDS[path]
+            _restore_threads()
             err = f"{path[:-4]}.err"
             message = open(err).read().strip() if os.path.exists(err) else f"exit status {worker.returncode}"
             raise RuntimeError(f"the background build of {fn.__name__} failed: {message[-600:]}")
@@ -104,11 +106,33 @@ def start(fn, template, tensors: list, path: str, label, options) -> None:
     with os.fdopen(fd, "w") as fh:
         fh.write(str(worker.pid))
     _BUILDS[path] = worker
+    _yield_a_core()
+
+
+def _yield_a_core() -> None:
+    """While this process's workers build, its intra-op threads leave them a core: a compiler beside as many
+    busy-waiting OpenMP threads as there are cores slows both several times over (a training loop's steps and
+    the build alike). The count comes back when no worker of this process is building (:func:`forget`)."""
+    n, cores = torch.get_num_threads(), os.cpu_count() or 1
+    if _YIELDED or n < 2 or n < cores:
+        return
+    _YIELDED[:] = [n, max(1, cores - 1)]
+    torch.set_num_threads(_YIELDED[1])
+
+
+def _restore_threads() -> None:
+    if _YIELDED and not any(w is not None and w.poll() is None for w in _BUILDS.values()):
+        n, set_to = _YIELDED
+        _YIELDED.clear()
+        if torch.get_num_threads() == set_to:  # unless the caller has chosen a count of its own since
+            torch.set_num_threads(n)
 
 
 def forget(path: str) -> None:
-    """Drop the record of ``path``'s build (its package is loaded)."""
+    """Drop the record of ``path``'s build (its package is loaded); the intra-op threads come back once no
+    worker of this process is building."""
     _BUILDS.pop(path, None)
+    _restore_threads()
 
 
 def pending() -> list:
@@ -124,6 +148,7 @@ def wait_for_builds(timeout: float | None = None) -> bool:
             worker.wait(None if end is None else max(0.0, end - time.monotonic()))
         except subprocess.TimeoutExpired:
             return False
+    _restore_threads()
     return True
 
 
