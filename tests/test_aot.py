@@ -76,3 +76,20 @@ def test_a_failed_background_build_warns_and_stays_eager(background):
     with pytest.warns(RuntimeWarning, match="the background build of data_dependent_kernel failed"):
         torch.testing.assert_close(aot.call(data_dependent_kernel, "bad", x), x + 1.0)
     assert not aot.compile_enabled()  # eager from now on in this process (the fixture restores it)
+
+
+def test_batch_one_kernels_compile_at_their_optimization_level():
+    """Inductor's kernel flags carry ``aot.BATCH1_OPT_LEVEL`` inside a batch-1 build and -O3 outside it and in a
+    batched one: the hook exists in this torch (a torch without it would compile at -O3, minutes more)."""
+    from torch._inductor import cpp_builder
+
+    kernel_flags = lambda: cpp_builder._get_optimization_cflags("g++")[0]
+    assert "O3" in kernel_flags()
+    one, many = aot._options(1), aot._options(8)
+    assert one["opt_level"] == aot.BATCH1_OPT_LEVEL and "opt_level" not in many
+    with aot._kernel_opt_level(one["opt_level"]):
+        flags, wrapper = kernel_flags(), cpp_builder._get_optimization_cflags("g++", min_optimize=True)[0]
+    assert aot.BATCH1_OPT_LEVEL in flags and "O3" not in flags and "O3" not in wrapper
+    with aot._kernel_opt_level(many.get("opt_level")):
+        assert "O3" in kernel_flags()
+    assert "O3" in kernel_flags()

@@ -31,6 +31,7 @@ synchronous (``python -m torchdyn_arm.precompile`` uses it).
 from __future__ import annotations
 
 import ast
+import contextlib
 import hashlib
 import inspect
 import os
@@ -52,12 +53,43 @@ _ENV_FLAG = "TORCHDYN_ARM_COMPILE"
 _OPTIONS = {"max_fusion_size": 100_000, "cpp.enable_loop_tail_vec": False}
 
 
+#: g++'s optimization level for a batch-1 package's kernels (inductor passes -O3 to every kernel): its straight-line
+#: code runs as fast at -O2 and compiles several times faster (the env step's: 34 s against 161 s of g++); a
+#: batched package keeps -O3, whose vectorized loops ran ~3x faster at batch 1024 (docs/performance.md)
+BATCH1_OPT_LEVEL = "O2"
+
+
+@contextlib.contextmanager
+def _kernel_opt_level(level: str | None):
+    """Inductor's kernel compile at ``level`` instead of -O3 (its wrapper keeps its own -O1; None: unchanged); a
+    torch without the hook compiles as it would."""
+    from torch._inductor import cpp_builder
+
+    original = getattr(cpp_builder, "_get_optimization_cflags", None)
+    if original is None or level is None:
+        yield
+        return
+
+    def flags(*args, **kwargs):
+        cflags, ldflags = original(*args, **kwargs)
+        return [level if f == "O3" else f for f in cflags], ldflags
+
+    cpp_builder._get_optimization_cflags = flags
+    try:
+        yield
+    finally:
+        cpp_builder._get_optimization_cflags = original
+
+
 def _options(batch: int) -> dict:
     """Inductor settings of a package. A batched one gets ``cpp.dynamic_threads``: otherwise inductor decides
     whether to parallelize from the example's batch size, and a package first exported at batch 7 stayed
     single-threaded for every later batch. A batch-1 package gets no OpenMP region: waking the threads costs
-    more than the batch-1 kernel gains from them."""
-    return {**_OPTIONS, "cpp.dynamic_threads": batch > 1}
+    more than the batch-1 kernel gains from them; and its kernels compile at :data:`BATCH1_OPT_LEVEL` (the key
+    ``opt_level``, which :func:`build` takes out before inductor sees the options)."""
+    if batch > 1:
+        return {**_OPTIONS, "cpp.dynamic_threads": True}
+    return {**_OPTIONS, "cpp.dynamic_threads": False, "opt_level": BATCH1_OPT_LEVEL}
 
 
 _PACKAGES: dict = {}  # package path -> (run, unflatten)
@@ -208,7 +240,9 @@ def build(fn, template, tensors: list, path: str, label, options) -> None:
         ep = torch.export.export(_Kernel(fn, template), (list(tensors),), dynamic_shapes=(dims,), strict=False)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path[:-4]}.{os.getpid()}.tmp.pt2"  # written aside, then renamed: a reader never sees half a file
-        torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=dict(options))
+        configs = dict(options)
+        with _kernel_opt_level(configs.pop("opt_level", None)):
+            torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=configs)
         os.replace(tmp, path)
 
 
