@@ -38,9 +38,13 @@ def arm_chain(g, gravity=(0.0, 0.0, -9.81)):
     )
 
 
-def floating_arm(g, gravity=(0.5, 0.0, -9.81)):
+def floating_arm(g, gravity=(0.5, 0.0, -9.81), joint_types=None):
     base = tda.RigidBody(3.0, [[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.4]], gravity=gravity)
-    return tda.FloatingBaseChain(base, arm_chain(g))
+    a = arm_chain(g)
+    if joint_types:
+        a = tda.SpatialChain(a.axes, a.a, a.b, a.mass, a.inertia, base=a.base, rotations=a.rotations,
+                             joint_types=joint_types)
+    return tda.FloatingBaseChain(base, a)
 
 
 def random_state(system, g, batch=()):
@@ -118,11 +122,7 @@ def test_floating_base_kinematics_equal_the_tensor_composition():
     and twist; a prismatic arm joint, a shared velocity over a batch of configurations, unbatched, poses only."""
     g = torch.Generator().manual_seed(11)
     for joint_types in (None, ["prismatic", "revolute"]):
-        fb = floating_arm(g)
-        if joint_types:
-            a = fb.arm
-            fb = tda.FloatingBaseChain(fb.base, tda.SpatialChain(a.axes, a.a, a.b, a.mass, a.inertia, base=a.base,
-                                                                 rotations=a.rotations, joint_types=joint_types))
+        fb = floating_arm(g, joint_types=joint_types)
         q, v = random_state(fb, g, (4,))
         for qq, vv in ((q, v), (q, v[0]), (q[1], v[1])):
             got, want = fb.kinematics(qq, vv), FloatingJacobianForm(fb).kinematics(qq, vv)
@@ -206,11 +206,7 @@ def test_floating_base_generalized_force_equals_the_jacobian_transpose():
     forces) from the kernels' recursion against the Jacobian-transpose oracle; a prismatic arm joint too."""
     g = torch.Generator().manual_seed(7)
     for joint_types in (None, ["revolute", "prismatic"]):
-        fb = floating_arm(g)
-        if joint_types:
-            a = fb.arm
-            fb = tda.FloatingBaseChain(fb.base, tda.SpatialChain(a.axes, a.a, a.b, a.mass, a.inertia, base=a.base,
-                                                                 rotations=a.rotations, joint_types=joint_types))
+        fb = floating_arm(g, joint_types=joint_types)
         q, _ = random_state(fb, g, (4,))
         r = lambda *s: torch.randn(*s, generator=g)
         wrenches = [tda.Wrench(0, r(4, 3), torque=r(3), point=r(3)), tda.Wrench(1, r(3), point=r(4, 3)),
