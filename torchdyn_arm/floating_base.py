@@ -141,12 +141,11 @@ class FloatingBaseChain(FloatingSystem):
 
     def forward_kinematics(self, q):
         """``(COM positions (..., n + 1, 3), link quaternions (..., n + 1, 4))`` in the world frame, base first."""
-        q = self._check_config(q, "q")
+        com = self.kinematics(q, jacobian=False).com  # validates q
         Q = q[..., 3:7]
         with calls.eager_code():
             arm = self.arm.link_quaternions(q[..., 7:])
-        quats = torch.cat([Q.unsqueeze(-2), quat.multiply(Q.unsqueeze(-2), arm)], dim=-2)
-        return self.kinematics(q, jacobian=False).com, quats
+        return com, torch.cat([Q.unsqueeze(-2), quat.multiply(Q.unsqueeze(-2), arm)], dim=-2)
 
     def extra_repr(self) -> str:
         return f"num_joints={self.num_joints}"
