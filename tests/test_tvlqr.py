@@ -1,5 +1,6 @@
 """The model-based RealAIGym entry's parts: finite-difference linearizations, the Riccati recursion, the
-iLQR's descent, the controller's interpolation, hand-over and clipping, and the shipped controllers' swing-ups."""
+iLQR's descent, the controller's interpolation, hand-over and clipping, its state observer, and the shipped
+controllers' swing-ups."""
 
 import math
 
@@ -85,6 +86,69 @@ def test_controller_interpolates_between_knots_hands_over_to_lqr_and_clips():
         c(0.03, [0.0, np.nan, 0.0, 0.0])
 
 
+def test_observer_gain_is_the_steady_state_kalman_gain():
+    from scipy.linalg import solve_discrete_are
+
+    from torchdyn_arm.control import StateObserver
+
+    observer = StateObserver(realaigym.model_kwargs(), 1e-4, 0.3, 30.0)
+    for dt in (0.002, 0.01):
+        A, g = np.array([[1.0, dt], [0.0, 1.0]]), np.array([0.5 * dt * dt, dt])
+        W, V = 30.0**2 * np.outer(g, g), np.diag([1e-8, 0.09])
+        P = solve_discrete_are(A.T, np.eye(2), W, V)  # the filter's Riccati equation: the prior's covariance
+        np.testing.assert_allclose(observer.gain(dt), P @ np.linalg.inv(P + V), rtol=1e-7, atol=1e-12)
+    with pytest.raises(ValueError, match="velocity_noise must be a positive number, got 0.0"):
+        StateObserver(realaigym.model_kwargs(), velocity_noise=0.0)
+
+
+def test_observer_follows_the_models_motion_and_filters_velocity_noise():
+    import torchdyn_arm as tda
+    from torchdyn_arm.control import StateObserver
+
+    rk4 = tda.RK4(realaigym.chain(), realaigym.DT)
+    q = torch.tensor([[0.0, 0.0], [0.5, -0.3], [3.0, 0.2], [-1.0, 2.0]], dtype=torch.float64)
+    v = torch.tensor([[0.0, 0.0], [1.0, -2.0], [0.5, 3.0], [-4.0, 1.0]], dtype=torch.float64)
+    exact, noisy = StateObserver(realaigym.model_kwargs()), StateObserver(realaigym.model_kwargs())
+    rng = np.random.default_rng(0)
+    u, errors, noisy_errors, speed = np.zeros((4, 2)), [], [], 0.0
+    for k in range(500):
+        t, x = k * realaigym.DT, torch.cat([q, v], -1).numpy()
+        errors.append(exact(t, x, u) - x)
+        y = x + np.concatenate([np.zeros((4, 2)), 0.3 * rng.standard_normal((4, 2))], -1)
+        y[:, :2] = (y[:, :2] + math.pi) % (2 * math.pi) - math.pi  # angles measured in [-π, π): they jump by 2π
+        e = noisy(t, y, u) - x
+        e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
+        noisy_errors.append(e)
+        speed = max(speed, np.abs(x[:, 2:]).max())
+        u = np.zeros((4, 2))
+        u[:, 1] = math.sin(7 * t)  # the torque applied until the next call
+        q, v = rk4.step(q, v, torch.from_numpy(u))
+    errors, noisy_errors = np.array(errors), np.array(noisy_errors[50:])
+    assert speed > 20  # fast enough for the prediction's error to show
+    assert np.abs(errors[:, :, :2]).max() < 1e-3 and np.abs(errors[:, :, 2:]).max() < 1e-2 * speed
+    assert np.sqrt((noisy_errors[..., 2:] ** 2).mean()) < 0.1 * 0.3  # a tenth of the measurement's noise
+    assert np.abs(noisy_errors[..., :2]).max() < 1e-3
+
+
+def test_controller_with_observer_saves_loads_and_resets(tmp_path):
+    from torchdyn_arm.control import StateObserver, TVLQRController
+
+    T = 3
+    c = TVLQRController(1, np.zeros((T + 1, 4)), np.zeros(T), np.tile([1.0, 0, 0.1, 0.1], (T, 1)),
+                        np.array([-10.0, 0, -1.0, -1.0]), knot=0.01, torque_limit=6.0,
+                        observer=StateObserver(realaigym.model_kwargs(), 1e-3, 0.5, 10.0))
+    c.save(tmp_path / "c.npz")
+    again = TVLQRController.load(tmp_path / "c.npz")
+    assert again.observer.noise == (1e-3, 0.5, 10.0) and again.observer.model == c.observer.model
+    xs = np.random.default_rng(1).standard_normal((8, 2, 4))
+    first = [c(k * 0.002, x) for k, x in enumerate(xs)]
+    np.testing.assert_array_equal(first, [again(k * 0.002, x) for k, x in enumerate(xs)])
+    c.reset()
+    np.testing.assert_array_equal(first, [c(k * 0.002, x) for k, x in enumerate(xs)])  # reset forgets the estimate
+    plain = TVLQRController(1, c.x, c.u, c.K, c.K_top, 0.01, 6.0)
+    assert not np.allclose(first[1:], [plain(k * 0.002, x) for k, x in enumerate(xs)][1:])  # it acts on x̂
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", ["acrobot", "pendubot"])
 def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
@@ -93,6 +157,7 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
 
     c = load_controller(f"realaigym-{robot}")
     assert isinstance(c, TVLQRController) and c.joint == {"acrobot": 1, "pendubot": 0}[robot]
+    assert (c.observer is not None) == tvlqr.OBSERVED[robot]
     c.save(tmp_path / "c.npz")
     again = TVLQRController.load(tmp_path / "c.npz")
     np.testing.assert_array_equal(again.K, c.K)

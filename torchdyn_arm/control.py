@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PolicyController", "TVLQRController", "SHIPPED", "load_controller"]
+__all__ = ["PolicyController", "StateObserver", "TVLQRController", "SHIPPED", "load_controller"]
 
 #: the controllers that ship with the package, by name, and their files under ``torchdyn_arm/controllers/``
 SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz"}
@@ -82,6 +82,89 @@ class PolicyController:
         return self._u.copy()
 
 
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class StateObserver:
+    """A steady-state Kalman filter on a double pendulum's model: the estimate of ``x = (q1, q2, q̇1, q̇2)`` from
+    measurements whose velocities are noisy and whose angles are nearly exact (encoders).
+
+    Each call predicts the estimate over the time since the last call with the model's acceleration under the
+    torque applied meanwhile, ``q ← q + Δt q̇ + ½ Δt² q̈``, ``q̇ ← q̇ + Δt q̈``, and corrects it with the
+    innovation ``y - x̂`` (angle errors wrapped to [-π, π)) through each joint's steady-state Kalman gain for a
+    double integrator driven by white acceleration noise: the model's error. On a noiseless measurement of the
+    model's own motion the estimate follows it to the prediction's error (O(Δt²) per call); noise on the
+    velocities is averaged out over the calls in which the angles and the model agree. The batch of rows is
+    estimated row by row; an estimate that stops being finite restarts from its measurement.
+
+    Args:
+        model: the keyword arguments of :func:`~torchdyn_arm.planar.double_pendulum` (masses, lengths, com, inertia
+            about the COMs, gravity).
+        position_noise: σ of the measured angles, rad. velocity_noise: σ of the measured velocities, rad/s.
+        acceleration_noise: σ of the model's acceleration error, rad/s²: larger trusts the measurement more.
+    """
+
+    def __init__(self, model: dict, position_noise: float = 1e-4, velocity_noise: float = 0.3,
+                 acceleration_noise: float = 30.0):
+        from .planar import double_pendulum
+
+        for name, value in (("position_noise", position_noise), ("velocity_noise", velocity_noise),
+                            ("acceleration_noise", acceleration_noise)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        self.model = {k: (tuple(float(a) for a in v) if isinstance(v, (tuple, list, np.ndarray)) else float(v))
+                      for k, v in model.items()}
+        self.noise = (float(position_noise), float(velocity_noise), float(acceleration_noise))
+        self._chain = double_pendulum(**self.model)
+        self._gains: dict[float, np.ndarray] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate (call before a new episode): the next measurement is taken as it is."""
+        self._t, self._x = None, None
+
+    def gain(self, dt: float) -> np.ndarray:
+        """The steady-state Kalman gain ``L (2, 2)`` of one joint for a step of ``dt`` s: ``(q, q̇) ← (q, q̇) +
+        L (y - (q, q̇))``."""
+        key = round(float(dt), 12)
+        if key not in self._gains:
+            sq, sv, sa = self.noise
+            A = np.array([[1.0, dt], [0.0, 1.0]])
+            g = np.array([0.5 * dt * dt, dt])
+            W, V = sa**2 * np.outer(g, g), np.diag([sq**2, sv**2])
+            P = W.copy()
+            for _ in range(100000):  # the Riccati recursion of the prior's covariance, to its fixed point
+                L = P @ np.linalg.inv(P + V)
+                P_next = A @ ((np.eye(2) - L) @ P) @ A.T + W
+                if np.abs(P_next - P).max() <= 1e-15 * max(np.abs(P).max(), 1e-300):
+                    break
+                P = P_next
+            self._gains[key] = P_next @ np.linalg.inv(P_next + V)
+        return self._gains[key]
+
+    def __call__(self, t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The estimate ``(N, 4)`` at time ``t`` (s) from the measurement ``y (N, 4)``, given the torques ``u (N,
+        2)`` (N·m) applied since the last call."""
+        import torch
+
+        if self._x is None or self._x.shape != y.shape or t <= self._t:
+            self._t, self._x = t, y.copy()
+            return self._x.copy()
+        dt, x = t - self._t, self._x
+        with torch.no_grad(), np.errstate(all="ignore"):
+            a = self._chain.forward_dynamics(torch.from_numpy(x[:, :2]), torch.from_numpy(x[:, 2:]),
+                                             torch.from_numpy(np.ascontiguousarray(u))).numpy()
+        q, v = x[:, :2] + dt * x[:, 2:] + 0.5 * dt * dt * a, x[:, 2:] + dt * a
+        L = self.gain(dt)
+        eq, ev = _wrap(y[:, :2] - q), y[:, 2:] - v
+        x = np.concatenate([q + L[0, 0] * eq + L[0, 1] * ev, v + L[1, 0] * eq + L[1, 1] * ev], -1)
+        lost = ~np.isfinite(x).all(-1)  # an estimate that ran away (a plant that blew up) restarts from y
+        x[lost] = y[lost]
+        self._t, self._x = t, x
+        return x.copy()
+
+
 class TVLQRController:
     """A swing-up trajectory tracked by time-varying LQR, then LQR at the top (``python -m train.tvlqr`` makes
     them), as ``u = c(t, x)``.
@@ -89,26 +172,36 @@ class TVLQRController:
     Along the trajectory ``u_j = u*(t) + K(t) (x - x*(t))`` on the active joint ``j``, with the knot states
     ``x*``, torques ``u*`` and gains ``K`` (every ``knot`` seconds) interpolated linearly in time, so that the
     torque changes smoothly from call to call; after its end ``u_j = K_top (x - (π, 0, 0, 0))`` with both
-    angle errors wrapped to [-π, π). Clipped to ``±torque_limit``. Every call acts (no hold).
+    angle errors wrapped to [-π, π). Clipped to ``±torque_limit``. Every call acts (no hold). With an
+    ``observer`` the feedback acts on its estimate of the state (given the torques this controller commanded)
+    instead of the measurement; call :meth:`reset` before each episode.
 
     Args:
         joint: the active joint (0: shoulder, the pendubot; 1: elbow, the acrobot).
         x: knot states ``(T + 1, 4)``; u: knot torques ``(T,)`` (N·m); K: gains ``(T, 4)``; K_top ``(4,)``.
-        knot: s; torque_limit: N·m.
+        knot: s; torque_limit: N·m. observer: an optional :class:`StateObserver`.
     """
 
-    def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float):
+    def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float,
+                 observer: StateObserver | None = None):
         self.joint, self.knot, self.torque_limit = int(joint), float(knot), float(torque_limit)
         self.x, self.u, self.K, self.K_top = (np.asarray(a, dtype=np.float64) for a in (x, u, K, K_top))
+        self.observer = observer
         self.reset()
 
     def reset(self) -> None:
-        """Nothing to forget: the controller has no state (the protocol's interface)."""
+        """Forget the last command and the observer's estimate (before a new episode)."""
+        self._last = None
+        if self.observer is not None:
+            self.observer.reset()
 
     def __call__(self, t, x) -> np.ndarray:
         """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``, or ``(N, 2)`` for ``x (N, 4)``."""
         x = _states(x)
         X, u = np.atleast_2d(x), np.zeros((len(np.atleast_2d(x)), 2))
+        if self.observer is not None:
+            last = self._last if self._last is not None and self._last.shape == u.shape else u
+            X = self.observer(0.0 if t is None else float(t), X, last)
         s = (0.0 if t is None else float(t)) / self.knot
         k = int(s + 1e-9)
         if k < len(self.u):
@@ -122,18 +215,26 @@ class TVLQRController:
             e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
             u[:, self.joint] = e @ self.K_top
         u = np.clip(u, -self.torque_limit, self.torque_limit)
-        return u[0] if x.ndim == 1 else u
+        self._last = u
+        return u[0] if x.ndim == 1 else u.copy()
 
     def save(self, path) -> None:
         """Write the controller to an ``.npz`` file (:meth:`load` reads it)."""
+        extra = {}
+        if self.observer is not None:
+            extra = {"observer_model": json.dumps(self.observer.model), "observer_noise": self.observer.noise}
         np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
-                 torque_limit=self.torque_limit)
+                 torque_limit=self.torque_limit, **extra)
 
     @classmethod
     def load(cls, path) -> TVLQRController:
         """The controller :meth:`save` wrote to ``path``."""
         d = np.load(path)
-        return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]))
+        observer = None
+        if "observer_model" in d:
+            observer = StateObserver(json.loads(str(d["observer_model"])), *(float(a) for a in d["observer_noise"]))
+        return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]),
+                   observer)
 
 
 def load_controller(run_dir):

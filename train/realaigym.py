@@ -20,7 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["ROBOT", "TORQUE_LIMIT", "DT", "T_FINAL", "Normalization", "SIMULATION_V2", "REAL_HARDWARE_V2",
-           "chain", "active_joint", "env_kwargs", "tip_height", "swingup_time", "costs", "performance_score"]
+           "model_kwargs", "chain", "active_joint", "env_kwargs", "tip_height", "swingup_time", "costs",
+           "performance_score"]
 
 #: design C.1, model 1.1 (the leaderboards' simulation: no damping, friction or motor inertia): masses (kg),
 #: lengths (m), joint → COM distances (m), inertias about the joint axes (kg·m²), gravity (m/s²)
@@ -31,7 +32,7 @@ DT = 0.002  # s: the simulation leaderboards' RK4 step, the controller called ev
 T_FINAL = 10.0  # s
 
 
-def _model() -> dict:
+def model_kwargs() -> dict:
     """The robot as keyword arguments of :func:`torchdyn_arm.double_pendulum` (and of the env): the inertias
     about the COMs are the joint-axis ones less ``m r²``."""
     m, r, inertia = ROBOT["mass"], ROBOT["com"], ROBOT["inertia"]
@@ -43,7 +44,7 @@ def chain():
     """The robot as a :class:`~torchdyn_arm.PlanarChain` (q = 0 hanging down)."""
     import torchdyn_arm as tda
 
-    return tda.double_pendulum(**_model())
+    return tda.double_pendulum(**model_kwargs())
 
 
 def active_joint(robot: str) -> int:
@@ -59,7 +60,7 @@ def env_kwargs(robot: str, dt: float = DT) -> dict:
     its model, 6 N·m on the active joint, no pushes, a 10 s episode at control period ``dt`` (s), one DEL
     step per control step."""
     active_joint(robot)
-    return {"actuation": robot, **_model(), "torque_limit": TORQUE_LIMIT, "push_magnitude": 0.0, "dt": dt,
+    return {"actuation": robot, **model_kwargs(), "torque_limit": TORQUE_LIMIT, "push_magnitude": 0.0, "dt": dt,
             "substeps": 1, "max_episode_steps": round(T_FINAL / dt)}
 
 

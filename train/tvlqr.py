@@ -34,8 +34,8 @@ from torchdyn_arm.control import TVLQRController
 
 from .realaigym import DT, TORQUE_LIMIT, active_joint, chain, performance_score
 
-__all__ = ["KNOT", "RECIPES", "FEEDBACK", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains", "lqr_top",
-           "controller", "main"]
+__all__ = ["KNOT", "RECIPES", "FEEDBACK", "OBSERVED", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains",
+           "lqr_top", "controller", "main"]
 
 KNOT = 0.01  # s: the torque is held over a knot
 #: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
@@ -194,14 +194,28 @@ def lqr_top(robot: str, dt: float, Q=(10.0, 10.0, 0.5, 0.5), R: float = 0.1):
 FEEDBACK = ((10.0, 10.0, 0.5, 0.5), 3.0)
 
 
-def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: float = FEEDBACK[1]) -> TVLQRController:
+#: the robots whose controller estimates the state with a :class:`~torchdyn_arm.control.StateObserver`: the
+#: acrobot's feedback fails the velocity-noise test without one; the pendubot's passes it, and its observer
+#: would cost it delay margin
+OBSERVED = {"acrobot": True, "pendubot": False}
+
+
+def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: float = FEEDBACK[1],
+               observed: bool | None = None) -> TVLQRController:
     """The :class:`~torchdyn_arm.control.TVLQRController` of a swing-up ``xs (T + 1, 4)``, ``us (T,)`` on knots
     of :data:`KNOT`: TVLQR gains along it (ending in the top's LQR cost-to-go at the knot's hold) and the top's
-    LQR at 2 ms, both with the weights ``Q``, ``R``."""
+    LQR at 2 ms, both with the weights ``Q``, ``R``; with a :class:`~torchdyn_arm.control.StateObserver` of the
+    robot's model where ``observed`` (default :data:`OBSERVED`)."""
+    from torchdyn_arm.control import StateObserver
+
+    from .realaigym import model_kwargs
+
     A, B = linearize(step_model(robot), xs[:-1], us)
     K_top, _ = lqr_top(robot, DT, Q, R)
     _, P_knot = lqr_top(robot, KNOT, Q, R)
-    return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot, Q, R), K_top, KNOT, TORQUE_LIMIT)
+    observer = StateObserver(model_kwargs()) if (OBSERVED[robot] if observed is None else observed) else None
+    return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot, Q, R), K_top, KNOT, TORQUE_LIMIT,
+                           observer)
 
 
 def _plot(path, t, x, u, robot):
