@@ -175,3 +175,22 @@ def test_cli_scores_a_training_run(tmp_path, float32_default):
     assert (out / "robustness.png").stat().st_size > 10_000
     assert set(scores) == {*robustness.TESTS, "robustness"} and all(0 <= v <= 1 for v in scores.values())
     assert scores["robustness"] == 0.0  # 50 ms from hanging down is not a swing-up
+
+
+def test_cli_scores_shipped_and_tvlqr_controllers(tmp_path):
+    import json
+
+    from torchdyn_arm.control import load_controller
+    from train import robustness
+
+    scores = robustness.main(["realaigym-pendubot", "--seconds", "0.05", "--out", str(tmp_path / "shipped")])
+    saved = json.loads((tmp_path / "shipped" / "robustness.json").read_text())
+    assert saved["robot"] == "pendubot" and saved["scores"] == scores
+    run = tmp_path / "tvlqr"  # what python -m train.tvlqr writes: the run is its controller.npz
+    run.mkdir()
+    load_controller("realaigym-acrobot").save(run / "controller.npz")
+    assert load_controller(run).observer is not None
+    robustness.main([str(run), "--seconds", "0.05"])
+    assert json.loads((run / "robustness.json").read_text())["robot"] == "acrobot"
+    with pytest.raises(SystemExit):
+        robustness.main(["realaigym-cartpole", "--seconds", "0.05"])

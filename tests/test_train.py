@@ -143,7 +143,7 @@ def test_controller_holds_its_output_for_the_control_period_and_checks_its_input
     np.testing.assert_array_equal(batch(0.0, x), [[6.0, 0.0], [-6.0, 0.0], [6.0, 0.0]])
     np.testing.assert_array_equal(batch(0.02, -x), [[6.0, 0.0], [-6.0, 0.0], [6.0, 0.0]])  # held
     np.testing.assert_array_equal(batch(0.05, -x), [[-6.0, 0.0], [6.0, 0.0], [-6.0, 0.0]])
-    with pytest.raises(ValueError, match="config.json and model.zip"):
+    with pytest.raises(ValueError, match=r"config.json and model.zip\) or a controller.npz"):
         load_controller(tmp_path)
 
 

@@ -239,19 +239,22 @@ class TVLQRController:
 
 def load_controller(run_dir):
     """A shipped controller by name (:data:`SHIPPED`: ``"realaigym-acrobot"``, ``"realaigym-pendubot"``, each a
-    :class:`TVLQRController` made by ``python -m train.tvlqr``),
-    or the policy of a training run (``runs/<name>/`` as ``python -m train.sac`` writes it: ``config.json``
-    and ``model.zip``) as a :class:`PolicyController` with the run's actuation, torque limit and control
-    period."""
+    :class:`TVLQRController` made by ``python -m train.tvlqr``), the controller of a ``python -m train.tvlqr``
+    run (a directory with ``controller.npz``), or the policy of a training run (``runs/<name>/`` as ``python -m
+    train.sac`` writes it: ``config.json`` and ``model.zip``) as a :class:`PolicyController` with the run's
+    actuation, torque limit and control period."""
     if isinstance(run_dir, str) and run_dir in SHIPPED:
         return TVLQRController.load(Path(__file__).parent / "controllers" / SHIPPED[run_dir])
     if isinstance(run_dir, str) and run_dir.startswith("realaigym-"):
         raise ValueError(f"run_dir: no shipped controller named {run_dir!r}; shipped: {sorted(SHIPPED)}")
     run_dir = Path(run_dir)
+    if (run_dir / "controller.npz").is_file():
+        return TVLQRController.load(run_dir / "controller.npz")
     config_path, model_path = run_dir / "config.json", run_dir / "model.zip"
     for path in (config_path, model_path):
         if not path.is_file():
-            raise ValueError(f"run_dir must hold a training run (config.json and model.zip), {path} not found")
+            raise ValueError(f"run_dir must hold a training run (config.json and model.zip) or a controller.npz, "
+                             f"{path} not found")
     from stable_baselines3 import PPO, SAC
 
     from .envs.core import ACTUATION, MODE_DEFAULTS

@@ -376,38 +376,51 @@ def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
 
 
 def main(argv=None) -> dict:
-    """``python -m train.robustness RUN [--seed S]``: the protocol for a training run's policy
-    (:func:`torchdyn_arm.control.load_controller`); the robot is the run's actuation. Writes
-    ``RUN/robustness.json`` (the scores and each run's success) and ``RUN/robustness.png`` (:func:`plot`), and
-    prints the scores."""
+    """``python -m train.robustness RUN [--seed S] [--out DIR]``: the protocol for ``RUN``'s controller
+    (:func:`torchdyn_arm.control.load_controller`: a training run, a ``python -m train.tvlqr`` run or a shipped
+    controller's name such as ``realaigym-acrobot``); the robot is the run's actuation (the controller's active
+    joint for a TVLQR controller). Writes ``robustness.json`` (the scores and each run's success) and
+    ``robustness.png`` (:func:`plot`) to ``DIR`` (default: the run's directory, ``runs/<name>`` for a shipped
+    controller), and prints the scores."""
     from tqdm import tqdm
 
-    from torchdyn_arm.control import load_controller
+    from torchdyn_arm.control import SHIPPED, TVLQRController, load_controller
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("run", type=Path, help="a training run directory (config.json, model.zip)")
+    ap.add_argument("run", help="a training run directory (config.json, model.zip), a python -m train.tvlqr run "
+                    f"(controller.npz) or a shipped controller ({', '.join(sorted(SHIPPED))})")
     ap.add_argument("--seed", type=int, default=0, help="seeds the perturbation profiles and the noise")
     ap.add_argument("--seconds", type=float, default=T_FINAL, help="episode length (the protocol's: 10 s; shorter "
                     "runs are a quick check of the command, not scores)")
+    ap.add_argument("--out", type=Path, default=None, help="output directory (default: the run's; runs/<name> "
+                    "for a shipped controller)")
     args = ap.parse_args(argv)
-    controller = load_controller(args.run)
-    robot = json.loads((args.run / "config.json").read_text()).get("env_kwargs", {}).get("actuation", "full")
+    try:
+        controller = load_controller(args.run)
+    except ValueError as error:
+        ap.error(str(error))
+    out = args.out or (Path("runs") / args.run if args.run in SHIPPED else Path(args.run))
+    if isinstance(controller, TVLQRController):
+        robot = "acrobot" if controller.joint == 1 else "pendubot"
+    else:
+        robot = json.loads((Path(args.run) / "config.json").read_text()).get("env_kwargs", {}).get("actuation")
     if robot not in ("acrobot", "pendubot"):
         raise SystemExit(f"error: the protocol is for the acrobot or pendubot; {args.run} trained {robot!r}")
+    out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(_times(t_final=args.seconds)), unit="step", desc=f"{robot}: 722 runs")
-    out = run_protocol(controller, robot, args.seed, progress=lambda k, steps: bar.update(k - bar.n),
-                       t_final=args.seconds)
+    result = run_protocol(controller, robot, args.seed, progress=lambda k, steps: bar.update(k - bar.n),
+                          t_final=args.seconds)
     bar.update(bar.total - bar.n)
     bar.close()
-    cases = out["cases"]
-    record = {"robot": robot, "seed": args.seed, "seconds": args.seconds, "scores": out["scores"],
+    cases = result["cases"]
+    record = {"robot": robot, "seed": args.seed, "seconds": args.seconds, "scores": result["scores"],
               "runs": [{"test": str(t), "value": int(v), "success": bool(ok)}
-                       for t, v, ok in zip(cases.test, cases.value, out["success"], strict=True)]}
-    (args.run / "robustness.json").write_text(json.dumps(record, indent=1))
-    plot(args.run / "robustness.png", cases, out["success"], title=robot)
-    for name, score in out["scores"].items():
+                       for t, v, ok in zip(cases.test, cases.value, result["success"], strict=True)]}
+    (out / "robustness.json").write_text(json.dumps(record, indent=1))
+    plot(out / "robustness.png", cases, result["success"], title=robot)
+    for name, score in result["scores"].items():
         print(f"{name:>18}: {score:.3f}")
-    return out["scores"]
+    return result["scores"]
 
 
 if __name__ == "__main__":
