@@ -18,6 +18,8 @@ torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.
   and gains interpolated linearly in time (:class:`~torchdyn_arm.control.TVLQRController`); its weights are
   :data:`FEEDBACK`.
 - **LQR** at the top (the 2 ms discretization) takes over at the end of the trajectory.
+- The acrobot's feedback acts on a :class:`~torchdyn_arm.control.StateObserver`'s estimate of the state
+  (:data:`OBSERVED`).
 """
 
 from __future__ import annotations
