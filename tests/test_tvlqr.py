@@ -86,6 +86,26 @@ def test_controller_interpolates_between_knots_hands_over_to_lqr_and_clips():
         c(0.03, [0.0, np.nan, 0.0, 0.0])
 
 
+def test_hold_stops_pushing_beyond_its_cost_to_go_cut(tmp_path):
+    from torchdyn_arm.control import TVLQRController
+
+    c = TVLQRController(1, np.zeros((2, 4)), np.zeros(1), np.zeros((1, 4)), np.array([-2.0, 0, 0, 0]), knot=0.01,
+                        torque_limit=6.0, P_top=np.diag([4.0, 1.0, 1.0, 1.0]), hold_cut=1.0)
+    top = np.array([[math.pi + 0.4, 0, 0, 0], [math.pi + 0.6, 0, 0, 0], [math.pi, 0, 0, 0.9], [math.pi, 0, 0, 1.1]])
+    np.testing.assert_allclose(c(0.05, top), [[0, -0.8], [0, 0.0], [0, 0.0], [0, 0.0]])  # cost 0.64, 1.44, 0.81, 1.21
+    c.save(tmp_path / "c.npz")
+    again = TVLQRController.load(tmp_path / "c.npz")
+    assert again.hold_cut == 1.0 and np.array_equal(again.P_top, c.P_top)
+    assert TVLQRController(1, c.x, c.u, c.K, c.K_top, 0.01, 6.0).hold_cut == math.inf  # no cut by default
+
+
+def test_the_hold_catches_every_state_low_on_its_cost_to_go_and_none_far_above_the_cut():
+    for robot in ("acrobot", "pendubot"):
+        K, P = tvlqr.lqr_top(robot, realaigym.DT, *tvlqr.FEEDBACK)
+        rates = tvlqr.capture_rates(robot, K, P, [1e2, 5 * tvlqr.HOLD_CUT], samples=20, seconds=1.5)
+        np.testing.assert_array_equal(rates, [1.0, 0.0])
+
+
 def test_observer_gain_is_the_steady_state_kalman_gain():
     from scipy.linalg import solve_discrete_are
 
@@ -157,7 +177,7 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
 
     c = load_controller(f"realaigym-{robot}")
     assert isinstance(c, TVLQRController) and c.joint == {"acrobot": 1, "pendubot": 0}[robot]
-    assert (c.observer is not None) == tvlqr.OBSERVED[robot]
+    assert (c.observer is not None) == tvlqr.OBSERVED[robot] and c.hold_cut == tvlqr.HOLD_CUT
     c.save(tmp_path / "c.npz")
     again = TVLQRController.load(tmp_path / "c.npz")
     np.testing.assert_array_equal(again.K, c.K)

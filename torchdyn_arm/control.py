@@ -171,22 +171,27 @@ class TVLQRController:
 
     Along the trajectory ``u_j = u*(t) + K(t) (x - x*(t))`` on the active joint ``j``, with the knot states
     ``x*``, torques ``u*`` and gains ``K`` (every ``knot`` seconds) interpolated linearly in time, so that the
-    torque changes smoothly from call to call; after its end ``u_j = K_top (x - (π, 0, 0, 0))`` with both
-    angle errors wrapped to [-π, π). Clipped to ``±torque_limit``. Every call acts (no hold). With an
-    ``observer`` the feedback acts on its estimate of the state (given the torques this controller commanded)
-    instead of the measurement; call :meth:`reset` before each episode.
+    torque changes smoothly from call to call; after its end ``u_j = K_top e`` with ``e = x - (π, 0, 0, 0)``
+    (both angle errors wrapped to [-π, π)), and ``u_j = 0`` where the hold's cost-to-go ``eᵀ P_top e`` exceeds
+    ``hold_cut`` (far outside the region the hold can catch, where the saturated LQR would only spin the
+    robot up; the lab's LQR controllers cut the same way). Clipped to ``±torque_limit``. Every call acts (no
+    hold). With an ``observer`` the feedback acts on its estimate of the state (given the torques this
+    controller commanded) instead of the measurement; call :meth:`reset` before each episode.
 
     Args:
         joint: the active joint (0: shoulder, the pendubot; 1: elbow, the acrobot).
         x: knot states ``(T + 1, 4)``; u: knot torques ``(T,)`` (N·m); K: gains ``(T, 4)``; K_top ``(4,)``.
-        knot: s; torque_limit: N·m. observer: an optional :class:`StateObserver`.
+        knot: s; torque_limit: N·m. observer: an optional :class:`StateObserver`. P_top: ``(4, 4)`` the hold's
+            cost-to-go matrix; hold_cut: its cut (``inf``: none).
     """
 
     def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float,
-                 observer: StateObserver | None = None):
+                 observer: StateObserver | None = None, P_top=None, hold_cut: float = math.inf):
         self.joint, self.knot, self.torque_limit = int(joint), float(knot), float(torque_limit)
         self.x, self.u, self.K, self.K_top = (np.asarray(a, dtype=np.float64) for a in (x, u, K, K_top))
         self.observer = observer
+        self.P_top = np.zeros((4, 4)) if P_top is None else np.asarray(P_top, dtype=np.float64).reshape(4, 4)
+        self.hold_cut = float(hold_cut)
         self.reset()
 
     def reset(self) -> None:
@@ -213,7 +218,8 @@ class TVLQRController:
         else:
             e = X - np.array([math.pi, 0.0, 0.0, 0.0])
             e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
-            u[:, self.joint] = e @ self.K_top
+            cost = np.einsum("ni,ij,nj->n", e, self.P_top, e)
+            u[:, self.joint] = np.where(cost <= self.hold_cut, e @ self.K_top, 0.0)
         u = np.clip(u, -self.torque_limit, self.torque_limit)
         self._last = u
         return u[0] if x.ndim == 1 else u.copy()
@@ -224,7 +230,7 @@ class TVLQRController:
         if self.observer is not None:
             extra = {"observer_model": json.dumps(self.observer.model), "observer_noise": self.observer.noise}
         np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
-                 torque_limit=self.torque_limit, **extra)
+                 torque_limit=self.torque_limit, P_top=self.P_top, hold_cut=self.hold_cut, **extra)
 
     @classmethod
     def load(cls, path) -> TVLQRController:
@@ -233,8 +239,9 @@ class TVLQRController:
         observer = None
         if "observer_model" in d:
             observer = StateObserver(json.loads(str(d["observer_model"])), *(float(a) for a in d["observer_noise"]))
+        cut = {"P_top": d["P_top"], "hold_cut": float(d["hold_cut"])} if "P_top" in d else {}
         return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]),
-                   observer)
+                   observer, **cut)
 
 
 def load_controller(run_dir):

@@ -245,7 +245,7 @@ class _Plant:
 
 
 def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT, t_final: float = T_FINAL,
-             progress=None, record: bool = False):
+             progress=None, record: bool = False, start=None):
     """Every run of ``cases`` at once under ``controller`` (module docstring), the lab's simulator step by step:
     the measurement (the state ``int(d / dt) + 1`` records back, velocity noise), the controller, the applied
     torque (responsiveness, torque noise on the active joint, the torque limits, then the perturbation), an RK4
@@ -253,7 +253,8 @@ def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT
     torque's. Returns the final states ``(N, 4)`` (``inf`` for a run whose state stopped being finite);
     ``progress(k, steps)`` is called every 100 steps. ``record``: also the trajectories, ``(final, t (steps,),
     x (N, steps, 4), u (N, steps, 2))`` with ``x`` the state at each step's start and ``u`` the torque applied
-    during it (the rows of the lab's ``sim_swingup.csv``)."""
+    during it (the rows of the lab's ``sim_swingup.csv``). ``start (N, 4)``: the initial states (default:
+    hanging at rest, the protocol's)."""
     if len(cases) == 0:
         raise ValueError("cases must hold at least one run, got none")
     limits = applied_limits(robot)
@@ -265,6 +266,8 @@ def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT
     back = np.array([int(d / dt) + 1 for d in cases.delay])  # the lab's n_delay: 1 is the current state
     history = np.zeros((back.max(), N, 4))  # ring of the last states, newest at index k % len
     x = torch.zeros(N, 4, dtype=torch.float64)
+    if start is not None:
+        x[:] = torch.as_tensor(np.asarray(start, dtype=np.float64).reshape(N, 4))
     lim = np.array(limits)
     active = lim != 0.0
     last = np.zeros((N, 2))

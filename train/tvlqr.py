@@ -36,8 +36,8 @@ from torchdyn_arm.control import TVLQRController
 
 from .realaigym import DT, TORQUE_LIMIT, active_joint, chain, performance_score
 
-__all__ = ["KNOT", "RECIPES", "FEEDBACK", "OBSERVED", "GOAL", "step_model", "linearize", "ilqr", "tvlqr_gains",
-           "lqr_top", "controller", "main"]
+__all__ = ["KNOT", "RECIPES", "FEEDBACK", "OBSERVED", "HOLD_CUT", "GOAL", "step_model", "linearize", "ilqr",
+           "tvlqr_gains", "lqr_top", "controller", "capture_rates", "main"]
 
 KNOT = 0.01  # s: the torque is held over a knot
 #: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
@@ -202,22 +202,57 @@ FEEDBACK = ((10.0, 10.0, 0.5, 0.5), 3.0)
 OBSERVED = {"acrobot": True, "pendubot": False}
 
 
+#: the hold's cost-to-go (``eᵀ P e`` of the top's LQR at :data:`FEEDBACK`) above which it stops pushing: from
+#: there up :func:`capture_rates` catches at most 1 % of the sampled states of either robot (levels
+#: ``logspace(2, 7, 21)``, 200 states each: all at 600 and below, 14-19 % at 1e4); the protocol's successful
+#: runs stay below 7.1e3
+HOLD_CUT = 2e5
+
+
 def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: float = FEEDBACK[1],
-               observed: bool | None = None) -> TVLQRController:
+               observed: bool | None = None, hold_cut: float = HOLD_CUT) -> TVLQRController:
     """The :class:`~torchdyn_arm.control.TVLQRController` of a swing-up ``xs (T + 1, 4)``, ``us (T,)`` on knots
     of :data:`KNOT`: TVLQR gains along it (ending in the top's LQR cost-to-go at the knot's hold) and the top's
-    LQR at 2 ms, both with the weights ``Q``, ``R``; with a :class:`~torchdyn_arm.control.StateObserver` of the
-    robot's model where ``observed`` (default :data:`OBSERVED`)."""
+    LQR at 2 ms, both with the weights ``Q``, ``R``, the hold cut at ``hold_cut`` of its cost-to-go; with a
+    :class:`~torchdyn_arm.control.StateObserver` of the robot's model where ``observed`` (default
+    :data:`OBSERVED`)."""
     from torchdyn_arm.control import StateObserver
 
     from .realaigym import model_kwargs
 
     A, B = linearize(step_model(robot), xs[:-1], us)
-    K_top, _ = lqr_top(robot, DT, Q, R)
+    K_top, P_top = lqr_top(robot, DT, Q, R)
     _, P_knot = lqr_top(robot, KNOT, Q, R)
     observer = StateObserver(model_kwargs()) if (OBSERVED[robot] if observed is None else observed) else None
     return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot, Q, R), K_top, KNOT, TORQUE_LIMIT,
-                           observer)
+                           observer, P_top, hold_cut)
+
+
+def capture_rates(robot: str, K_top: np.ndarray, P_top: np.ndarray, levels, samples: int = 200,
+                  seconds: float = 3.0, seed: int = 0) -> np.ndarray:
+    """The fraction of states at each cost-to-go level ``eᵀ P_top e`` (``levels (L,)``; ``samples`` random
+    directions each) that the hold ``u = K_top e`` (saturated at the torque limit) brings within the
+    robustness protocol's tolerance of the top in ``seconds`` on the nominal plant (RK4 at 2 ms): ``(L,)``."""
+    from . import robustness
+
+    levels = np.asarray(levels, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    d = rng.standard_normal((len(levels) * samples, 4))
+    L = np.linalg.cholesky(P_top)
+    e = np.linalg.solve(L.T, (d / np.linalg.norm(d, axis=1, keepdims=True)).T).T  # eᵀ P e = 1
+    e *= np.sqrt(np.repeat(levels, samples))[:, None]
+    cases = robustness.protocol_cases()
+    nominal = cases.select(np.repeat(np.flatnonzero(cases.test == "delay")[:1], len(e)))
+
+    def hold(t, x):
+        err = x - GOAL
+        err[:, :2] = (err[:, :2] + math.pi) % (2 * math.pi) - math.pi
+        u = np.zeros((len(x), 2))
+        u[:, active_joint(robot)] = err @ K_top
+        return u
+
+    final = robustness.simulate(hold, nominal, robot, t_final=seconds, start=e + GOAL)
+    return robustness.success(final).reshape(len(levels), samples).mean(1)
 
 
 def _plot(path, t, x, u, robot):
