@@ -99,6 +99,37 @@ def test_hold_stops_pushing_beyond_its_cost_to_go_cut(tmp_path):
     assert TVLQRController(1, c.x, c.u, c.K, c.K_top, 0.01, 6.0).hold_cut == math.inf  # no cut by default
 
 
+def test_beyond_the_cut_an_energy_pump_drives_the_energy_to_the_tops(tmp_path):
+    from torchdyn_arm.control import TVLQRController
+
+    (m1, m2), (l1, _), (r1, r2), (I1, I2), g = (realaigym.ROBOT[k] for k in
+                                                ("mass", "length", "com", "inertia", "gravity"))
+
+    def energy(q1, q2, v1, v2):  # the double pendulum's, inertias about the joints, q = 0 hanging down
+        kinetic = (0.5 * (I1 + m2 * l1**2) * v1**2 + 0.5 * I2 * (v1 + v2) ** 2
+                   + m2 * l1 * r2 * math.cos(q2) * v1 * (v1 + v2))
+        return kinetic - (m1 * r1 + m2 * l1) * g * math.cos(q1) - m2 * r2 * g * math.cos(q1 + q2)
+
+    c = TVLQRController(1, np.zeros((2, 4)), np.zeros(1), np.zeros((1, 4)), np.array([-2.0, 0, 0, 0]), knot=0.01,
+                        torque_limit=6.0, P_top=np.eye(4), hold_cut=1.0, model=realaigym.model_kwargs(),
+                        energy_gain=0.2)
+    x = np.array([[0.3, -0.2, 1.0, 2.0], [0.1, 0.4, 0.0, -3.0], [math.pi + 0.1, 0, 0, 0], [3.0, 0.5, 9.0, 20.0]])
+    u = c(0.05, x)
+    top = energy(math.pi, 0, 0, 0)
+    expected = [0.2 * (top - energy(*row)) * row[3] for row in x[:2]]
+    np.testing.assert_allclose(u[:2, 1], expected, rtol=1e-12)
+    assert u[0, 1] > 0 > u[1, 1]  # below the top's energy: power in along q̇2
+    assert u[2, 1] == pytest.approx(-0.2) and u[3, 1] == -6.0  # inside the cut the hold; above the energy: out
+    c.save(tmp_path / "c.npz")
+    again = TVLQRController.load(tmp_path / "c.npz")
+    assert again.energy_gain == 0.2 and again.model == c.model
+    np.testing.assert_array_equal(again(0.05, x), u)
+    with pytest.raises(ValueError, match="energy_gain > 0 needs the model"):
+        TVLQRController(1, c.x, c.u, c.K, c.K_top, 0.01, 6.0, energy_gain=1.0)
+    with pytest.raises(ValueError, match="energy_gain must be a number >= 0, got -1.0"):
+        TVLQRController(1, c.x, c.u, c.K, c.K_top, 0.01, 6.0, model=c.model, energy_gain=-1.0)
+
+
 def test_the_hold_catches_every_state_low_on_its_cost_to_go_and_none_far_above_the_cut():
     for robot in ("acrobot", "pendubot"):
         K, P = tvlqr.lqr_top(robot, realaigym.DT, *tvlqr.FEEDBACK)
@@ -178,6 +209,7 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
     c = load_controller(f"realaigym-{robot}")
     assert isinstance(c, TVLQRController) and c.joint == {"acrobot": 1, "pendubot": 0}[robot]
     assert (c.observer is not None) == tvlqr.OBSERVED[robot] and c.hold_cut == tvlqr.HOLD_CUT
+    assert c.energy_gain == tvlqr.RECOVERY_GAIN
     c.save(tmp_path / "c.npz")
     again = TVLQRController.load(tmp_path / "c.npz")
     np.testing.assert_array_equal(again.K, c.K)

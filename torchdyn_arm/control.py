@@ -86,6 +86,12 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _model(model: dict) -> dict:
+    """A double pendulum's :func:`~torchdyn_arm.planar.double_pendulum` arguments as plain floats (JSON-ready)."""
+    return {k: (tuple(float(a) for a in v) if isinstance(v, (tuple, list, np.ndarray)) else float(v))
+            for k, v in model.items()}
+
+
 class StateObserver:
     """A steady-state Kalman filter on a double pendulum's model: the estimate of ``x = (q1, q2, q̇1, q̇2)`` from
     measurements whose velocities are noisy and whose angles are nearly exact (encoders).
@@ -113,8 +119,7 @@ class StateObserver:
                             ("acceleration_noise", acceleration_noise)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
-        self.model = {k: (tuple(float(a) for a in v) if isinstance(v, (tuple, list, np.ndarray)) else float(v))
-                      for k, v in model.items()}
+        self.model = _model(model)
         self.noise = (float(position_noise), float(velocity_noise), float(acceleration_noise))
         self._chain = double_pendulum(**self.model)
         self._gains: dict[float, np.ndarray] = {}
@@ -172,26 +177,45 @@ class TVLQRController:
     Along the trajectory ``u_j = u*(t) + K(t) (x - x*(t))`` on the active joint ``j``, with the knot states
     ``x*``, torques ``u*`` and gains ``K`` (every ``knot`` seconds) interpolated linearly in time, so that the
     torque changes smoothly from call to call; after its end ``u_j = K_top e`` with ``e = x - (π, 0, 0, 0)``
-    (both angle errors wrapped to [-π, π)), and ``u_j = 0`` where the hold's cost-to-go ``eᵀ P_top e`` exceeds
-    ``hold_cut`` (far outside the region the hold can catch, where the saturated LQR would only spin the
-    robot up; the lab's LQR controllers cut the same way). Clipped to ``±torque_limit``. Every call acts (no
-    hold). With an ``observer`` the feedback acts on its estimate of the state (given the torques this
+    (both angle errors wrapped to [-π, π)). Where the hold's cost-to-go ``eᵀ P_top e`` exceeds ``hold_cut``
+    (far outside the region the hold can catch, where the saturated LQR would only spin the robot up; the lab's
+    LQR controllers cut the same way) the hold gives way to an energy pump, ``u_j = energy_gain (E_top - E)
+    q̇_j`` with ``E`` the energy of the ``model`` (J) and ``E_top`` its energy at rest upright: its power
+    ``energy_gain (E_top - E) q̇_j²`` drives the energy to the top's, on whose orbit the robot swings back into
+    the hold's reach (``energy_gain = 0``: no torque there). Clipped to ``±torque_limit``. Every call acts
+    (no hold). With an ``observer`` the feedback acts on its estimate of the state (given the torques this
     controller commanded) instead of the measurement; call :meth:`reset` before each episode.
 
     Args:
         joint: the active joint (0: shoulder, the pendubot; 1: elbow, the acrobot).
         x: knot states ``(T + 1, 4)``; u: knot torques ``(T,)`` (N·m); K: gains ``(T, 4)``; K_top ``(4,)``.
         knot: s; torque_limit: N·m. observer: an optional :class:`StateObserver`. P_top: ``(4, 4)`` the hold's
-            cost-to-go matrix; hold_cut: its cut (``inf``: none).
+            cost-to-go matrix; hold_cut: its cut (``inf``: none). model: the robot as
+            :func:`~torchdyn_arm.planar.double_pendulum` arguments (needed for ``energy_gain > 0``);
+            energy_gain: N·m per J per rad/s.
     """
 
     def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float,
-                 observer: StateObserver | None = None, P_top=None, hold_cut: float = math.inf):
+                 observer: StateObserver | None = None, P_top=None, hold_cut: float = math.inf,
+                 model: dict | None = None, energy_gain: float = 0.0):
+        if not (math.isfinite(energy_gain) and energy_gain >= 0):
+            raise ValueError(f"energy_gain must be a number >= 0, got {energy_gain!r}")
+        if energy_gain > 0 and model is None:
+            raise ValueError("energy_gain > 0 needs the model (double_pendulum arguments) for the energy, got none")
         self.joint, self.knot, self.torque_limit = int(joint), float(knot), float(torque_limit)
         self.x, self.u, self.K, self.K_top = (np.asarray(a, dtype=np.float64) for a in (x, u, K, K_top))
         self.observer = observer
         self.P_top = np.zeros((4, 4)) if P_top is None else np.asarray(P_top, dtype=np.float64).reshape(4, 4)
         self.hold_cut = float(hold_cut)
+        self.model, self.energy_gain = (None if model is None else _model(model)), float(energy_gain)
+        if self.model is not None:
+            import torch
+
+            from .planar import double_pendulum
+
+            self._chain = double_pendulum(**self.model)
+            self._E_top = float(self._chain.energy(torch.tensor([math.pi, 0.0], dtype=torch.float64),
+                                                   torch.zeros(2, dtype=torch.float64)))
         self.reset()
 
     def reset(self) -> None:
@@ -218,17 +242,31 @@ class TVLQRController:
         else:
             e = X - np.array([math.pi, 0.0, 0.0, 0.0])
             e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
-            cost = np.einsum("ni,ij,nj->n", e, self.P_top, e)
-            u[:, self.joint] = np.where(cost <= self.hold_cut, e @ self.K_top, 0.0)
+            far = np.einsum("ni,ij,nj->n", e, self.P_top, e) > self.hold_cut
+            u[:, self.joint] = np.where(far, 0.0, e @ self.K_top)
+            if self.energy_gain > 0 and far.any():
+                u[far, self.joint] = self._pump(X[far])
         u = np.clip(u, -self.torque_limit, self.torque_limit)
         self._last = u
         return u[0] if x.ndim == 1 else u.copy()
+
+    def _pump(self, X: np.ndarray) -> np.ndarray:
+        """The energy pump's torque on the active joint for states ``X (M, 4)``."""
+        import torch
+
+        with torch.no_grad():
+            E = self._chain.energy(torch.from_numpy(X[:, :2].copy()), torch.from_numpy(X[:, 2:].copy())).numpy()
+        with np.errstate(all="ignore"):  # a state run away to huge speeds: the clip below bounds it
+            u = self.energy_gain * (self._E_top - E) * X[:, 2 + self.joint]
+        return np.clip(np.nan_to_num(u), -self.torque_limit, self.torque_limit)
 
     def save(self, path) -> None:
         """Write the controller to an ``.npz`` file (:meth:`load` reads it)."""
         extra = {}
         if self.observer is not None:
             extra = {"observer_model": json.dumps(self.observer.model), "observer_noise": self.observer.noise}
+        if self.model is not None:
+            extra.update(model=json.dumps(self.model), energy_gain=self.energy_gain)
         np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
                  torque_limit=self.torque_limit, P_top=self.P_top, hold_cut=self.hold_cut, **extra)
 
@@ -240,6 +278,8 @@ class TVLQRController:
         if "observer_model" in d:
             observer = StateObserver(json.loads(str(d["observer_model"])), *(float(a) for a in d["observer_noise"]))
         cut = {"P_top": d["P_top"], "hold_cut": float(d["hold_cut"])} if "P_top" in d else {}
+        if "model" in d:
+            cut.update(model=json.loads(str(d["model"])), energy_gain=float(d["energy_gain"]))
         return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]),
                    observer, **cut)
 

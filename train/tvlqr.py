@@ -20,6 +20,8 @@ torque of the nominal swing-up) and ``robustness.png`` (:func:`train.robustness.
 - **LQR** at the top (the 2 ms discretization) takes over at the end of the trajectory.
 - The acrobot's feedback acts on a :class:`~torchdyn_arm.control.StateObserver`'s estimate of the state
   (:data:`OBSERVED`).
+- Far outside the hold's reach (:data:`HOLD_CUT`) an energy pump (:data:`RECOVERY_GAIN`) brings the robot's
+  energy to the top's, so that it swings back into the hold's reach.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ from torchdyn_arm.control import TVLQRController
 
 from .realaigym import DT, TORQUE_LIMIT, active_joint, chain, performance_score
 
-__all__ = ["KNOT", "RECIPES", "FEEDBACK", "OBSERVED", "HOLD_CUT", "GOAL", "step_model", "linearize", "ilqr",
-           "tvlqr_gains", "lqr_top", "controller", "capture_rates", "main"]
+__all__ = ["KNOT", "RECIPES", "FEEDBACK", "OBSERVED", "HOLD_CUT", "RECOVERY_GAIN", "GOAL", "step_model", "linearize",
+           "ilqr", "tvlqr_gains", "lqr_top", "controller", "capture_rates", "main"]
 
 KNOT = 0.01  # s: the torque is held over a knot
 #: the iLQR stages of each robot's swing-up, each warm-started from the last one's torques: a short swing-up
@@ -207,15 +209,19 @@ OBSERVED = {"acrobot": True, "pendubot": False}
 #: ``logspace(2, 7, 21)``, 200 states each: all at 600 and below, 14-19 % at 1e4); the protocol's successful
 #: runs stay below 7.1e3
 HOLD_CUT = 2e5
+#: the energy pump's gain beyond the hold's cut (N·m per J per rad/s;
+#: :class:`~torchdyn_arm.control.TVLQRController`): 1 and 5 scored within 0.003 of each other on the protocol
+RECOVERY_GAIN = 1.0
 
 
 def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: float = FEEDBACK[1],
-               observed: bool | None = None, hold_cut: float = HOLD_CUT) -> TVLQRController:
+               observed: bool | None = None, hold_cut: float = HOLD_CUT,
+               energy_gain: float = RECOVERY_GAIN) -> TVLQRController:
     """The :class:`~torchdyn_arm.control.TVLQRController` of a swing-up ``xs (T + 1, 4)``, ``us (T,)`` on knots
     of :data:`KNOT`: TVLQR gains along it (ending in the top's LQR cost-to-go at the knot's hold) and the top's
-    LQR at 2 ms, both with the weights ``Q``, ``R``, the hold cut at ``hold_cut`` of its cost-to-go; with a
-    :class:`~torchdyn_arm.control.StateObserver` of the robot's model where ``observed`` (default
-    :data:`OBSERVED`)."""
+    LQR at 2 ms, both with the weights ``Q``, ``R``, the hold cut at ``hold_cut`` of its cost-to-go and an energy
+    pump of gain ``energy_gain`` beyond it; with a :class:`~torchdyn_arm.control.StateObserver` of the robot's
+    model where ``observed`` (default :data:`OBSERVED`)."""
     from torchdyn_arm.control import StateObserver
 
     from .realaigym import model_kwargs
@@ -225,7 +231,7 @@ def controller(robot: str, xs: np.ndarray, us: np.ndarray, Q=FEEDBACK[0], R: flo
     _, P_knot = lqr_top(robot, KNOT, Q, R)
     observer = StateObserver(model_kwargs()) if (OBSERVED[robot] if observed is None else observed) else None
     return TVLQRController(active_joint(robot), xs, us, tvlqr_gains(A, B, P_knot, Q, R), K_top, KNOT, TORQUE_LIMIT,
-                           observer, P_top, hold_cut)
+                           observer, P_top, hold_cut, model_kwargs(), energy_gain)
 
 
 def capture_rates(robot: str, K_top: np.ndarray, P_top: np.ndarray, levels, samples: int = 200,
