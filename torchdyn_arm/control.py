@@ -241,7 +241,7 @@ class TVLQRController:
             u[:, self.joint] = u_ref + (X - x_ref) @ ((1 - w) * self.K[k] + w * self.K[nxt])
         else:
             e = X - np.array([math.pi, 0.0, 0.0, 0.0])
-            e[:, :2] = (e[:, :2] + math.pi) % (2 * math.pi) - math.pi
+            e[:, :2] = _wrap(e[:, :2])
             far = np.einsum("ni,ij,nj->n", e, self.P_top, e) > self.hold_cut
             u[:, self.joint] = np.where(far, 0.0, e @ self.K_top)
             if self.energy_gain > 0 and far.any():

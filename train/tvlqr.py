@@ -249,14 +249,8 @@ def capture_rates(robot: str, K_top: np.ndarray, P_top: np.ndarray, levels, samp
     e *= np.sqrt(np.repeat(levels, samples))[:, None]
     cases = robustness.protocol_cases()
     nominal = cases.select(np.repeat(np.flatnonzero(cases.test == "delay")[:1], len(e)))
-
-    def hold(t, x):
-        err = x - GOAL
-        err[:, :2] = (err[:, :2] + math.pi) % (2 * math.pi) - math.pi
-        u = np.zeros((len(x), 2))
-        u[:, active_joint(robot)] = err @ K_top
-        return u
-
+    # a controller whose swing-up is empty: the hold from the first call on, no cut
+    hold = TVLQRController(active_joint(robot), GOAL[None], np.zeros(0), np.zeros((0, 4)), K_top, KNOT, TORQUE_LIMIT)
     final = robustness.simulate(hold, nominal, robot, t_final=seconds, start=e + GOAL)
     return robustness.success(final).reshape(len(levels), samples).mean(1)
 
