@@ -44,8 +44,8 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT, active_joint
 
-__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "applied_limits",
-           "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "main"]
+__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "nominal_cases",
+           "applied_limits", "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -176,6 +176,16 @@ def protocol_cases(seed: int = 0, dt: float = DT, t_final: float = T_FINAL) -> C
     return Cases(**columns)
 
 
+def nominal_cases(n: int) -> Cases:
+    """``n`` runs of the nominal plant without any disturbance (no perturbation steps)."""
+    m, r, inertia = (np.array(ROBOT[k], dtype=np.float64) for k in ("mass", "com", "inertia"))
+    zeros, ones = np.zeros(n), np.ones(n)
+    return Cases(test=np.full(n, "nominal"), value=np.arange(n), mass=np.tile(m, (n, 1)), com=np.tile(r, (n, 1)),
+                 inertia=np.tile(inertia, (n, 1)), damping=np.zeros((n, 2)), coulomb=np.zeros((n, 2)),
+                 motor_inertia=zeros, velocity_noise=zeros.copy(), torque_noise=zeros.copy(), response=ones,
+                 delay=zeros.copy(), perturbation=np.zeros((n, 2, 0)))
+
+
 def applied_limits(robot: str) -> tuple:
     """The torque limits ``(joint 1, joint 2)`` of ``robot`` (N·m): :data:`~train.realaigym.TORQUE_LIMIT` on the
     active joint, 0 on the passive one."""
@@ -225,15 +235,16 @@ class _Plant:
         self.damping, self.coulomb = t(cases.damping), t(cases.coulomb)
         self.actuated = t([float(lim != 0.0) for lim in limits])
 
+    def bias(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """``c = C(q, q̇) q̇ + G(q)`` of every run ``(N, 2)`` (N·m); at ``v = 0`` the torque that holds ``q``."""
+        return aot.call(fused_core.inverse_dynamics_kernel, "bias of the RealAIGym plants", self.st, self.P,
+                        (q.t().contiguous(), v.t().contiguous(), None), (), False, batch=q.shape[0])
+
     def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         q, v = x[:, :2], x[:, 2:]
-        B = x.shape[0]
-        cols = q.t().contiguous(), v.t().contiguous()
-        M = aot.call(fused_core.mass_kernel, "mass of the RealAIGym plants", self.st, self.P, cols[:1], (),
-                     batch=B)
-        c = aot.call(fused_core.inverse_dynamics_kernel, "bias of the RealAIGym plants", self.st, self.P,
-                     (*cols, None), (), False, batch=B)
-        rhs = u * self.actuated - c - self.damping * v - self.coulomb * torch.atan(100.0 * v)
+        M = aot.call(fused_core.mass_kernel, "mass of the RealAIGym plants", self.st, self.P,
+                     (q.t().contiguous(),), (), batch=x.shape[0])
+        rhs = u * self.actuated - self.bias(q, v) - self.damping * v - self.coulomb * torch.atan(100.0 * v)
         return torch.cat([v, torch.linalg.solve(M + self.motor, rhs)], -1)
 
     def rk4(self, x: torch.Tensor, u: torch.Tensor, h: float) -> torch.Tensor:
