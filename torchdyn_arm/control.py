@@ -27,8 +27,11 @@ import numpy as np
 
 __all__ = ["PolicyController", "StateObserver", "TVLQRController", "SHIPPED", "load_controller"]
 
-#: the controllers that ship with the package, by name, and their files under ``torchdyn_arm/controllers/``
-SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz"}
+#: the controllers that ship with the package, by name, and their files under ``torchdyn_arm/controllers/``: the
+#: RealAIGym swing-ups (``python -m train.tvlqr``) and their global versions with MPPI (``python -m train.mppi``)
+SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz",
+           "realaigym-acrobot-global": "realaigym_acrobot_global.npz",
+           "realaigym-pendubot-global": "realaigym_pendubot_global.npz"}
 
 
 def _states(x) -> np.ndarray:
@@ -182,7 +185,8 @@ class TVLQRController:
     LQR controllers cut the same way) the hold gives way to an energy pump, ``u_j = energy_gain (E_top - E)
     q̇_j`` with ``E`` the energy of the ``model`` (J) and ``E_top`` its energy at rest upright: its power
     ``energy_gain (E_top - E) q̇_j²`` drives the energy to the top's, on whose orbit the robot swings back into
-    the hold's reach (``energy_gain = 0``: no torque there). Clipped to ``±torque_limit``. Every call acts
+    the hold's reach (``energy_gain = 0``: no torque there), or, given a ``recovery`` controller (such as
+    :class:`~torchdyn_arm.mpc.MPPIController`), that controller's torque. Clipped to ``±torque_limit``. Every call acts
     (no hold). With an ``observer`` the feedback acts on its estimate of the state (given the torques this
     controller commanded) instead of the measurement; call :meth:`reset` before each episode.
 
@@ -192,12 +196,13 @@ class TVLQRController:
         knot: s; torque_limit: N·m. observer: an optional :class:`StateObserver`. P_top: ``(4, 4)`` the hold's
             cost-to-go matrix; hold_cut: its cut (``inf``: none). model: the robot as
             :func:`~torchdyn_arm.planar.double_pendulum` arguments (needed for ``energy_gain > 0``);
-            energy_gain: N·m per J per rad/s.
+            energy_gain: N·m per J per rad/s. recovery: ``u = recovery(t, x)`` beyond the cut instead of the
+            pump (a :class:`~torchdyn_arm.mpc.MPPIController`: then one state per call).
     """
 
     def __init__(self, joint: int, x, u, K, K_top, knot: float, torque_limit: float,
                  observer: StateObserver | None = None, P_top=None, hold_cut: float = math.inf,
-                 model: dict | None = None, energy_gain: float = 0.0):
+                 model: dict | None = None, energy_gain: float = 0.0, recovery=None):
         if not (math.isfinite(energy_gain) and energy_gain >= 0):
             raise ValueError(f"energy_gain must be a number >= 0, got {energy_gain!r}")
         if energy_gain > 0 and model is None:
@@ -208,6 +213,7 @@ class TVLQRController:
         self.P_top = np.zeros((4, 4)) if P_top is None else np.asarray(P_top, dtype=np.float64).reshape(4, 4)
         self.hold_cut = float(hold_cut)
         self.model, self.energy_gain = (None if model is None else _model(model)), float(energy_gain)
+        self.recovery = recovery
         if self.model is not None:
             import torch
 
@@ -221,8 +227,9 @@ class TVLQRController:
     def reset(self) -> None:
         """Forget the last command and the observer's estimate (before a new episode)."""
         self._last = None
-        if self.observer is not None:
-            self.observer.reset()
+        for part in (self.observer, self.recovery):
+            if part is not None and hasattr(part, "reset"):
+                part.reset()
 
     def __call__(self, t, x) -> np.ndarray:
         """The torques ``(2,)`` (N·m) at time ``t`` (s) in state ``x (4,)``, or ``(N, 2)`` for ``x (N, 4)``."""
@@ -244,7 +251,9 @@ class TVLQRController:
             e[:, :2] = _wrap(e[:, :2])
             far = np.einsum("ni,ij,nj->n", e, self.P_top, e) > self.hold_cut
             u[:, self.joint] = np.where(far, 0.0, e @ self.K_top)
-            if self.energy_gain > 0 and far.any():
+            if self.recovery is not None and far.any():
+                u[far] = self.recovery(t, X[far])
+            elif self.energy_gain > 0 and far.any():
                 u[far, self.joint] = self._pump(X[far])
         u = np.clip(u, -self.torque_limit, self.torque_limit)
         self._last = u
@@ -267,6 +276,10 @@ class TVLQRController:
             extra = {"observer_model": json.dumps(self.observer.model), "observer_noise": self.observer.noise}
         if self.model is not None:
             extra.update(model=json.dumps(self.model), energy_gain=self.energy_gain)
+        if self.recovery is not None:  # an MPPIController: its construction arguments
+            r = self.recovery
+            extra["recovery"] = json.dumps({"model": r.model, "joint": r.joint, "torque_limit": r.torque_limit,
+                                            **r.settings})
         np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
                  torque_limit=self.torque_limit, P_top=self.P_top, hold_cut=self.hold_cut, **extra)
 
@@ -280,14 +293,20 @@ class TVLQRController:
         cut = {"P_top": d["P_top"], "hold_cut": float(d["hold_cut"])} if "P_top" in d else {}
         if "model" in d:
             cut.update(model=json.loads(str(d["model"])), energy_gain=float(d["energy_gain"]))
+        if "recovery" in d:
+            from .mpc import MPPIController
+
+            cut["recovery"] = MPPIController(**json.loads(str(d["recovery"])))
         return cls(int(d["joint"]), d["x"], d["u"], d["K"], d["K_top"], float(d["knot"]), float(d["torque_limit"]),
                    observer, **cut)
 
 
 def load_controller(run_dir):
     """A shipped controller by name (:data:`SHIPPED`: ``"realaigym-acrobot"``, ``"realaigym-pendubot"``, each a
-    :class:`TVLQRController` made by ``python -m train.tvlqr``), the controller of a ``python -m train.tvlqr``
-    run (a directory with ``controller.npz``), or the policy of a training run (``runs/<name>/`` as ``python -m
+    :class:`TVLQRController` made by ``python -m train.tvlqr``, and ``"realaigym-acrobot-global"``,
+    ``"realaigym-pendubot-global"``, the same with MPPI beyond the hold's reach, made by ``python -m
+    train.mppi``), the controller of a ``python -m train.tvlqr`` or ``train.mppi`` run (a directory with
+    ``controller.npz``), or the policy of a training run (``runs/<name>/`` as ``python -m
     train.sac`` writes it: ``config.json`` and ``model.zip``) as a :class:`PolicyController` with the run's
     actuation, torque limit and control period."""
     if isinstance(run_dir, str) and run_dir in SHIPPED:
