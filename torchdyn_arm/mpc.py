@@ -19,7 +19,8 @@ import torch
 
 __all__ = ["MAX_SPEED", "MPPIController"]
 
-MAX_SPEED = 1e3  # rad/s: a rollout beyond it has left the model's useful range
+#: the speed (rad/s) beyond which a sampled rollout has left the model's useful range and is discarded
+MAX_SPEED = 1e3
 
 
 class MPPIController:
