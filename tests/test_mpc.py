@@ -8,7 +8,7 @@ import torch
 from lab_plant import lab_rk4
 
 from torchdyn_arm.control import TVLQRController
-from torchdyn_arm.mpc import MPPIController
+from torchdyn_arm.mpc import MAX_SPEED, MPPIController
 from train import mppi as entry
 from train import realaigym, robustness
 
@@ -139,3 +139,12 @@ def test_cli_builds_scores_and_times_the_entry(tmp_path, monkeypatch):
     assert TVLQRController.load(tmp_path / "controller.npz").recovery.settings == entry.RECIPES["pendubot"] | {
         "weights": [10.0, 1.0, 0.1, 0.1], "torque_weight": 0.1, "terminal": [5.0, 5.0, 2.0, 2.0], "smoothing": 10,
         "seed": 0, "integrator": "rk4"}
+
+
+def test_rollouts_beyond_the_speed_limit_are_discarded():
+    mppi = controller(samples=8, horizon=3)
+    x = np.array([0.0, 0.0, 2.0 * MAX_SPEED, 0.0])
+    assert torch.isinf(mppi.rollout_costs(x, torch.zeros(8, 3))).all()
+    mppi.plan[:] = 1.0
+    mppi.update(x)  # nothing to learn from: the plan stays
+    np.testing.assert_array_equal(mppi.plan, np.ones(3))

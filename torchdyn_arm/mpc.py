@@ -81,36 +81,44 @@ class MPPIController:
         self._generator = torch.Generator().manual_seed(self.settings["seed"])
 
     def _cost(self, q: torch.Tensor, v: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        a = torch.stack([q[:, 0], q[:, 0] + q[:, 1]], -1)
+        a = torch.stack([q[..., 0], q[..., 0] + q[..., 1]], -1)
         a = torch.remainder(a, 2 * math.pi) - math.pi  # from upright, in [-π, π)
         return (a**2 * w[:2]).sum(-1) + (v**2 * w[2:]).sum(-1)
+
+    def _rollouts(self, q: torch.Tensor, v: torch.Tensor, U: torch.Tensor):
+        """The states after each knot, ``q, v (S, T, 2)``, and which samples are discarded, ``(S,)``."""
+        S, T = U.shape
+        tau = torch.zeros(S, T, 2, dtype=torch.float64)
+        tau[..., self.joint] = U
+        if self.settings["integrator"] == "rk4":  # one rollout call: the same steps as one call per knot
+            trajectory = self._stepper.rollout(q, v, tau)
+            qs, vs, bad = trajectory.q[:, 1:], trajectory.qd[:, 1:], torch.zeros(S, dtype=torch.bool)
+        else:  # step by step: a sample whose solve fails is frozen, so the next step's inputs stay finite
+            p, bad, qs, vs = self._stepper.momentum(q, v), torch.zeros(S, dtype=torch.bool), [], []
+            for k in range(T):
+                q1, p1, info = self._stepper.step(q, p, tau[:, k], return_info=True)
+                bad = bad | ~info.converged.reshape(-1) | ~(torch.isfinite(q1).all(-1) & torch.isfinite(p1).all(-1))
+                q, p = torch.where(bad[:, None], q, q1), torch.where(bad[:, None], p, p1)
+                qs.append(q)
+                vs.append(self._stepper.velocity(q, p))
+            qs, vs = torch.stack(qs, 1), torch.stack(vs, 1)
+        bad |= (~(torch.isfinite(qs).all(-1) & torch.isfinite(vs).all(-1)) | (vs.abs() > MAX_SPEED).any(-1)).any(-1)
+        return qs, vs, bad
 
     def rollout_costs(self, x: np.ndarray, U: torch.Tensor) -> torch.Tensor:
         """The cost ``(S,)`` of each torque sequence ``U (S, horizon)`` (N·m on the active joint) from the state
         ``x (4,)``; ``inf`` for a discarded sample."""
-        s, dt = self.settings, self.settings["dt"]
-        S = U.shape[0]
+        s, S = self.settings, U.shape[0]
         q = torch.from_numpy(np.ascontiguousarray(x[:2], dtype=np.float64)).expand(S, 2).contiguous()
         v = torch.from_numpy(np.ascontiguousarray(x[2:], dtype=np.float64)).expand(S, 2).contiguous()
-        rk4 = s["integrator"] == "rk4"
-        p = v if rk4 else self._stepper.momentum(q, v)
-        tau = torch.zeros(S, 2, dtype=torch.float64)
-        bad = torch.zeros(S, dtype=torch.bool)
-        J = torch.zeros(S, dtype=torch.float64)
         with torch.no_grad():
-            for k in range(U.shape[1]):
-                tau[:, self.joint] = U[:, k]
-                if rk4:
-                    q1, p1 = self._stepper.step(q, p, tau)
-                else:
-                    q1, p1, info = self._stepper.step(q, p, tau, return_info=True)
-                    bad |= ~info.converged.reshape(-1)
-                v = p1 if rk4 else self._stepper.velocity(torch.nan_to_num(q1), torch.nan_to_num(p1))
-                bad |= ~(torch.isfinite(q1).all(-1) & torch.isfinite(v).all(-1)) | (v.abs() > MAX_SPEED).any(-1)
-                q, p = torch.where(bad[:, None], q, q1), torch.where(bad[:, None], p, p1)
-                v = torch.where(bad[:, None], 0.0, v)
-                J += (self._cost(q, v, self._weights) + s["torque_weight"] * U[:, k] ** 2) * dt
-            J += s["terminal_weight"] * self._cost(q, v, self._terminal)
+            qs, vs, bad = self._rollouts(q, v, U)
+            qs, vs = torch.where(bad[:, None, None], 0.0, qs), torch.where(bad[:, None, None], 0.0, vs)
+            stage = (self._cost(qs, vs, self._weights) + s["torque_weight"] * U**2) * s["dt"]
+            J = torch.zeros(S, dtype=torch.float64)
+            for k in range(U.shape[1]):  # summed knot by knot, in time order
+                J += stage[:, k]
+            J += s["terminal_weight"] * self._cost(qs[:, -1], vs[:, -1], self._terminal)
         return torch.where(bad, math.inf, J)
 
     def update(self, x: np.ndarray) -> None:
