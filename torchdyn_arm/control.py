@@ -276,10 +276,8 @@ class TVLQRController:
             extra = {"observer_model": json.dumps(self.observer.model), "observer_noise": self.observer.noise}
         if self.model is not None:
             extra.update(model=json.dumps(self.model), energy_gain=self.energy_gain)
-        if self.recovery is not None:  # an MPPIController: its construction arguments
-            r = self.recovery
-            extra["recovery"] = json.dumps({"model": r.model, "joint": r.joint, "torque_limit": r.torque_limit,
-                                            **r.settings})
+        if self.recovery is not None:  # an MPPIController
+            extra["recovery"] = json.dumps(self.recovery.arguments())
         np.savez(path, joint=self.joint, x=self.x, u=self.u, K=self.K, K_top=self.K_top, knot=self.knot,
                  torque_limit=self.torque_limit, P_top=self.P_top, hold_cut=self.hold_cut, **extra)
 

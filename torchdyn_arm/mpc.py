@@ -74,6 +74,10 @@ class MPPIController:
         self._terminal = torch.tensor(terminal, dtype=torch.float64)
         self.reset()
 
+    def arguments(self) -> dict:
+        """The construction arguments (JSON-ready): ``MPPIController(**c.arguments())`` is the same controller."""
+        return {"model": self.model, "joint": self.joint, "torque_limit": self.torque_limit, **self.settings}
+
     def reset(self) -> None:
         """Forget the plan and restart the perturbations' generator (before a new episode)."""
         self.plan = np.zeros(self.settings["horizon"])

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from .realaigym import DT, ROBOT, TORQUE_LIMIT, tip_height
-from .robustness import _Plant, _times, nominal_cases
+from .robustness import _Plant, _times, load_run, nominal_cases
 
 __all__ = ["T_FINAL", "RESETS", "RESET_LENGTH", "PID_GAINS", "PID_DT", "SEEDS", "HEIGHT", "Schedule", "schedule",
            "uptime", "simulate", "run_protocol", "plot", "main"]
@@ -189,8 +189,6 @@ def main(argv=None) -> dict:
     docstring)."""
     from tqdm import tqdm
 
-    from torchdyn_arm.control import SHIPPED, TVLQRController, load_controller
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", help="a shipped controller, a python -m train.tvlqr run or a training run directory")
     ap.add_argument("--seeds", type=int, nargs="+", default=None,
@@ -201,19 +199,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=None, help="output directory (default: the run's; runs/<name> "
                     "for a shipped controller)")
     args = ap.parse_args(argv)
-    try:
-        controller = load_controller(args.run)
-    except ValueError as error:
-        ap.error(str(error))
-    if isinstance(controller, TVLQRController):
-        robot = "acrobot" if controller.joint == 1 else "pendubot"
-    else:
-        robot = json.loads((Path(args.run) / "config.json").read_text()).get("env_kwargs", {}).get("actuation")
-    if robot not in ("acrobot", "pendubot"):
-        raise SystemExit(f"error: the protocol is for the acrobot or pendubot; {args.run} trained {robot!r}")
+    controller, robot, out = load_run(ap, args.run, args.out)
     seeds = args.seeds or [SEEDS[robot], 0, 1, 2, 3, 4]
-    out = args.out or (Path("runs") / args.run if args.run in SHIPPED else Path(args.run))
-    out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(_times(t_final=args.seconds)), unit="step", desc=f"{robot}: {len(seeds)} runs")
     result = run_protocol(controller, seeds, args.resets, args.seconds, progress=lambda k, steps: bar.update(k - bar.n))
     bar.update(bar.total - bar.n)

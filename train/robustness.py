@@ -45,7 +45,8 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT, active_joint
 
 __all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "nominal_cases",
-           "applied_limits", "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "main"]
+           "applied_limits", "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "load_run",
+           "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -389,6 +390,28 @@ def plot(path, cases: Cases, succeeded: np.ndarray, title: str = "") -> None:
     plt.close(fig)
 
 
+def load_run(ap: argparse.ArgumentParser, run: str, out: Path | None):
+    """A command's ``RUN`` argument: ``(controller, robot, out)`` with the controller
+    (:func:`torchdyn_arm.control.load_controller`), its robot (a TVLQR controller's active joint, a training
+    run's actuation; anything but the acrobot or pendubot ends the command) and the output directory, made
+    (``out``, else the run's directory, ``runs/<name>`` for a shipped controller)."""
+    from torchdyn_arm.control import SHIPPED, TVLQRController, load_controller
+
+    try:
+        controller = load_controller(run)
+    except ValueError as error:
+        ap.error(str(error))
+    if isinstance(controller, TVLQRController):
+        robot = "acrobot" if controller.joint == 1 else "pendubot"
+    else:
+        robot = json.loads((Path(run) / "config.json").read_text()).get("env_kwargs", {}).get("actuation")
+    if robot not in ("acrobot", "pendubot"):
+        raise SystemExit(f"error: the protocol is for the acrobot or pendubot; {run} trained {robot!r}")
+    out = out or (Path("runs") / run if run in SHIPPED else Path(run))
+    out.mkdir(parents=True, exist_ok=True)
+    return controller, robot, out
+
+
 def main(argv=None) -> dict:
     """``python -m train.robustness RUN [--seed S] [--out DIR]``: the protocol for ``RUN``'s controller
     (:func:`torchdyn_arm.control.load_controller`: a training run, a ``python -m train.tvlqr`` run or a shipped
@@ -398,7 +421,7 @@ def main(argv=None) -> dict:
     controller), and prints the scores."""
     from tqdm import tqdm
 
-    from torchdyn_arm.control import SHIPPED, TVLQRController, load_controller
+    from torchdyn_arm.control import SHIPPED
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", help="a training run directory (config.json, model.zip), a python -m train.tvlqr run "
@@ -409,18 +432,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=None, help="output directory (default: the run's; runs/<name> "
                     "for a shipped controller)")
     args = ap.parse_args(argv)
-    try:
-        controller = load_controller(args.run)
-    except ValueError as error:
-        ap.error(str(error))
-    out = args.out or (Path("runs") / args.run if args.run in SHIPPED else Path(args.run))
-    if isinstance(controller, TVLQRController):
-        robot = "acrobot" if controller.joint == 1 else "pendubot"
-    else:
-        robot = json.loads((Path(args.run) / "config.json").read_text()).get("env_kwargs", {}).get("actuation")
-    if robot not in ("acrobot", "pendubot"):
-        raise SystemExit(f"error: the protocol is for the acrobot or pendubot; {args.run} trained {robot!r}")
-    out.mkdir(parents=True, exist_ok=True)
+    controller, robot, out = load_run(ap, args.run, args.out)
     bar = tqdm(total=len(_times(t_final=args.seconds)), unit="step", desc=f"{robot}: 722 runs")
     result = run_protocol(controller, robot, args.seed, progress=lambda k, steps: bar.update(k - bar.n),
                           t_final=args.seconds)
