@@ -17,7 +17,8 @@ import torch
 
 ENV_ARGS = ("actuation", "task", "push_magnitude", "push_rate", "push_duration", "torque_limit", "hold_bonus", "dt",
             "substeps", "max_episode_steps")
-# the stop rule: a one-sided 95 % Wilson bound on the success rate over the last 60 evaluation episodes >= 0.9
+# the stop rule: a one-sided 95 % Wilson bound on the success rate over the last 60 evaluation episodes (by
+# default one evaluation's) >= 0.9
 SOLVED_TARGET, SOLVED_WINDOW, WILSON_Z = 0.9, 60, 1.645
 
 
@@ -51,7 +52,9 @@ def parser(algo: str) -> argparse.ArgumentParser:
     env_arguments(ap)
     ap.add_argument("--eval-every", type=int, default=None,
                     help="environment steps between evaluations during training (default: timesteps / 20)")
-    ap.add_argument("--eval-episodes-during", type=int, default=20, help="episodes per evaluation during training")
+    ap.add_argument("--eval-episodes-during", type=int, default=SOLVED_WINDOW,
+                    help="episodes per evaluation during training (default: the stop rule's window, so that each "
+                         "check judges the current policy alone)")
     ap.add_argument("--solved-target", type=float, default=SOLVED_TARGET,
                     help="stop once the 95%% Wilson lower bound on the success rate over the last --solved-window "
                          "evaluation episodes reaches this (0: never stop early)")

@@ -13,7 +13,10 @@ DEFAULT_ENVS = 8
 # per actuation mode, the flags left out: the under-actuated swing-ups get a 30-minute budget, half the updates
 # per step (more environment steps in it) and sparser evaluations
 _UNDER = {"timesteps": 2_000_000, "time_limit": 30.0, "gradient_steps": 2, "eval_every": 20_000}
-DEFAULTS = {"full": {"timesteps": 120_000, "gradient_steps": 4}, "acrobot": _UNDER, "pendubot": _UNDER}
+# the main job checks its stop rule every 2000 steps: an evaluation of 60 batched episodes costs ~1 % of the
+# training between two checks, and a solved policy stops within 2000 steps of solving
+DEFAULTS = {"full": {"timesteps": 120_000, "gradient_steps": 4, "eval_every": 2_000}, "acrobot": _UNDER,
+            "pendubot": _UNDER}
 
 
 def make_model(env, args):
