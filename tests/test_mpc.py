@@ -21,19 +21,32 @@ def controller(**kw):
     return MPPIController(realaigym.model_kwargs(), 1, realaigym.TORQUE_LIMIT, **settings)
 
 
-def hand_cost(x, us, dt=0.02, w=(10.0, 1.0, 0.1, 0.1), r=0.1, p=(5.0, 5.0, 2.0, 2.0), terminal=1e3, joint=1):
-    def c(x, w):
-        a = [(x[0] - math.pi + math.pi) % (2 * math.pi) - math.pi,
-             (x[0] + x[1] - math.pi + math.pi) % (2 * math.pi) - math.pi]
-        return w[0] * a[0] ** 2 + w[1] * a[1] ** 2 + w[2] * x[2] ** 2 + w[3] * x[3] ** 2
+def wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
+
+def link_cost(x, w):
+    """The quadratic cost in the links' angles from upright and the joint velocities."""
+    a = [wrap(x[0] - math.pi), wrap(x[0] + x[1] - math.pi)]
+    return w[0] * a[0] ** 2 + w[1] * a[1] ** 2 + w[2] * x[2] ** 2 + w[3] * x[3] ** 2
+
+
+def hand_cost(x, us, dt=0.02, w=(10.0, 1.0, 0.1, 0.1), r=0.1, p=(5.0, 5.0, 2.0, 2.0), terminal=1e3, joint=1,
+              hold=None):
+    """The rollout's cost, knot by knot on the lab's plant; with ``hold = (P, cut, weight)`` it ends at the first
+    knot inside ``eᵀ P e < cut``. Returns the cost and whether it entered."""
     J = 0.0
     for u in us:
         tau = np.zeros(2)
         tau[joint] = u
         x = lab_rk4(x, tau, dt, *ARGS)
-        J += (c(x, w) + r * u**2) * dt
-    return J + terminal * c(x, p)
+        J += (link_cost(x, w) + r * u**2) * dt
+        if hold is not None:
+            P, cut, weight = hold
+            e = np.array([wrap(x[0] - math.pi), wrap(x[1]), x[2], x[3]])
+            if e @ P @ e < cut:
+                return J + weight * (e @ P @ e), True
+    return J + terminal * link_cost(x, p), False
 
 
 def test_rollout_costs_equal_the_labs_plant_stepped_by_hand():
@@ -42,11 +55,24 @@ def test_rollout_costs_equal_the_labs_plant_stepped_by_hand():
     x = np.array([2.0, -0.7, 1.5, -3.0])
     U = torch.from_numpy(rng.uniform(-6, 6, (5, 10)))
     J = mppi.rollout_costs(x, U).numpy()
-    expected = [hand_cost(x, u) for u in U.numpy()]
+    expected = [hand_cost(x, u)[0] for u in U.numpy()]
     np.testing.assert_allclose(J, expected, rtol=1e-9)
     # the variational step approximates the same motion: at a short step the costs agree to its O(h²)
     J_del = controller(integrator="del", dt=0.002).rollout_costs(x, U).numpy()
-    np.testing.assert_allclose(J_del, [hand_cost(x, u, dt=0.002) for u in U.numpy()], rtol=1e-3)
+    np.testing.assert_allclose(J_del, [hand_cost(x, u, dt=0.002)[0] for u in U.numpy()], rtol=1e-3)
+
+
+def test_rollouts_end_where_they_enter_the_hold_region():
+    """With a hold region a sample costs its stage terms up to its first knot inside plus the hold's weighted
+    cost-to-go there; the others run on to the terminal term (both kinds among the samples)."""
+    P, cut, weight = np.diag([1.0, 0.5, 0.01, 0.01]), 0.05, 3.0
+    mppi = controller(hold_matrix=P.tolist(), hold_cut=cut, hold_weight=weight)
+    x = np.array([math.pi - 0.25, 0.15, 0.3, -0.5])
+    U = torch.from_numpy(np.random.default_rng(1).uniform(-6, 6, (16, 10)))
+    J = mppi.rollout_costs(x, U).numpy()
+    expected, entered = zip(*(hand_cost(x, u, hold=(P, cut, weight)) for u in U.numpy()), strict=True)
+    assert 0 < sum(entered) < len(entered)
+    np.testing.assert_allclose(J, expected, rtol=1e-9)
 
 
 def test_a_greedy_update_takes_the_best_sample_and_never_gets_worse():
@@ -111,6 +137,10 @@ def test_bad_arguments_are_clear_errors():
         controller(samples=0)
     with pytest.raises(ValueError, match="noise"):
         controller(noise=-1.0)
+    with pytest.raises(ValueError, match=r"hold_matrix must be a finite \(4, 4\) matrix, got shape \(3, 3\)"):
+        controller(hold_matrix=np.eye(3))
+    with pytest.raises(ValueError, match="hold_cut"):
+        controller(hold_matrix=np.eye(4), hold_cut=math.nan)
     with pytest.raises(ValueError, match=r"\(4,\)"):
         controller()(0.0, np.zeros((2, 4)))
 
@@ -138,7 +168,7 @@ def test_cli_builds_scores_and_times_the_entry(tmp_path, monkeypatch):
     assert 0 < timing["median_s"] <= timing["p90_s"]
     assert TVLQRController.load(tmp_path / "controller.npz").recovery.settings == entry.RECIPES["pendubot"] | {
         "weights": [10.0, 1.0, 0.1, 0.1], "torque_weight": 0.1, "terminal": [5.0, 5.0, 2.0, 2.0], "smoothing": 10,
-        "seed": 0, "integrator": "rk4"}
+        "seed": 0, "integrator": "rk4", "hold_matrix": TVLQRController.load(tmp_path / "controller.npz").P_top.tolist()}
 
 
 def test_rollouts_beyond_the_speed_limit_are_discarded():

@@ -6,8 +6,10 @@ of the robot's model (:class:`~torchdyn_arm.RK4` or :class:`~torchdyn_arm.Variat
 plan by the cost-weighted average of the perturbations (Williams et al. 2017, "Information theoretic MPC for
 model-based reinforcement learning"): the weights are ``softmax(-(S - min S) / temperature)`` of the sampled costs
 ``S``. The cost, like the lab's VIMPPI entry's, is quadratic in the links' absolute angles from upright (so a
-full turn of either link costs nothing) and in the joint velocities, with a heavier terminal term. Samples whose
-rollout stops being finite or exceeds :data:`~torchdyn_arm.mpc.MAX_SPEED` are discarded.
+full turn of either link costs nothing) and in the joint velocities, with a heavier terminal term. Given the
+region where another controller takes over (a hold's cost-to-go ``eᵀ P e`` below a cut), a sample ends where it
+first enters that region, as the robot's controller would hand over there. Samples whose rollout stops being
+finite or exceeds :data:`~torchdyn_arm.mpc.MAX_SPEED` are discarded.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ __all__ = ["MAX_SPEED", "MPPIController"]
 
 #: the speed (rad/s) beyond which a sampled rollout has left the model's useful range and is discarded
 MAX_SPEED = 1e3
+_UPRIGHT = torch.tensor([math.pi, 0.0], dtype=torch.float64)
 
 
 class MPPIController:
@@ -30,9 +33,12 @@ class MPPIController:
     current time and improved by one MPPI update from the measured state; in between, the plan's current torque
     is returned. The cost of a rollout is ``Σ_k (aᵀ diag(w_a) a + q̇ᵀ diag(w_v) q̇ + torque_weight u²) dt +
     terminal_weight (a_Tᵀ diag(p_a) a_T + q̇_Tᵀ diag(p_v) q̇_T)`` with ``a = (q1, q1 + q2) - π`` wrapped to [-π, π)
-    (the links' angles from upright). The perturbations are Gaussian (``noise`` N·m) and the update is smoothed by
-    a moving average over ``smoothing`` knots. The sampled sequence without perturbation is always among the
-    samples.
+    (the links' angles from upright). With a ``hold_matrix`` ``P`` a rollout whose state enters ``eᵀ P e <
+    hold_cut`` (``e = (q1 - π, q2, q̇1, q̇2)``, the angle errors wrapped to [-π, π): the hold's coordinates) costs
+    instead the stage terms up to the first knot inside plus ``hold_weight eᵀ P e`` there: the hold takes the
+    robot from there, so the sooner and the deeper a sample enters, the cheaper. The perturbations are Gaussian
+    (``noise`` N·m) and the update is smoothed by a moving average over ``smoothing`` knots. The sampled sequence
+    without perturbation is always among the samples.
 
     Args:
         model: the robot as :func:`~torchdyn_arm.planar.double_pendulum` arguments.
@@ -41,12 +47,15 @@ class MPPIController:
         noise: N·m. temperature: in cost units. replan: s between updates. weights: ``(w_a1, w_a2, w_v1, w_v2)``.
         torque_weight: per N²·m². terminal: ``(p_a1, p_a2, p_v1, p_v2)``. terminal_weight: its factor.
         smoothing: knots (1: none). seed: of the perturbations. integrator: ``"rk4"`` or ``"del"``.
+        hold_matrix: ``(4, 4)`` the hold's cost-to-go matrix (None: no hold region). hold_cut: its region's
+            bound. hold_weight: the factor of its cost-to-go where a sample enters.
     """
 
     def __init__(self, model: dict, joint: int, torque_limit: float, samples: int = 1024, horizon: int = 20,
                  dt: float = 0.02, noise: float = 0.5, temperature: float = 1.0, replan: float = 0.004,
                  weights=(10.0, 1.0, 0.1, 0.1), torque_weight: float = 0.1, terminal=(5.0, 5.0, 2.0, 2.0),
-                 terminal_weight: float = 1e3, smoothing: int = 10, seed: int = 0, integrator: str = "rk4"):
+                 terminal_weight: float = 1e3, smoothing: int = 10, seed: int = 0, integrator: str = "rk4",
+                 hold_matrix=None, hold_cut: float = 2000.0, hold_weight: float = 1.0):
         from .integrators import VariationalIntegrator
         from .planar import double_pendulum
         from .rk4 import RK4
@@ -62,16 +71,25 @@ class MPPIController:
         for name, value in (("samples", samples), ("horizon", horizon), ("smoothing", smoothing)):
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        hold = None if hold_matrix is None else np.asarray(hold_matrix, dtype=np.float64)
+        if hold is not None and (hold.shape != (4, 4) or not np.isfinite(hold).all()):
+            raise ValueError(f"hold_matrix must be a finite (4, 4) matrix, got shape {hold.shape}")
+        for name, value in (("hold_cut", hold_cut), ("hold_weight", hold_weight)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
         self.settings = {"samples": samples, "horizon": horizon, "dt": float(dt), "noise": float(noise),
                          "temperature": float(temperature), "replan": float(replan),
                          "weights": [float(w) for w in weights], "torque_weight": float(torque_weight),
                          "terminal": [float(w) for w in terminal], "terminal_weight": float(terminal_weight),
-                         "smoothing": smoothing, "seed": seed, "integrator": integrator}
+                         "smoothing": smoothing, "seed": seed, "integrator": integrator,
+                         "hold_matrix": None if hold is None else hold.tolist(), "hold_cut": float(hold_cut),
+                         "hold_weight": float(hold_weight)}
         self.model, self.joint, self.torque_limit = dict(model), int(joint), float(torque_limit)
         chain = double_pendulum(**self.model)
         self._stepper = RK4(chain, dt) if integrator == "rk4" else VariationalIntegrator(chain, dt, on_failure="flag")
         self._weights = torch.tensor(weights, dtype=torch.float64)
         self._terminal = torch.tensor(terminal, dtype=torch.float64)
+        self._hold = None if hold is None else torch.from_numpy(hold)
         self.reset()
 
     def arguments(self) -> dict:
@@ -119,10 +137,19 @@ class MPPIController:
             qs, vs, bad = self._rollouts(q, v, U)
             qs, vs = torch.where(bad[:, None, None], 0.0, qs), torch.where(bad[:, None, None], 0.0, vs)
             stage = (self._cost(qs, vs, self._weights) + s["torque_weight"] * U**2) * s["dt"]
+            terminal = s["terminal_weight"] * self._cost(qs[:, -1], vs[:, -1], self._terminal)
+            if self._hold is not None:  # a sample ends at its first knot inside the hold's region
+                e = torch.cat([torch.remainder(qs - _UPRIGHT + math.pi, 2 * math.pi) - math.pi, vs], -1)
+                held = torch.einsum("ski,ij,skj->sk", e, self._hold, e)
+                inside = held < s["hold_cut"]
+                entered = inside.any(1)
+                first = torch.where(entered, inside.to(torch.float64).argmax(1), U.shape[1] - 1)
+                stage = torch.where(torch.arange(U.shape[1]) <= first[:, None], stage, 0.0)
+                terminal = torch.where(entered, s["hold_weight"] * held.gather(1, first[:, None])[:, 0], terminal)
             J = torch.zeros(S, dtype=torch.float64)
             for k in range(U.shape[1]):  # summed knot by knot, in time order
                 J += stage[:, k]
-            J += s["terminal_weight"] * self._cost(qs[:, -1], vs[:, -1], self._terminal)
+            J += terminal
         return torch.where(bad, math.inf, J)
 
     def update(self, x: np.ndarray) -> None:

@@ -31,17 +31,20 @@ __all__ = ["CATCH", "RECIPES", "controller", "update_time", "main"]
 CATCH = 2000.0
 #: the MPPI settings (:class:`~torchdyn_arm.mpc.MPPIController` arguments) of both robots, from the same
 #: short-protocol runs: a 0.4 s horizon (0.3 s and 0.5-0.6 s scored lower), a terminal weight of 1e4 (1e2, 1e3,
-#: 1e5 lower) and 0.7 N·m of noise (0.3, 0.5, 1.0 lower or equal)
+#: 1e5 lower) and 0.7 N·m of noise (0.3, 0.5, 1.0 lower or equal); on the whole protocol, samples that end in the
+#: hold's region at its weighted cost-to-go (weight 1) scored above the same without (and weight 0 below)
 RECIPES = {robot: {"samples": 1024, "horizon": 20, "dt": 0.02, "noise": 0.7, "temperature": 1.0, "replan": 0.004,
-                   "terminal_weight": 1e4} for robot in ("acrobot", "pendubot")}
+                   "terminal_weight": 1e4, "hold_cut": CATCH, "hold_weight": 1.0} for robot in ("acrobot", "pendubot")}
 
 def controller(robot: str, **settings) -> TVLQRController:
     """The shipped ``realaigym-<robot>`` swing-up and hold (no observer), its hold cut at :data:`CATCH`, and MPPI
-    (:data:`RECIPES`, updated by ``settings``) beyond it."""
+    (:data:`RECIPES`, updated by ``settings``) beyond it, whose samples end where they enter the hold's region
+    (the hold's cost-to-go matrix)."""
     from torchdyn_arm.control import load_controller
 
     base = load_controller(f"realaigym-{robot}")
-    mppi = MPPIController(model_kwargs(), active_joint(robot), TORQUE_LIMIT, **{**RECIPES[robot], **settings})
+    mppi = MPPIController(model_kwargs(), active_joint(robot), TORQUE_LIMIT,
+                          **{"hold_matrix": base.P_top.tolist(), **RECIPES[robot], **settings})
     return TVLQRController(base.joint, base.x, base.u, base.K, base.K_top, base.knot, base.torque_limit,
                            P_top=base.P_top, hold_cut=CATCH, recovery=mppi)
 
