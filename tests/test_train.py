@@ -85,6 +85,23 @@ def test_training_stops_when_the_wilson_bound_reaches_the_target():
     assert short._on_step()  # 40 episodes are not yet a window
 
 
+def test_evaluations_wait_while_a_package_builds(tmp_path, monkeypatch, float32_default):
+    """While a compiled package is being built the scheduled evaluations are skipped; afterwards they run."""
+    from torchdyn_arm import aot
+    from train import sac
+
+    checks = []
+
+    def pending():  # the build ends after the third scheduled evaluation
+        checks.append(len(checks))
+        return ["a package"] if len(checks) <= 3 else []
+
+    monkeypatch.setattr(aot, "pending", pending)
+    summary = sac.main(["--timesteps", "200", "--out", str(tmp_path), *SMALL])
+    # 200 steps of 4 envs: 50 vector steps, an evaluation scheduled every 10 (40 env steps): 5, the first 3 skipped
+    assert len(checks) == 5 and len(summary["eval_success_during_training"]) == 2
+
+
 def test_evaluate_on_missing_run_is_a_clear_error(tmp_path):
     from train import evaluate
 

@@ -198,8 +198,25 @@ def stop_after(seconds: float):
     return StopAfter()
 
 
-def train(algo: str, args, make_model) -> dict:
+def eval_when_compiled(*args, **kwargs):
+    """SB3's ``EvalCallback(*args, **kwargs)``, except that a scheduled evaluation is skipped while a compiled
+    package is still being built in the background (:func:`torchdyn_arm.aot.pending`): the envs would run on
+    their eager code meanwhile (~250x slower at these batch sizes), and a policy that early in training is not
+    solved. The first evaluation after the build runs as scheduled."""
     from stable_baselines3.common.callbacks import EvalCallback
+
+    from torchdyn_arm import aot
+
+    class EvalWhenCompiled(EvalCallback):
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0 and aot.pending():
+                return True
+            return super()._on_step()
+
+    return EvalWhenCompiled(*args, **kwargs)
+
+
+def train(algo: str, args, make_model) -> dict:
     from stable_baselines3.common.logger import Logger, make_output_format
     from stable_baselines3.common.vec_env import VecMonitor
     from torchdyn_arm.envs import SB3VecEnv
@@ -222,11 +239,11 @@ def train(algo: str, args, make_model) -> dict:
         formats.append(make_output_format("tensorboard", args.tensorboard))
     model.set_logger(Logger(str(out), formats))
     every = args.eval_every or max(args.timesteps // 20, 1)
-    eval_cb = EvalCallback(eval_env, n_eval_episodes=args.eval_episodes_during,
-                           eval_freq=max(every // args.num_envs, 1), log_path=str(out), best_model_save_path=None,
-                           deterministic=True, verbose=0,
-                           callback_after_eval=(stop_when_solved(args.solved_target, args.solved_window)
-                                                if args.solved_target > 0 else None))
+    eval_cb = eval_when_compiled(eval_env, n_eval_episodes=args.eval_episodes_during,
+                                 eval_freq=max(every // args.num_envs, 1), log_path=str(out),
+                                 best_model_save_path=None, deterministic=True, verbose=0,
+                                 callback_after_eval=(stop_when_solved(args.solved_target, args.solved_window)
+                                                      if args.solved_target > 0 else None))
     t0 = time.perf_counter()
     callbacks = [eval_cb] + ([stop_after(60 * args.time_limit)] if args.time_limit else [])
     model.learn(args.timesteps, callback=callbacks, progress_bar=not args.no_progress)
