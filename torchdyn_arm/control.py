@@ -85,7 +85,8 @@ class PolicyController:
         return self._u.copy()
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def _wrap(a):
+    """Angles wrapped to [-π, π) (numpy arrays or torch tensors alike)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 

@@ -19,6 +19,8 @@ import math
 import numpy as np
 import torch
 
+from .control import _wrap
+
 __all__ = ["MAX_SPEED", "MPPIController"]
 
 #: the speed (rad/s) beyond which a sampled rollout has left the model's useful range and is discarded
@@ -139,7 +141,7 @@ class MPPIController:
             stage = (self._cost(qs, vs, self._weights) + s["torque_weight"] * U**2) * s["dt"]
             terminal = s["terminal_weight"] * self._cost(qs[:, -1], vs[:, -1], self._terminal)
             if self._hold is not None:  # a sample ends at its first knot inside the hold's region
-                e = torch.cat([torch.remainder(qs - _UPRIGHT + math.pi, 2 * math.pi) - math.pi, vs], -1)
+                e = torch.cat([_wrap(qs - _UPRIGHT), vs], -1)  # the hold's coordinates, as TVLQRController's
                 held = torch.einsum("ski,ij,skj->sk", e, self._hold, e)
                 inside = held < s["hold_cut"]
                 entered = inside.any(1)
