@@ -25,13 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PolicyController", "StateObserver", "TVLQRController", "SHIPPED", "load_controller"]
+from .observer import StateObserver, _model, _wrap
+
+__all__ = ["policy_observation", "MLPPolicy", "PolicyController", "StateObserver", "TVLQRController", "SHIPPED",
+           "load_controller"]
 
 #: the controllers that ship with the package, by name, and their files under ``torchdyn_arm/controllers/``: the
-#: RealAIGym swing-ups (``python -m train.tvlqr``) and their global versions with MPPI (``python -m train.mppi``)
+#: RealAIGym swing-ups (``python -m train.tvlqr``), their global versions with MPPI (``python -m train.mppi``) and
+#: the SAC policies trained on the disturbed protocol (``python -m train.realaigym_sac``), alone and with the
+#: global entry's LQR near the top (``-sac-lqr``)
 SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz",
            "realaigym-acrobot-global": "realaigym_acrobot_global.npz",
            "realaigym-pendubot-global": "realaigym_pendubot_global.npz"}
+_SHIPPED_DIR = Path(__file__).parent / "controllers"
 
 
 def _states(x) -> np.ndarray:
@@ -43,22 +49,72 @@ def _states(x) -> np.ndarray:
     return x
 
 
+def policy_observation(x, max_speed: float = 8 * math.pi) -> np.ndarray:
+    """The environment's observation ``[cos q1, sin q1, cos q2, sin q2, q̇1, q̇2]`` (float32, velocities clipped
+    to ``±max_speed`` rad/s) of states ``x (..., 4)``: what a trained policy sees."""
+    x = np.asarray(x, dtype=np.float64)
+    v = np.clip(x[..., 2:], -max_speed, max_speed)
+    return np.stack([np.cos(x[..., 0]), np.sin(x[..., 0]), np.cos(x[..., 1]), np.sin(x[..., 1]), v[..., 0],
+                     v[..., 1]], -1).astype(np.float32)
+
+
+class MLPPolicy:
+    """A SAC actor's deterministic action ``tanh(W_L relu(... relu(W_0 obs + b_0) ...) + b_L)`` in numpy, from the
+    ``.npz`` of its layers (``W0, b0, W1, b1, ...``; ``train.realaigym_sac.export_policy`` writes them, with the
+    ``robot``, ``joints``, ``torque_limit`` and control period ``dt`` it was trained for): the ``predict`` of an
+    SB3 model, without SB3 or torch."""
+
+    def __init__(self, path):
+        d = np.load(path)
+        self.layers = [(d[f"W{k}"], d[f"b{k}"]) for k in range(sum(1 for name in d.files if name.startswith("W")))]
+
+    def predict(self, obs, deterministic: bool = True):
+        """``(actions (..., k), None)`` for observations ``obs (..., 6)`` (SB3's ``predict``; the action is the
+        deterministic one whatever ``deterministic`` says)."""
+        h = np.asarray(obs, dtype=np.float32)
+        for k, (W, b) in enumerate(self.layers):
+            h = h @ W.T + b
+            if k < len(self.layers) - 1:
+                h = np.maximum(h, 0.0)
+        return np.tanh(h), None
+
+
+def _hold(X: np.ndarray, K_top: np.ndarray, P_top: np.ndarray, cut: float):
+    """The top's LQR ``K_top e`` for states ``X (N, 4)`` (``e = X - (π, 0, 0, 0)``, angles wrapped) and where
+    its cost-to-go ``eᵀ P_top e`` exceeds ``cut`` (``(N,)`` bools)."""
+    e = X - np.array([math.pi, 0.0, 0.0, 0.0])
+    e[:, :2] = _wrap(e[:, :2])
+    return e @ K_top, np.einsum("ni,ij,nj->n", e, P_top, e) > cut
+
+
 class PolicyController:
-    """A trained stable-baselines3 policy as ``u = c(t, x)``: observation ``[cos q1, sin q1, cos q2, sin q2, q̇1,
-    q̇2]`` (velocities clipped to the env's bound), deterministic action in [-1, 1] scaled by ``torque_limit`` on
-    the ``joints`` it actuates, held for ``dt`` seconds of ``t``.
+    """A trained stable-baselines3 policy as ``u = c(t, x)``: observation :func:`policy_observation`,
+    deterministic action in [-1, 1] scaled by ``torque_limit`` on the ``joints`` it actuates, held for ``dt``
+    seconds of ``t``. With a ``hand_off = (K_top, P_top, cut)`` the top's LQR ``u_j = K_top e`` acts instead
+    at every call wherever its cost-to-go ``eᵀ P_top e`` is below ``cut`` (``e = x - (π, 0, 0, 0)``, angles
+    wrapped; one actuated joint), the hand-off of :class:`TVLQRController`.
 
     Args:
-        model: an object with ``predict(obs, deterministic=True) -> (action, state)`` (an SB3 model).
+        model: an object with ``predict(obs, deterministic=True) -> (action, state)`` (an SB3 model, an
+            :class:`MLPPolicy`).
         joints: the actuated joints (0: shoulder, 1: elbow).
         torque_limit: N·m per unit of action.
         dt: control period, s (the env's); ``t`` in calls is in s.
         max_speed: the observation's velocity bound, rad/s.
+        hand_off: ``(K_top (4,), P_top (4, 4), cut)`` or None.
     """
 
-    def __init__(self, model, joints, torque_limit: float, dt: float, max_speed: float = 8 * math.pi):
+    def __init__(self, model, joints, torque_limit: float, dt: float, max_speed: float = 8 * math.pi,
+                 hand_off=None):
         self.model, self.joints, self.torque_limit, self.dt = model, tuple(joints), float(torque_limit), float(dt)
         self.max_speed = float(max_speed)
+        if hand_off is not None:
+            if len(self.joints) != 1:
+                raise ValueError(f"hand_off needs one actuated joint, got joints {self.joints}")
+            K, P, cut = hand_off
+            hand_off = (np.asarray(K, dtype=np.float64).reshape(4), np.asarray(P, dtype=np.float64).reshape(4, 4),
+                        float(cut))
+        self.hand_off = hand_off
         self.reset()
 
     def reset(self) -> None:
@@ -71,10 +127,7 @@ class PolicyController:
         x = _states(x)
         t = 0.0 if t is None else float(t)
         if t + 1e-9 >= self._next or self._u.shape[:-1] != x.shape[:-1]:  # a new control period: act
-            v = np.clip(x[..., 2:], -self.max_speed, self.max_speed)
-            obs = np.stack([np.cos(x[..., 0]), np.sin(x[..., 0]), np.cos(x[..., 1]), np.sin(x[..., 1]),
-                            v[..., 0], v[..., 1]], -1).astype(np.float32)
-            action, _ = self.model.predict(obs, deterministic=True)
+            action, _ = self.model.predict(policy_observation(x, self.max_speed), deterministic=True)
             u = np.zeros(x.shape[:-1] + (2,))
             u[..., list(self.joints)] = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0).reshape(
                 *x.shape[:-1], len(self.joints))
@@ -82,96 +135,13 @@ class PolicyController:
             self._next = (t if self._next == -math.inf else self._next) + self.dt
             while self._next <= t + 1e-9:  # a caller that skipped periods
                 self._next += self.dt
-        return self._u.copy()
-
-
-def _wrap(a):
-    """Angles wrapped to [-π, π) (numpy arrays or torch tensors alike)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def _model(model: dict) -> dict:
-    """A double pendulum's :func:`~torchdyn_arm.planar.double_pendulum` arguments as plain floats (JSON-ready)."""
-    return {k: (tuple(float(a) for a in v) if isinstance(v, (tuple, list, np.ndarray)) else float(v))
-            for k, v in model.items()}
-
-
-class StateObserver:
-    """A steady-state Kalman filter on a double pendulum's model: the estimate of ``x = (q1, q2, q̇1, q̇2)`` from
-    measurements whose velocities are noisy and whose angles are nearly exact (encoders).
-
-    Each call predicts the estimate over the time since the last call with the model's acceleration under the
-    torque applied meanwhile, ``q ← q + Δt q̇ + ½ Δt² q̈``, ``q̇ ← q̇ + Δt q̈``, and corrects it with the
-    innovation ``y - x̂`` (angle errors wrapped to [-π, π)) through each joint's steady-state Kalman gain for a
-    double integrator driven by white acceleration noise: the model's error. On a noiseless measurement of the
-    model's own motion the estimate follows it to the prediction's error (O(Δt²) per call); noise on the
-    velocities is averaged out over the calls in which the angles and the model agree. The batch of rows is
-    estimated row by row; an estimate that stops being finite restarts from its measurement.
-
-    Args:
-        model: the keyword arguments of :func:`~torchdyn_arm.planar.double_pendulum` (masses, lengths, com, inertia
-            about the COMs, gravity).
-        position_noise: σ of the measured angles, rad. velocity_noise: σ of the measured velocities, rad/s.
-        acceleration_noise: σ of the model's acceleration error, rad/s²: larger trusts the measurement more.
-    """
-
-    def __init__(self, model: dict, position_noise: float = 1e-4, velocity_noise: float = 0.3,
-                 acceleration_noise: float = 30.0):
-        from .planar import double_pendulum
-
-        for name, value in (("position_noise", position_noise), ("velocity_noise", velocity_noise),
-                            ("acceleration_noise", acceleration_noise)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        self.model = _model(model)
-        self.noise = (float(position_noise), float(velocity_noise), float(acceleration_noise))
-        self._chain = double_pendulum(**self.model)
-        self._gains: dict[float, np.ndarray] = {}
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the estimate (call before a new episode): the next measurement is taken as it is."""
-        self._t, self._x = None, None
-
-    def gain(self, dt: float) -> np.ndarray:
-        """The steady-state Kalman gain ``L (2, 2)`` of one joint for a step of ``dt`` s: ``(q, q̇) ← (q, q̇) +
-        L (y - (q, q̇))``."""
-        key = round(float(dt), 12)
-        if key not in self._gains:
-            sq, sv, sa = self.noise
-            A = np.array([[1.0, dt], [0.0, 1.0]])
-            g = np.array([0.5 * dt * dt, dt])
-            W, V = sa**2 * np.outer(g, g), np.diag([sq**2, sv**2])
-            P = W.copy()
-            for _ in range(100000):  # the Riccati recursion of the prior's covariance, to its fixed point
-                L = P @ np.linalg.inv(P + V)
-                P_next = A @ ((np.eye(2) - L) @ P) @ A.T + W
-                if np.abs(P_next - P).max() <= 1e-15 * max(np.abs(P).max(), 1e-300):
-                    break
-                P = P_next
-            self._gains[key] = P_next @ np.linalg.inv(P_next + V)
-        return self._gains[key]
-
-    def __call__(self, t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The estimate ``(N, 4)`` at time ``t`` (s) from the measurement ``y (N, 4)``, given the torques ``u (N,
-        2)`` (N·m) applied since the last call."""
-        import torch
-
-        if self._x is None or self._x.shape != y.shape or t <= self._t:
-            self._t, self._x = t, y.copy()
-            return self._x.copy()
-        dt, x = t - self._t, self._x
-        with torch.no_grad(), np.errstate(all="ignore"):
-            a = self._chain.forward_dynamics(torch.from_numpy(x[:, :2]), torch.from_numpy(x[:, 2:]),
-                                             torch.from_numpy(np.ascontiguousarray(u))).numpy()
-        q, v = x[:, :2] + dt * x[:, 2:] + 0.5 * dt * dt * a, x[:, 2:] + dt * a
-        L = self.gain(dt)
-        eq, ev = _wrap(y[:, :2] - q), y[:, 2:] - v
-        x = np.concatenate([q + L[0, 0] * eq + L[0, 1] * ev, v + L[1, 0] * eq + L[1, 1] * ev], -1)
-        lost = ~np.isfinite(x).all(-1)  # an estimate that ran away (a plant that blew up) restarts from y
-        x[lost] = y[lost]
-        self._t, self._x = t, x
-        return x.copy()
+        if self.hand_off is None:
+            return self._u.copy()
+        X, u = np.atleast_2d(x), np.atleast_2d(self._u).copy()
+        lqr, far = _hold(X, *self.hand_off)
+        j = self.joints[0]
+        u[:, j] = np.where(far, u[:, j], np.clip(lqr, -self.torque_limit, self.torque_limit))
+        return u[0] if x.ndim == 1 else u
 
 
 class TVLQRController:
@@ -248,10 +218,8 @@ class TVLQRController:
             u_ref = (1 - w) * self.u[k] + w * self.u[nxt]
             u[:, self.joint] = u_ref + (X - x_ref) @ ((1 - w) * self.K[k] + w * self.K[nxt])
         else:
-            e = X - np.array([math.pi, 0.0, 0.0, 0.0])
-            e[:, :2] = _wrap(e[:, :2])
-            far = np.einsum("ni,ij,nj->n", e, self.P_top, e) > self.hold_cut
-            u[:, self.joint] = np.where(far, 0.0, e @ self.K_top)
+            lqr, far = _hold(X, self.K_top, self.P_top, self.hold_cut)
+            u[:, self.joint] = np.where(far, 0.0, lqr)
             if self.recovery is not None and far.any():
                 u[far] = self.recovery(t, X[far])
             elif self.energy_gain > 0 and far.any():
@@ -300,16 +268,31 @@ class TVLQRController:
                    observer, **cut)
 
 
-def load_controller(run_dir):
-    """A shipped controller by name (:data:`SHIPPED`: ``"realaigym-acrobot"``, ``"realaigym-pendubot"``, each a
-    :class:`TVLQRController` made by ``python -m train.tvlqr``, and ``"realaigym-acrobot-global"``,
+def _hand_off(robot: str) -> tuple:
+    """The global entry's LQR hold for ``robot``: ``(K_top, P_top, hold_cut)``."""
+    top = TVLQRController.load(_SHIPPED_DIR / SHIPPED[f"realaigym-{robot}-global"])
+    return top.K_top, top.P_top, top.hold_cut
+
+
+def load_controller(run_dir, hand_off: bool = False):
+    """A shipped controller by name (:data:`SHIPPED`): ``"realaigym-acrobot"``, ``"realaigym-pendubot"``, each a
+    :class:`TVLQRController` made by ``python -m train.tvlqr``; ``"realaigym-acrobot-global"``,
     ``"realaigym-pendubot-global"``, the same with MPPI beyond the hold's reach, made by ``python -m
-    train.mppi``), the controller of a ``python -m train.tvlqr`` or ``train.mppi`` run (a directory with
-    ``controller.npz``), or the policy of a training run (``runs/<name>/`` as ``python -m
-    train.sac`` writes it: ``config.json`` and ``model.zip``) as a :class:`PolicyController` with the run's
-    actuation, torque limit and control period."""
+    train.mppi``; ``"realaigym-acrobot-sac"``, ``"realaigym-pendubot-sac"``, the :class:`PolicyController` of a
+    policy trained by ``python -m train.realaigym_sac`` (numpy only, :class:`MLPPolicy`), and their ``-sac-lqr``
+    versions with the global entry's LQR near the top. Else the controller of a ``python -m train.tvlqr`` or
+    ``train.mppi`` run (a directory with ``controller.npz``), or the policy of a training run (``runs/<name>/``
+    as ``python -m train.sac`` writes it: ``config.json`` and ``model.zip``) as a :class:`PolicyController` with
+    the run's actuation, torque limit and control period; ``hand_off=True`` adds the global entry's LQR near the
+    top (a run of the acrobot or pendubot)."""
     if isinstance(run_dir, str) and run_dir in SHIPPED:
-        return TVLQRController.load(Path(__file__).parent / "controllers" / SHIPPED[run_dir])
+        path = _SHIPPED_DIR / SHIPPED[run_dir]
+        if "-sac" not in run_dir:
+            return TVLQRController.load(path)
+        d = np.load(path)
+        joints = tuple(int(j) for j in d["joints"])
+        lqr = _hand_off(str(d["robot"])) if run_dir.endswith("-lqr") or hand_off else None
+        return PolicyController(MLPPolicy(path), joints, float(d["torque_limit"]), float(d["dt"]), hand_off=lqr)
     if isinstance(run_dir, str) and run_dir.startswith("realaigym-"):
         raise ValueError(f"run_dir: no shipped controller named {run_dir!r}; shipped: {sorted(SHIPPED)}")
     run_dir = Path(run_dir)
@@ -339,4 +322,9 @@ def load_controller(run_dir):
         model = algos[config["algo"]].load(str(model_path), device="cpu")
     finally:
         torch.set_default_dtype(default)
-    return PolicyController(model, ACTUATION[actuation], limit, env.get("dt", 0.05))
+    lqr = None
+    if hand_off:
+        if actuation not in ("acrobot", "pendubot"):
+            raise ValueError(f"hand_off needs a run of the acrobot or pendubot, {run_dir} trained {actuation!r}")
+        lqr = _hand_off(actuation)
+    return PolicyController(model, ACTUATION[actuation], limit, env.get("dt", 0.05), hand_off=lqr)

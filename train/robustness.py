@@ -45,8 +45,8 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT, active_joint
 
 __all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "nominal_cases",
-           "applied_limits", "plant_chains", "simulate", "success", "scores", "run_protocol", "plot", "load_run",
-           "main"]
+           "applied_limits", "plant_chains", "Loop", "simulate", "success", "scores", "run_protocol", "plot",
+           "load_run", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -256,62 +256,92 @@ class _Plant:
         return x + h * (k1 + 2.0 * (k2 + k3) + k4) / 6.0
 
 
+class Loop:
+    """The protocol's simulator for a batch of runs, one step of ``dt`` at a time: :meth:`measure` gives the
+    states the controller sees (the state ``int(d / dt) + 1`` records back, velocity noise), :meth:`advance`
+    applies a command (responsiveness, torque noise on the active joint, the torque limits, then the
+    perturbation) over an RK4 step. ``seed`` seeds the noise: each step draws ``(2, N, 2)`` standard normals,
+    the measurement's then the torque's. ``start (N, 4)``: the initial states (default: hanging at rest)."""
+
+    def __init__(self, cases: Cases, robot: str, seed: int = 0, dt: float = DT, start=None):
+        if len(cases) == 0:
+            raise ValueError("cases must hold at least one run, got none")
+        self.cases, self.dt = cases, dt
+        self.limits = np.array(applied_limits(robot))
+        self.plant = _Plant(cases, tuple(self.limits), torch.zeros((), dtype=torch.float64))
+        N = len(cases)
+        self.rng = np.random.default_rng(seed)
+        self.back = np.array([int(d / dt) + 1 for d in cases.delay])  # the lab's n_delay: 1 is the current state
+        self.history = np.zeros((self.back.max(), N, 4))  # ring of the last states, newest at index k % len
+        self.x = torch.zeros(N, 4, dtype=torch.float64)
+        if start is not None:
+            self.x[:] = torch.as_tensor(np.asarray(start, dtype=np.float64).reshape(N, 4))
+        self.last = np.zeros((N, 2))  # the torque applied in the last step
+        self.blown = np.zeros(N, dtype=bool)
+        self.k = 0  # steps taken
+        self._noise = None
+
+    def measure(self) -> np.ndarray:
+        """The measured states ``(N, 4)`` at the start of the next step."""
+        N, k = len(self.cases), self.k
+        self.history[k % len(self.history)] = self.x.numpy()
+        measured = self.history[np.maximum(k + 1 - self.back, 0) % len(self.history), np.arange(N)].copy()
+        self._noise = self.rng.standard_normal((2, N, 2))
+        measured[:, 2:] += self.cases.velocity_noise[:, None] * self._noise[0]
+        return measured
+
+    def advance(self, u: np.ndarray, t: float) -> np.ndarray:
+        """One RK4 step at time ``t`` (s) under the commanded torques ``u (N, 2)`` (after :meth:`measure`);
+        returns the torques applied ``(N, 2)``. A run that blows up has failed; it rests at the bottom so that
+        the controller sees numbers."""
+        c, active = self.cases, self.limits != 0.0
+        nu = self.last + c.response[:, None] * (u - self.last)
+        nu = nu + (c.torque_noise[:, None] * active) * self._noise[1]
+        nu = np.clip(nu, -self.limits, self.limits)
+        index = int(t / self.dt)
+        if index < c.perturbation.shape[-1]:
+            nu = nu + c.perturbation[:, :, index]
+        self.last = nu
+        self.x = self.plant.rk4(self.x, torch.from_numpy(nu), self.dt)
+        bad = ~torch.isfinite(self.x).all(-1)
+        if bad.any():
+            self.blown |= bad.numpy()
+            self.x[bad] = 0.0
+        self.k += 1
+        return nu
+
+    def final(self) -> np.ndarray:
+        """The states ``(N, 4)`` now, ``inf`` for a run that blew up."""
+        final = self.x.numpy().copy()
+        final[self.blown] = np.inf
+        return final
+
+
 def simulate(controller, cases: Cases, robot: str, seed: int = 0, dt: float = DT, t_final: float = T_FINAL,
              progress=None, record: bool = False, start=None):
-    """Every run of ``cases`` at once under ``controller`` (module docstring), the lab's simulator step by step:
-    the measurement (the state ``int(d / dt) + 1`` records back, velocity noise), the controller, the applied
-    torque (responsiveness, torque noise on the active joint, the torque limits, then the perturbation), an RK4
-    step. ``seed`` seeds the noise: each step draws ``(2, N, 2)`` standard normals, the measurement's then the
-    torque's. Returns the final states ``(N, 4)`` (``inf`` for a run whose state stopped being finite);
-    ``progress(k, steps)`` is called every 100 steps. ``record``: also the trajectories, ``(final, t (steps,),
-    x (N, steps, 4), u (N, steps, 2))`` with ``x`` the state at each step's start and ``u`` the torque applied
-    during it (the rows of the lab's ``sim_swingup.csv``). ``start (N, 4)``: the initial states (default:
-    hanging at rest, the protocol's)."""
-    if len(cases) == 0:
-        raise ValueError("cases must hold at least one run, got none")
-    limits = applied_limits(robot)
-    like = torch.zeros((), dtype=torch.float64)
-    plant = _Plant(cases, limits, like)
+    """Every run of ``cases`` at once under ``controller`` (module docstring), the lab's simulator step by step
+    (:class:`Loop`: the measurement, the controller, the applied torque, an RK4 step). Returns the final states
+    ``(N, 4)`` (``inf`` for a run whose state stopped being finite); ``progress(k, steps)`` is called every 100
+    steps. ``record``: also the trajectories, ``(final, t (steps,), x (N, steps, 4), u (N, steps, 2))`` with
+    ``x`` the state at each step's start and ``u`` the torque applied during it (the rows of the lab's
+    ``sim_swingup.csv``). ``start (N, 4)``: the initial states (default: hanging at rest, the protocol's)."""
+    loop = Loop(cases, robot, seed, dt, start)
     ts = _times(dt, t_final)
     N, steps = len(cases), len(ts)
-    rng = np.random.default_rng(seed)
-    back = np.array([int(d / dt) + 1 for d in cases.delay])  # the lab's n_delay: 1 is the current state
-    history = np.zeros((back.max(), N, 4))  # ring of the last states, newest at index k % len
-    x = torch.zeros(N, 4, dtype=torch.float64)
-    if start is not None:
-        x[:] = torch.as_tensor(np.asarray(start, dtype=np.float64).reshape(N, 4))
-    lim = np.array(limits)
-    active = lim != 0.0
-    last = np.zeros((N, 2))
-    rows = np.arange(N)
-    blown = np.zeros(N, dtype=bool)
     if hasattr(controller, "reset"):
         controller.reset()
     xs, us = (np.zeros((N, steps, 4)), np.zeros((N, steps, 2))) if record else (None, None)
     for k, t in enumerate(ts):
-        history[k % len(history)] = x.numpy()
-        measured = history[np.maximum(k + 1 - back, 0) % len(history), rows].copy()
-        noise = rng.standard_normal((2, N, 2))
-        measured[:, 2:] += cases.velocity_noise[:, None] * noise[0]
+        measured = loop.measure()
         u = np.asarray(controller(t, measured), dtype=np.float64).reshape(N, 2)
-        nu = last + cases.response[:, None] * (u - last)
-        nu = nu + (cases.torque_noise[:, None] * active) * noise[1]
-        nu = np.clip(nu, -lim, lim)
-        index = int(t / dt)
-        if index < cases.perturbation.shape[-1]:
-            nu = nu + cases.perturbation[:, :, index]
-        last = nu
         if record:
-            xs[:, k], us[:, k] = history[k % len(history)], nu
-        x = plant.rk4(x, torch.from_numpy(nu), dt)
-        bad = ~torch.isfinite(x).all(-1)
-        if bad.any():  # a run that blew up has failed; it rests at the bottom so the controller sees numbers
-            blown |= bad.numpy()
-            x[bad] = 0.0
+            xs[:, k] = loop.x.numpy()
+        nu = loop.advance(u, t)
+        if record:
+            us[:, k] = nu
         if progress is not None and k % 100 == 0:
             progress(k, steps)
-    final = x.numpy()
-    final[blown] = np.inf
+    final = loop.final()
     return (final, np.array(ts), xs, us) if record else final
 
 

@@ -255,7 +255,7 @@ def capture_rates(robot: str, K_top: np.ndarray, P_top: np.ndarray, levels, samp
     return robustness.success(final).reshape(len(levels), samples).mean(1)
 
 
-def _plot(path, t, x, u, robot):
+def _plot(path, t, x, u, robot, title=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -270,7 +270,7 @@ def _plot(path, t, x, u, robot):
     ax[1].plot(t, u[:, active_joint(robot)], color="C3")
     ax[1].set_ylabel("torque (N·m)")
     ax[1].set_xlabel("time (s)")
-    ax[0].set_title(f"RealAIGym {robot}: iLQR swing-up, TVLQR, LQR (nominal plant, 2 ms RK4)")
+    ax[0].set_title(title or f"RealAIGym {robot}: iLQR swing-up, TVLQR, LQR (nominal plant, 2 ms RK4)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

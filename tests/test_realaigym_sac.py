@@ -1,0 +1,133 @@
+"""The RL entry of the RealAIGym benchmark: its training env is the protocol's own simulator (same states, bit for
+bit, as the scorer under the same policy), its disturbances stay in the protocol's ranges, its reward is the
+stated formula, and the trained actor runs without SB3 as it runs inside it."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from train import realaigym, robustness
+from train.realaigym_env import RANGES, RealAIGymVecEnv, random_cases
+
+
+def policy(obs):
+    """A deterministic policy of the observation: a pump on the velocities with a bias on sin q1."""
+    return np.tanh(0.3 * obs[:, 4:5] - 0.2 * obs[:, 5:6] + 0.5 * obs[:, 1:2])
+
+
+@pytest.mark.parametrize("robot", ["acrobot", "pendubot"])
+def test_the_env_is_the_protocols_simulator_under_the_policy_controller(robot):
+    """The env's states after each control period equal the scorer's (:func:`train.robustness.simulate`) under
+    :class:`~torchdyn_arm.control.PolicyController` of the same policy, with disturbances on (delay, noise,
+    response, perturbations, model): the env holds the action as the controller does, and steps the same loop."""
+    from torchdyn_arm.control import PolicyController
+
+    env = RealAIGymVecEnv(robot, 6, period=0.02, p=1.0, seed=4, t_final=0.3)
+    obs = env.reset()
+    cases = env.loop.cases
+    states = []
+    for _ in range(env.steps - 1):
+        env.step_async(policy(obs))
+        obs, reward, done, _ = env.step_wait()
+        states.append(env.loop.x.numpy().copy())
+        assert not done.any() and np.isfinite(reward).all()
+
+    class Model:
+        def predict(self, o, deterministic):
+            return policy(o), None
+
+    c = PolicyController(Model(), (realaigym.active_joint(robot),), realaigym.TORQUE_LIMIT, 0.02)
+    rng = np.random.default_rng(4)  # the env's generator: its cases, then its loop's noise seed
+    random_cases(rng, 6, 1.0)
+    _, _, xs, _ = robustness.simulate(c, cases, robot, seed=int(rng.integers(2**31)), t_final=0.3, record=True)
+    for k, x in enumerate(states):
+        np.testing.assert_array_equal(x, xs[:, 10 * (k + 1)])
+
+
+def test_random_cases_stay_in_the_protocols_ranges():
+    rng = np.random.default_rng(0)
+    nominal = robustness.nominal_cases(5)
+    calm = random_cases(rng, 5, 0.0)
+    for key in ("mass", "com", "inertia", "damping", "coulomb", "motor_inertia", "velocity_noise", "torque_noise",
+                "response", "delay"):
+        np.testing.assert_array_equal(getattr(calm, key), getattr(nominal, key))
+    assert not calm.perturbation.any()
+    wild = random_cases(rng, 400, 1.0)
+    m, r, inertia = (np.array(realaigym.ROBOT[k]) for k in ("mass", "com", "inertia"))
+    between = lambda x, name, scale=1.0: ((RANGES[name][0] * scale <= x) & (x <= RANGES[name][1] * scale)).all()
+    assert between(wild.mass[:, 0] * wild.com[:, 0], "m1r1", m[0] * r[0])
+    assert between(wild.mass[:, 1], "m2", m[1]) and between(wild.inertia[:, 1], "I2", inertia[1])
+    assert between(wild.coulomb[:, 1], "cf2") and between(wild.delay, "delay")
+    assert between(wild.response, "response") and between(wild.velocity_noise, "velocity_noise")
+    assert (wild.mass[:, 0] == m[0]).all()  # the protocol never varies m1 alone
+    assert wild.perturbation.any(-1).all()
+    assert wild.perturbation.shape == (400, 2, 5000)
+    some = random_cases(np.random.default_rng(1), 2000, 0.3)
+    assert 0.25 < (some.delay > 0).mean() < 0.35
+    with pytest.raises(ValueError, match=r"p must be a probability in \[0, 1\], got 1.5"):
+        random_cases(rng, 3, 1.5)
+    with pytest.raises(ValueError, match="period must be a positive multiple of 0.002 s, got 0.003"):
+        RealAIGymVecEnv("acrobot", 2, period=0.003)
+    with pytest.raises(ValueError, match="robot must be 'acrobot' or 'pendubot'"):
+        RealAIGymVecEnv("cartpole", 2)
+
+
+def test_the_reward_is_the_documented_shaping():
+    env = RealAIGymVecEnv("acrobot", 3, p=0.0)
+    env.reset()
+    up, down = [math.pi, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]
+    x = np.array([up, down, [math.pi, 0.0, 3.0, 0.0]])
+    env.prev = np.array([0.0, 0.0, 1.0])
+    r = env.reward(x, np.array([0.5, 0.0, -1.0]))
+    E = realaigym.chain().energy(torch.tensor([math.pi, 0.0], dtype=torch.float64),
+                                 torch.tensor([3.0, 0.0], dtype=torch.float64))
+    gap = min(abs(float(E) - env.energy_top) / env.energy_gap, 2.0)
+    np.testing.assert_allclose(r, [2.0 - 0.01 * 0.25 - 0.1 * 0.25, -1.0, 2.0 - gap - 0.01 - 0.1 * 4.0], atol=1e-12)
+
+
+def test_an_episode_ends_together_with_the_protocols_success():
+    env = RealAIGymVecEnv("pendubot", 2, p=0.0, t_final=0.04)
+    env.reset()
+    for _ in range(2):
+        env.step_async(np.zeros((2, 1)))
+        obs, _, done, infos = env.step_wait()
+    assert done.all() and all(i["TimeLimit.truncated"] and i["is_success"] is False for i in infos)
+    assert obs.shape == (2, 6) and (obs[:, 0] == 1.0).all()  # reset: hanging at rest
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 1\), got \(3,\)"):
+        env.step_async(np.zeros(3))
+
+
+def test_the_exported_actor_acts_as_the_sb3_policy(tmp_path):
+    """:class:`~torchdyn_arm.control.MLPPolicy` (numpy) of an exported SAC actor gives SB3's deterministic
+    actions, and the exported file loads as a controller with the LQR hand-off."""
+    from stable_baselines3 import SAC
+
+    from torchdyn_arm.control import MLPPolicy, PolicyController, _hand_off
+    from train.realaigym_sac import export_policy
+
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)  # SB3's layers, as training builds them
+    try:
+        model = SAC("MlpPolicy", RealAIGymVecEnv("acrobot", 2), policy_kwargs={"net_arch": [32, 32]}, seed=0,
+                    device="cpu")
+    finally:
+        torch.set_default_dtype(default)
+    path = tmp_path / "policy.npz"
+    export_policy(model, path, "acrobot", 0.02)
+    obs = np.random.default_rng(0).normal(size=(50, 6)).astype(np.float32)
+    np.testing.assert_allclose(MLPPolicy(path).predict(obs)[0], model.predict(obs, deterministic=True)[0],
+                               atol=1e-6)
+    d = np.load(path)
+    assert str(d["robot"]) == "acrobot" and d["joints"].tolist() == [1] and float(d["dt"]) == 0.02
+    K, P, cut = _hand_off("acrobot")
+    c = PolicyController(MLPPolicy(path), (1,), 6.0, 0.02, hand_off=(K, P, cut))
+    near = np.array([[math.pi + 0.01, -0.01, 0.05, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    u = c(0.0, near)
+    e = near[0] - [math.pi, 0, 0, 0]
+    np.testing.assert_allclose(u[0], [0.0, np.clip(e @ K, -6, 6)], atol=1e-12)  # inside: the LQR
+    pure = PolicyController(MLPPolicy(path), (1,), 6.0, 0.02)
+    np.testing.assert_allclose(u[1], pure(0.0, near)[1])  # outside: the policy
+    with pytest.raises(ValueError, match=r"hand_off needs one actuated joint, got joints \(0, 1\)"):
+        PolicyController(MLPPolicy(path), (0, 1), 6.0, 0.02, hand_off=(K, P, cut))
