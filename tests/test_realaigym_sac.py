@@ -131,3 +131,24 @@ def test_the_exported_actor_acts_as_the_sb3_policy(tmp_path):
     np.testing.assert_allclose(u[1], pure(0.0, near)[1])  # outside: the policy
     with pytest.raises(ValueError, match=r"hand_off needs one actuated joint, got joints \(0, 1\)"):
         PolicyController(MLPPolicy(path), (0, 1), 6.0, 0.02, hand_off=(K, P, cut))
+
+
+def test_the_command_writes_a_run_that_loads_as_a_controller(tmp_path):
+    from torchdyn_arm.control import PolicyController, load_controller
+    from train import realaigym_sac
+
+    out = tmp_path / "run"
+    realaigym_sac.main(["--robot", "pendubot", "--timesteps", "64", "--num-envs", "2", "--eval-episodes", "2",
+                        "--no-score", "--no-progress", "--out", str(out)])
+    for name in ("config.json", "model.zip", "policy.npz", "scores.json", "progress.csv"):
+        assert (out / name).is_file(), name
+    pure, lqr = load_controller(out), load_controller(out, hand_off=True)
+    assert isinstance(pure, PolicyController) and pure.joints == (0,) and pure.dt == 0.02 and pure.hand_off is None
+    assert lqr.hand_off is not None
+    u = pure(0.0, [0.1, 0.0, 0.0, 0.0])
+    assert u[1] == 0.0 and abs(u[0]) <= 6.0
+    at_top = lqr(0.0, [math.pi, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(at_top, [0.0, 0.0], atol=1e-12)  # the LQR at its goal
+    with pytest.raises(ValueError, match="hand_off needs a run of the acrobot or pendubot"):
+        (out / "config.json").write_text((out / "config.json").read_text().replace('"pendubot"', '"full"'))
+        load_controller(out, hand_off=True)

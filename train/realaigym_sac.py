@@ -25,7 +25,7 @@ import torch
 from .common import plot_curve, stop_after
 from .realaigym import TORQUE_LIMIT, active_joint, performance_score
 
-__all__ = ["make_model", "export_policy", "score", "main"]
+__all__ = ["make_model", "export_policy", "write_gif", "score", "main"]
 
 
 def make_model(env, args):
@@ -50,9 +50,27 @@ def export_policy(model, path: Path, robot: str, dt: float) -> None:
     np.savez(path, **arrays)
 
 
+def write_gif(path: Path, x: np.ndarray, dt: float, every: int = 20, size: int = 250) -> None:
+    """An animated GIF of a trajectory ``x (T, 4)`` sampled every ``dt`` s, one frame every ``every`` samples
+    (links, joints and the tip's trail as the env renders them)."""
+    from PIL import Image
+    from torchdyn_arm.envs.rendering import draw_frame
+
+    from .realaigym import ROBOT
+
+    l1, l2 = ROBOT["length"]
+    q1, q12 = x[::every, 0], x[::every, 0] + x[::every, 1]
+    elbow = np.stack([l1 * np.sin(q1), -l1 * np.cos(q1)], -1)
+    tip = elbow + np.stack([l2 * np.sin(q12), -l2 * np.cos(q12)], -1)
+    frames = [Image.fromarray(draw_frame(np.stack([np.zeros(2), elbow[k], tip[k]]), list(tip[max(0, k - 25):k + 1]),
+                                         np.zeros(2), l1 + l2, size)) for k in range(len(tip))]
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * every * dt), loop=0)
+
+
 def score(controller, robot: str, out: Path, name: str, robust: bool = True) -> dict:
     """The performance score v2 (nominal plant) and, with ``robust``, the robustness protocol v2 of
-    ``controller``; writes ``<name>_swingup.png`` and ``<name>_robustness.png`` to ``out``."""
+    ``controller``; writes ``<name>_swingup.png``, ``<name>_swingup.gif`` and ``<name>_robustness.png`` to
+    ``out``."""
     from tqdm import tqdm
 
     from . import robustness
@@ -61,6 +79,7 @@ def score(controller, robot: str, out: Path, name: str, robust: bool = True) -> 
     _, t, x, u = robustness.simulate(controller, robustness.nominal_cases(1), robot, record=True)
     result = {"performance": performance_score(t, x[0], u[0])}
     _plot(out / f"{name}_swingup.png", t, x[0], u[0], robot, title=f"RealAIGym {robot}: {name} (nominal plant)")
+    write_gif(out / f"{name}_swingup.gif", x[0], t[1] - t[0])
     if robust:
         bar = tqdm(total=5000, unit="step", desc=f"robustness {robot} {name}: 722 runs")
         rob = robustness.run_protocol(controller, robot, progress=lambda k, steps: bar.update(k - bar.n))
