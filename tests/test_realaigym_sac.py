@@ -46,26 +46,33 @@ def test_the_env_is_the_protocols_simulator_under_the_policy_controller(robot):
         np.testing.assert_array_equal(x, xs[:, 10 * (k + 1)])
 
 
-def test_random_cases_stay_in_the_protocols_ranges():
+def test_random_cases_vary_one_quantity_at_a_time_in_the_protocols_ranges():
     rng = np.random.default_rng(0)
-    nominal = robustness.nominal_cases(5)
+    fields = ("mass", "com", "inertia", "damping", "coulomb", "motor_inertia", "velocity_noise", "torque_noise",
+              "response", "delay", "perturbation")
+    nominal = robustness.nominal_cases(600)
     calm = random_cases(rng, 5, 0.0)
-    for key in ("mass", "com", "inertia", "damping", "coulomb", "motor_inertia", "velocity_noise", "torque_noise",
-                "response", "delay"):
-        np.testing.assert_array_equal(getattr(calm, key), getattr(nominal, key))
+    for key in fields[:-1]:
+        np.testing.assert_array_equal(getattr(calm, key), getattr(nominal, key)[:5])
     assert not calm.perturbation.any()
-    wild = random_cases(rng, 400, 1.0)
+    wild = random_cases(rng, 600, 1.0)
+    changed = np.stack([(getattr(wild, k) != (getattr(nominal, k) if k != "perturbation" else 0.0)).reshape(600, -1)
+                        .any(-1) for k in fields], -1)
+    assert (changed.sum(-1) == 1).all()  # one quantity per run (m2 r2 moves the COM alone)
+    assert changed.any(0).all()  # every kind is drawn
     m, r, inertia = (np.array(realaigym.ROBOT[k]) for k in ("mass", "com", "inertia"))
     between = lambda x, name, scale=1.0: ((RANGES[name][0] * scale <= x) & (x <= RANGES[name][1] * scale)).all()
     assert between(wild.mass[:, 0] * wild.com[:, 0], "m1r1", m[0] * r[0])
     assert between(wild.mass[:, 1], "m2", m[1]) and between(wild.inertia[:, 1], "I2", inertia[1])
-    assert between(wild.coulomb[:, 1], "cf2") and between(wild.delay, "delay")
+    assert between(wild.coulomb[:, 1], "cf2") and between(wild.delay, "delay") and between(wild.motor_inertia, "Ir")
     assert between(wild.response, "response") and between(wild.velocity_noise, "velocity_noise")
     assert (wild.mass[:, 0] == m[0]).all()  # the protocol never varies m1 alone
-    assert wild.perturbation.any(-1).all()
-    assert wild.perturbation.shape == (400, 2, 5000)
+    assert (wild.com[:, 1][wild.mass[:, 1] != m[1]] == r[1]).all()  # m2 varies at the nominal COM distance
+    assert wild.perturbation.shape == (600, 2, 5000)
     some = random_cases(np.random.default_rng(1), 2000, 0.3)
-    assert 0.25 < (some.delay > 0).mean() < 0.35
+    changed = [(getattr(some, k) != getattr(robustness.nominal_cases(2000), k)).reshape(2000, -1).any(-1)
+               for k in fields[:-1]] + [some.perturbation.any((1, 2))]
+    assert 0.27 < np.any(changed, 0).mean() < 0.33
     with pytest.raises(ValueError, match=r"p must be a probability in \[0, 1\], got 1.5"):
         random_cases(rng, 3, 1.5)
     with pytest.raises(ValueError, match="period must be a positive multiple of 0.002 s, got 0.003"):

@@ -4,8 +4,9 @@ Each episode is the protocol's 10 s swing-up from hanging at rest (:class:`train
 the lab's plant with motor inertia and friction, the measurement delayed and noisy, the commanded torque
 filtered, noisy and perturbed), with the policy acting every ``period`` seconds and its torque held in between,
 as :class:`~torchdyn_arm.control.PolicyController` holds it when scored. Every env of every episode draws its
-own disturbances (:func:`random_cases`): each of the protocol's varied quantities is disturbed with probability
-``p``, uniformly over the range the protocol tests, so the policy trains on the conditions it is scored on.
+own disturbance (:func:`random_cases`): with probability ``p`` one of the protocol's varied quantities (or a
+perturbation profile), uniformly over the range the protocol tests, as each run of the protocol varies one; so
+the policy trains on the conditions it is scored on.
 
 Observation ``[cos q1, sin q1, cos q2, sin q2, q̇1, q̇2]`` of the *measured* state (velocities clipped to
 ±8π rad/s), action in [-1, 1] × 6 N·m on the active joint. The reward at the end of each control period, on the
@@ -41,35 +42,42 @@ RANGES = {"Ir": (0.0, 1e-4), "m1r1": (0.75, 1.25), "I1": (0.75, 1.25), "b1": (-0
 
 
 def random_cases(rng: np.random.Generator, n: int, p: float) -> robustness.Cases:
-    """``n`` runs, each of :data:`RANGES`' quantities (and a perturbation profile of the protocol's kind)
-    disturbed with probability ``p``, uniformly over its range, the others nominal."""
+    """``n`` runs, each disturbed with probability ``p`` as a run of the protocol is: one of :data:`RANGES`'
+    quantities, or a perturbation profile of the protocol's kind, picked uniformly and drawn uniformly over its
+    range, the rest nominal."""
     if not 0.0 <= p <= 1.0:
         raise ValueError(f"p must be a probability in [0, 1], got {p!r}")
     c = robustness.nominal_cases(n)
-    relative = ("m1r1", "I1", "m2r2", "m2", "I2", "response")  # nominal 1, the others nominal 0
-    pick = lambda name: np.where(rng.random(n) < p, rng.uniform(*RANGES[name], n),
-                                 1.0 if name in relative else 0.0)
-    c.motor_inertia = pick("Ir")
-    for j in (0, 1):
-        c.com[:, j] *= pick(f"m{j + 1}r{j + 1}")
-        c.inertia[:, j] *= pick(f"I{j + 1}")
-        c.damping[:, j] = pick(f"b{j + 1}")
-        c.coulomb[:, j] = pick(f"cf{j + 1}")
-    c.mass[:, 1] *= pick("m2")  # at the nominal COM distance, as the protocol varies it
-    c.velocity_noise, c.torque_noise = pick("velocity_noise"), pick("torque_noise")
-    c.response, c.delay = pick("response"), pick("delay")
-    steps = len(np.arange(0.0, T_FINAL, DT))
-    c.perturbation = np.zeros((n, 2, steps))
+    c.perturbation = np.zeros((n, 2, len(np.arange(0.0, T_FINAL, DT))))
+    names = (*RANGES, "perturbation")
     for i in np.flatnonzero(rng.random(n) < p):
-        c.perturbation[i] = robustness._perturbations(rng, DT, T_FINAL)
+        name = names[rng.integers(len(names))]
+        if name == "perturbation":
+            c.perturbation[i] = robustness._perturbations(rng, DT, T_FINAL)
+            continue
+        v = rng.uniform(*RANGES[name])
+        j = int(name[-1]) - 1 if name[-1] in "12" else 0
+        if name.startswith(("m1r1", "m2r2")):
+            c.com[i, j] *= v
+        elif name == "m2":
+            c.mass[i, 1] *= v  # at the nominal COM distance, as the protocol varies it
+        elif name.startswith("I") and name != "Ir":
+            c.inertia[i, j] *= v
+        else:
+            field = {"Ir": "motor_inertia", "b1": "damping", "b2": "damping", "cf1": "coulomb", "cf2": "coulomb"}
+            target = getattr(c, field.get(name, name))
+            if target.ndim == 2:
+                target[i, j] = v
+            else:
+                target[i] = v
     return c
 
 
 class RealAIGymVecEnv(VecEnv):
-    """``RealAIGymVecEnv("acrobot" | "pendubot", num_envs, period=0.02, p=0.3, seed=0)``: a stable-baselines3
+    """``RealAIGymVecEnv("acrobot" | "pendubot", num_envs, period=0.02, p=0.5, seed=0)``: a stable-baselines3
     ``VecEnv`` of ``num_envs`` disturbed protocol runs (module docstring); ``p = 0``: the nominal plant."""
 
-    def __init__(self, robot: str, num_envs: int = 8, period: float = 0.02, p: float = 0.3, seed: int = 0,
+    def __init__(self, robot: str, num_envs: int = 8, period: float = 0.02, p: float = 0.5, seed: int = 0,
                  ctrl_cost: float = 0.01, energy_cost: float = 1.0, smooth_cost: float = 0.1,
                  t_final: float = T_FINAL):
         self.robot, self.joint = robot, active_joint(robot)

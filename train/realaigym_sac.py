@@ -130,7 +130,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--timesteps", type=int, default=20_000_000, help="environment steps (at most)")
     ap.add_argument("--num-envs", type=int, default=8)
     ap.add_argument("--period", type=float, default=0.02, help="control period (s), a multiple of 2 ms")
-    ap.add_argument("--p", type=float, default=0.3, help="probability of each disturbance per episode")
+    ap.add_argument("--p", type=float, default=0.5, help="probability that an episode is disturbed (by one of the "
+                    "protocol's disturbances)")
     ap.add_argument("--gamma", type=float, default=0.99)
     ap.add_argument("--gradient-steps", type=int, default=2, help="gradient steps per vector step")
     ap.add_argument("--eval-every", type=int, default=50_000, help="environment steps between evaluations")
