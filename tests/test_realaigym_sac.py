@@ -159,3 +159,21 @@ def test_the_command_writes_a_run_that_loads_as_a_controller(tmp_path):
     with pytest.raises(ValueError, match="hand_off needs a run of the acrobot or pendubot"):
         (out / "config.json").write_text((out / "config.json").read_text().replace('"pendubot"', '"full"'))
         load_controller(out, hand_off=True)
+
+
+def test_the_shipped_policy_swings_the_pendubot_up_and_holds_it():
+    """The shipped ``realaigym-pendubot-sac-lqr`` (numpy actor, the global entry's LQR near the top) on the
+    nominal plant: the leaderboard's success and the score ``python -m train.realaigym_sac`` measured for the
+    SB3 model it was exported from (0.402), to the rounding of a float32 actor."""
+    from torchdyn_arm.control import MLPPolicy, PolicyController, load_controller
+
+    for name in ("realaigym-acrobot-sac", "realaigym-pendubot-sac"):
+        c = load_controller(name)
+        assert isinstance(c, PolicyController) and isinstance(c.model, MLPPolicy) and c.hand_off is None
+        assert c.joints == ((1,) if "acrobot" in name else (0,)) and c.dt == 0.02
+    c = load_controller("realaigym-pendubot-sac-lqr")
+    assert c.hand_off is not None and c.hand_off[2] == 2000.0
+    _, t, x, u = robustness.simulate(c, robustness.nominal_cases(1), "pendubot", record=True)
+    out = realaigym.performance_score(t, x[0], u[0])
+    assert out["success"] == 1.0 and robustness.success(x[:, -1]).all()
+    assert abs(out["score"] - 0.402) < 0.005 and out["swingup_time"] < 1.0

@@ -215,8 +215,9 @@ def test_the_shipped_controllers_swing_up_and_hold(tmp_path, robot):
     np.testing.assert_array_equal(again.K, c.K)
     with pytest.raises(ValueError, match=r"no shipped controller named 'realaigym-cartpole'; shipped: "):
         load_controller("realaigym-cartpole")
-    assert sorted(SHIPPED) == ["realaigym-acrobot", "realaigym-acrobot-global", "realaigym-pendubot",
-                               "realaigym-pendubot-global"]
+    assert sorted(SHIPPED) == ["realaigym-acrobot", "realaigym-acrobot-global", "realaigym-acrobot-sac",
+                               "realaigym-acrobot-sac-lqr", "realaigym-pendubot", "realaigym-pendubot-global",
+                               "realaigym-pendubot-sac", "realaigym-pendubot-sac-lqr"]
     cases = robustness.protocol_cases()
     nominal = cases.select(np.flatnonzero(cases.test == "delay")[:1])
     _, t, x, u = robustness.simulate(c, nominal, robot, record=True)

@@ -36,7 +36,9 @@ __all__ = ["policy_observation", "MLPPolicy", "PolicyController", "StateObserver
 #: global entry's LQR near the top (``-sac-lqr``)
 SHIPPED = {"realaigym-acrobot": "realaigym_acrobot_tvlqr.npz", "realaigym-pendubot": "realaigym_pendubot_tvlqr.npz",
            "realaigym-acrobot-global": "realaigym_acrobot_global.npz",
-           "realaigym-pendubot-global": "realaigym_pendubot_global.npz"}
+           "realaigym-pendubot-global": "realaigym_pendubot_global.npz",
+           **{f"realaigym-{robot}-sac{lqr}": f"realaigym_{robot}_sac.npz" for robot in ("acrobot", "pendubot")
+              for lqr in ("", "-lqr")}}
 _SHIPPED_DIR = Path(__file__).parent / "controllers"
 
 

@@ -433,6 +433,8 @@ def load_run(ap: argparse.ArgumentParser, run: str, out: Path | None):
         ap.error(str(error))
     if isinstance(controller, TVLQRController):
         robot = "acrobot" if controller.joint == 1 else "pendubot"
+    elif run in SHIPPED:  # a shipped policy: realaigym-<robot>-sac[-lqr]
+        robot = run.split("-")[1]
     else:
         robot = json.loads((Path(run) / "config.json").read_text()).get("env_kwargs", {}).get("actuation")
     if robot not in ("acrobot", "pendubot"):
