@@ -13,10 +13,48 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .vector import ForcedDoublePendulumVectorEnv
 
-__all__ = ["SB3VecEnv"]
+__all__ = ["BatchVecEnv", "SB3VecEnv"]
 
 
-class SB3VecEnv(VecEnv):
+class BatchVecEnv(VecEnv):
+    """A ``VecEnv`` whose envs are one batched object (:attr:`batch`, by default the VecEnv itself): SB3's
+    per-env attribute and method calls go to that object, once per index asked for."""
+
+    @property
+    def batch(self):
+        """The object that holds every env."""
+        return self
+
+    def close(self):
+        """Nothing to release."""
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
+
+    def get_attr(self, attr_name, indices=None):
+        """The batch's attribute, once per index."""
+        return [getattr(self.batch, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None):
+        """Set the batch's attribute (for every env at once)."""
+        setattr(self.batch, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        """The batch's method called once per index."""
+        return [getattr(self.batch, method_name)(*args, **kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        """No env is wrapped."""
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self):
+        """No images."""
+        return []
+
+
+class SB3VecEnv(BatchVecEnv):
     """``SB3VecEnv(num_envs, **env_kwargs)``: PPO/SAC train on the batched pendulum directly."""
 
     def __init__(self, num_envs: int = 8, seed: int | None = None, **env_kwargs):
@@ -62,25 +100,11 @@ class SB3VecEnv(VecEnv):
             infos.append(d)
         return obs, rew.astype(np.float32), dones, infos
 
+    @property
+    def batch(self):
+        """The native batched env."""
+        return self.venv
+
     def close(self):
+        """Close the native batched env."""
         self.venv.close()
-
-    def _indices(self, indices):
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self.venv, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None):
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        return [getattr(self.venv, method_name)(*args, **kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
-
-    def get_images(self):
-        return []

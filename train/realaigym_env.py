@@ -24,7 +24,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+from torchdyn_arm.envs.sb3 import BatchVecEnv
 
 from torchdyn_arm.control import policy_observation
 
@@ -56,24 +56,18 @@ def random_cases(rng: np.random.Generator, n: int, p: float) -> robustness.Cases
             c.perturbation[i] = robustness._perturbations(rng, DT, T_FINAL)
             continue
         v = rng.uniform(*RANGES[name])
-        j = int(name[-1]) - 1 if name[-1] in "12" else 0
-        if name.startswith(("m1r1", "m2r2")):
-            c.com[i, j] *= v
-        elif name == "m2":
-            c.mass[i, 1] *= v  # at the nominal COM distance, as the protocol varies it
-        elif name.startswith("I") and name != "Ir":
-            c.inertia[i, j] *= v
+        field, j = robustness.MODEL_FIELDS.get(name, (name, None))
+        target = getattr(c, field)
+        if name in ("m1r1", "I1", "m2r2", "m2", "I2"):  # relative to the nominal value
+            target[i, j] *= v
+        elif j is None:
+            target[i] = v
         else:
-            field = {"Ir": "motor_inertia", "b1": "damping", "b2": "damping", "cf1": "coulomb", "cf2": "coulomb"}
-            target = getattr(c, field.get(name, name))
-            if target.ndim == 2:
-                target[i, j] = v
-            else:
-                target[i] = v
+            target[i, j] = v
     return c
 
 
-class RealAIGymVecEnv(VecEnv):
+class RealAIGymVecEnv(BatchVecEnv):
     """``RealAIGymVecEnv("acrobot" | "pendubot", num_envs, period=0.02, p=0.5, seed=0)``: a stable-baselines3
     ``VecEnv`` of ``num_envs`` disturbed protocol runs (module docstring); ``p = 0``: the nominal plant."""
 
@@ -149,30 +143,7 @@ class RealAIGymVecEnv(VecEnv):
                  for k in range(self.num_envs)]
         return self._begin(), reward, np.ones(self.num_envs, dtype=bool), infos
 
-    def close(self):
-        pass
-
-    def _indices(self, indices):
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None):
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        return [getattr(self, method_name)(*args, **kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
-
     def seed(self, seed=None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         return [seed] * self.num_envs
-
-    def get_images(self):
-        return []

@@ -44,9 +44,9 @@ from torchdyn_arm import aot, fused_core, kernels, structure
 
 from .realaigym import DT, ROBOT, T_FINAL, TORQUE_LIMIT, active_joint
 
-__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "SWEEPS", "Cases", "protocol_cases", "nominal_cases",
-           "applied_limits", "plant_chains", "Loop", "simulate", "success", "scores", "run_protocol", "plot",
-           "load_run", "main"]
+__all__ = ["GEAR_RATIO", "EPSILON", "VALUES", "TESTS", "MODEL_FIELDS", "SWEEPS", "Cases", "protocol_cases",
+           "nominal_cases", "applied_limits", "plant_chains", "Loop", "simulate", "success", "scores",
+           "run_protocol", "plot", "load_run", "main"]
 
 GEAR_RATIO = 6.0  # the lab's plant default: the motor inertia enters M as Ir [[gr² + 1, -gr], [-gr, gr²]]
 EPSILON = (0.35, 0.35, 1.0, 1.0)  # final-state tolerance on (q1 - π, q2, q̇1, q̇2), rad and rad/s
@@ -54,7 +54,12 @@ VALUES = 21  # values per varied quantity
 REPETITIONS = 10  # runs per value of the noise tests
 PERTURBATIONS = 50  # random perturbation profiles
 TESTS = ("model", "measurement_noise", "u_noise", "u_responsiveness", "delay", "perturbation")
-_MODEL_VARIATIONS = ("Ir", "m1r1", "I1", "b1", "cf1", "m2r2", "m2", "I2", "b2", "cf2")
+#: the ten varied model parameters and where each lives in :class:`Cases`: its field and joint (None: one
+#: number per run); ``m1 r1`` and ``m2 r2`` vary the COM distance at the nominal mass
+MODEL_FIELDS = {"Ir": ("motor_inertia", None), "m1r1": ("com", 0), "I1": ("inertia", 0), "b1": ("damping", 0),
+                "cf1": ("coulomb", 0), "m2r2": ("com", 1), "m2": ("mass", 1), "I2": ("inertia", 1),
+                "b2": ("damping", 1), "cf2": ("coulomb", 1)}
+_MODEL_VARIATIONS = tuple(MODEL_FIELDS)
 #: the values of the other varied quantities: velocity noise σ (rad/s), torque noise σ (N·m), responsiveness,
 #: delay (s)
 SWEEPS = {"measurement_noise": np.linspace(0.0, 0.5, VALUES), "u_noise": np.linspace(0.0, 1.1, VALUES),
@@ -150,14 +155,10 @@ def protocol_cases(seed: int = 0, dt: float = DT, t_final: float = T_FINAL) -> C
                   "m2r2": _relative(m[1] * r[1]), "m2": _relative(m[1]), "I2": _relative(inertia[1]),
                   "b2": np.linspace(-0.1, 0.1, VALUES), "cf2": np.linspace(-0.2, 0.2, VALUES)}
     value = 0
-    for name in _MODEL_VARIATIONS:
+    for name, (field, j) in MODEL_FIELDS.items():
         for v in variations[name]:
-            j = int(name[-1]) - 1 if name != "Ir" else 0
-            change = {"Ir": {"motor_inertia": v}, "m1r1": {"com": (0, v / m[0])}, "m2r2": {"com": (1, v / m[1])},
-                      "I1": {"inertia": (0, v)}, "I2": {"inertia": (1, v)}, "m2": {"mass": (1, v)},
-                      "b1": {"damping": (j, v)}, "b2": {"damping": (j, v)}, "cf1": {"coulomb": (j, v)},
-                      "cf2": {"coulomb": (j, v)}}[name]
-            add("model", value, **change)
+            x = v / m[j] if field == "com" else v
+            add("model", value, **{field: x if j is None else (j, x)})
             value += 1
     for k, sigma in enumerate(SWEEPS["measurement_noise"]):
         for _ in range(REPETITIONS):
