@@ -29,7 +29,8 @@ __all__ = ["make_model", "export_policy", "write_gif", "score", "main"]
 
 
 def make_model(env, args):
-    """SAC with the main job's settings (:func:`train.sac.make_model`) at ``args.gamma``."""
+    """SAC with the main job's network, learning rate, batch and target rate (:func:`train.sac.make_model`), a
+    1M-step buffer, 10k random steps first, ``args.gamma`` and ``args.gradient_steps`` per vector step."""
     from stable_baselines3 import SAC
 
     return SAC("MlpPolicy", env, learning_rate=1e-3, buffer_size=1_000_000, batch_size=256, gamma=args.gamma,
